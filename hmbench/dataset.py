@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 from collections.abc import Iterator
 from typing import Any, ClassVar
@@ -29,6 +30,9 @@ class Dataset:
     version: ClassVar[str] = "1"
     splits: ClassVar[tuple[str, ...]] = ("train", "test")
     provides: ClassVar[frozenset[str]] = frozenset()
+    #: True when ``pairs_range`` reads only what its pairs need; False when it falls back
+    #: to streaming the split from its first pair (recorded in run.json).
+    seekable: bool = False
 
     def __init__(self, arg: str | None = None) -> None:
         self.arg = arg
@@ -41,6 +45,16 @@ class Dataset:
         pairs, always the same ones for the same arguments.
         """
         raise NotImplementedError
+
+    def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int) -> Iterator[Pair]:
+        """Pairs ``start`` to ``stop - 1`` of ``pairs(split, protocol)``: the same pairs, in order.
+
+        What one shard of a distributed run reads. The default streams ``pairs()`` from
+        the first pair and drops those before ``start``, so a late shard decodes or renders
+        everything before it; datasets that can go straight to a pair override this and
+        set ``seekable``.
+        """
+        return itertools.islice(self.pairs(split, protocol, stop), start, None)
 
     def count(self, split: str, protocol: Protocol, limit: int | None = None) -> int | None:
         """How many pairs ``pairs()`` will yield, if known cheaply (for progress bars)."""

@@ -28,6 +28,7 @@ from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
+from hmbench_datasets.recording.frames import ImageFrames
 from hmbench_datasets.recording.manifest import MANIFEST
 from hmbench_datasets.recording.problems import note
 from hmbench_datasets.recording.recording import PairPlan, Recording, load_recording, plan_pairs
@@ -69,6 +70,8 @@ class RecordingDataset(Dataset):
         have_camera = all(r.camera is not None for r in self.recordings)
         self.provides = frozenset({"angular_velocity"} | ({"camera"} if have_camera else set()))
         self.splits = tuple(s for s in SPLITS if self._in_split(s))
+        # A shard of image frames reads only its own files; a video is grabbed from its start.
+        self.seekable = all(isinstance(r.frames, ImageFrames) for r in self.recordings)
 
     # -- finding recordings -------------------------------------------------------------
 
@@ -159,6 +162,29 @@ class RecordingDataset(Dataset):
 
     def pairs(self, split: str, protocol: Protocol, limit: int | None = None) -> Iterator[Pair]:
         """Stream the pairs of ``split``; raises at once when the split has no recordings."""
+        return self._stream(self._checked_plans(split, protocol), split, protocol, limit)
+
+    def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int) -> Iterator[Pair]:
+        """Pairs ``start`` to ``stop - 1`` of the split's planned pairs, reading only their frames.
+
+        A shard knows its pairs' frame indices before decoding anything. Frames stored as
+        images are read by name; a video is still grabbed (without converting pictures)
+        from its first frame to the shard's last, since OpenCV's seeking is not
+        frame-accurate for every codec. Pairs of a truncated video's missing end are
+        skipped, as in ``pairs``.
+        """
+        picked: list[tuple[Recording, PairPlan]] = []
+        offset = 0  # index of the recording's first planned pair in the split
+        for rec, plan in self._checked_plans(split, protocol):
+            index = offset + np.arange(plan.n)
+            offset += plan.n
+            keep = (index >= start) & (index < stop)
+            if keep.any():
+                picked.append((rec, plan.select(keep)))
+        return self._stream(picked, split, protocol, None)
+
+    def _checked_plans(self, split: str, protocol: Protocol) -> list[tuple[Recording, PairPlan]]:
+        """The split's pair plans; raises when it has no recordings, notes skipped pairs once."""
         if split in SPLITS and not self._in_split(split):
             other = [s for s in SPLITS if s != split]
             raise HmbenchError(
@@ -172,7 +198,7 @@ class RecordingDataset(Dataset):
             self._warned.add((split, protocol))
             note(f"{self.label} ({split}): pairs skipped: "
                  + ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in warned.items()))
-        return self._stream(plans, split, protocol, limit)
+        return plans
 
     def _stream(self, plans: list[tuple[Recording, PairPlan]], split: str, protocol: Protocol,
                 limit: int | None) -> Iterator[Pair]:

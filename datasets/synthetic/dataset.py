@@ -41,6 +41,7 @@ class SyntheticDataset(Dataset):
     version: ClassVar[str] = "1"
     splits: ClassVar[tuple[str, ...]] = ("train", "test")
     provides: ClassVar[frozenset[str]] = frozenset({"camera", "angular_velocity", "flow"})
+    seekable = True  # any frame renders on its own
 
     def __init__(self, arg: str | None = None) -> None:
         super().__init__(arg)
@@ -101,17 +102,29 @@ class SyntheticDataset(Dataset):
             intrinsics, ``truth`` (deg/s), ``angular_velocity`` ((3,) rad/s, first camera
             frame), ``pair_id`` ``"{split}/s{k}/{frame0:06d}"`` and ``meta``.
         """
-        remaining = self.count(split, protocol) if limit is None else _check_limit(limit)
+        stop = self.count(split, protocol) if limit is None else _check_limit(limit)
+        return self._pairs_between(split, protocol, 0, stop, with_flow)
+
+    def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int,
+                    with_flow: bool = True) -> Iterator[Pair]:
+        """Pairs ``start`` to ``stop - 1`` of ``pairs(split, protocol)``, rendering only their frames."""
+        return self._pairs_between(split, protocol, _check_limit(start), _check_limit(stop), with_flow)
+
+    def _pairs_between(self, split: str, protocol: Protocol, start: int, stop: int,
+                       with_flow: bool) -> Iterator[Pair]:
         stride = protocol.pair_stride
+        offset = 0  # index of the sequence's first pair in the split
         for seq in self.sequences(split):
-            if remaining <= 0:
+            if offset >= stop:
                 return
+            starts = _starts(seq.n_frames, protocol)
+            mine = starts[max(0, start - offset):max(0, stop - offset)]
+            offset += len(starts)
+            if not mine.size:
+                continue
             frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), with_labels=with_flow)
-            for f0 in _starts(seq.n_frames, protocol).tolist():
-                if remaining <= 0:
-                    return
+            for f0 in mine.tolist():
                 yield self._make_pair(seq, frames, f0, protocol, with_flow)
-                remaining -= 1
                 frames.forget_before(f0 + stride)
 
     def pair(self, split: str, protocol: Protocol, index: int, with_flow: bool = True) -> Pair:
