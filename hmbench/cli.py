@@ -53,15 +53,21 @@ class RichReporter:
     def __init__(self, progress: Progress):
         self.progress = progress
         self.task: Any = None
+        self.description = ""
 
     def job_started(self, estimator: str, dataset: str, phase: str, total: int | None) -> None:
         if self.task is not None:
             self.progress.remove_task(self.task)
-        self.task = self.progress.add_task(f"{phase} {estimator} on {dataset}", total=total)
+        self.description = f"{phase} {estimator} on {dataset}"
+        self.task = self.progress.add_task(self.description, total=total)
 
     def advance(self, n: int) -> None:
         if self.task is not None:
             self.progress.advance(self.task, n)
+
+    def tasks_done(self, done: int, total: int) -> None:
+        if self.task is not None:
+            self.progress.update(self.task, description=f"{self.description} ({done}/{total} tasks)")
 
     def job_finished(self, result: dict[str, Any]) -> None:
         if self.task is not None:
@@ -170,16 +176,30 @@ def _estimator_options(profile: str | None, weights: tuple[str, ...], seed: int,
 @click.option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True)
 @click.option("--pair-cache-mb", type=click.IntRange(min=0), default=2048, show_default=True,
               help="keep a test split this small in memory after the first estimator (0: stream every time)")
+@click.option("--executor", type=click.Choice(["local", "process", "dask"]), default="local", show_default=True,
+              help="where the estimate tasks run: this process, a local process pool, or a Dask cluster")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="processes for --executor process or dask --scheduler local  [default: CPU cores]")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="--executor dask: a running scheduler (tcp://HOST:8786), or local for a LocalCluster")
+@click.option("--retries", type=click.IntRange(min=0), default=None,
+              help="tries after a task fails before it is recorded as failed  [default: 2; 0 on local]")
+@click.option("--shard-size", type=click.IntRange(min=1), default=None, metavar="PAIRS",
+              help="pairs per task, a multiple of --batch-size  [default: whole split on local, "
+                   "about 4 tasks per worker otherwise]")
 @_learned_options
 def run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: Path | None, device: str,
         frame_step: int, resolution: str, batch_size: int, profile: str | None, weights: tuple[str, ...],
-        pair_cache_mb: int, estimator_option: tuple[str, ...]) -> None:
+        pair_cache_mb: int, estimator_option: tuple[str, ...], executor: str, workers: int | None,
+        scheduler: str | None, retries: int | None, shard_size: int | None) -> None:
     """Run estimators on datasets and score them the way the paper does.
 
     Learned estimators train on the train split first, unless their fitted state is in the
-    cache (see ``hmbench train``) or ``--weights`` names a checkpoint.
+    cache (see ``hmbench train``) or ``--weights`` names a checkpoint. With ``--executor
+    process`` or ``dask`` the test split is cut into shards that run in parallel; the
+    predictions are the same as with ``local``.
     """
-    from hmbench import leaderboard, plugins, results, runner
+    from hmbench import executors, leaderboard, plugins, results, runner
 
     protocol = from_command_line(frame_step, resolution)
     _check_device(device)
@@ -191,11 +211,15 @@ def run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: P
     plan = runner.RunPlan(estimators=estimator_entries, datasets=dataset_entries, protocol=protocol,
                           out_dir=out_dir, limit=limit, seed=seed, device=device, batch_size=batch_size,
                           command=["hmbench", *sys.argv[1:]], estimator_options=options,
-                          pair_cache_mb=pair_cache_mb)
-    err.print(f"hmbench {hmbench.__version__}: {len(estimator_entries)} estimator(s) x "
-              f"{len(dataset_entries)} dataset(s) -> {out_dir}", highlight=False)
-    with _progress() as progress:
-        status, job_results = runner.run(plan, RichReporter(progress))
+                          pair_cache_mb=pair_cache_mb, executor=executor, workers=workers, scheduler=scheduler,
+                          retries=retries, shard_size=shard_size)
+    runner.check_shard_size(plan)
+    with executors.create(executor, workers, scheduler) as pool:
+        where = "" if pool.in_process else f" on {executor} ({pool.workers} worker(s))"
+        err.print(f"hmbench {hmbench.__version__}: {len(estimator_entries)} estimator(s) x "
+                  f"{len(dataset_entries)} dataset(s){where} -> {out_dir}", highlight=False)
+        with _progress() as progress:
+            status, job_results = runner.run(plan, RichReporter(progress), pool)
     meta = json.loads((out_dir / "run.json").read_text())
     results.atomic_write_text(out_dir / "leaderboard.md", leaderboard.markdown_report(meta))
     if status != "interrupted":

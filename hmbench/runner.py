@@ -4,16 +4,20 @@ One job is one estimator on one dataset: fit on the train split (or load the fit
 from the cache), estimate the test split in batches, score it. A job that raises, returns
 garbage or is interrupted is recorded as such; the other jobs go on, and every finished
 job is already on disk (``results.RunWriter`` rewrites run.json after each).
+
+The estimate step is cut into tasks, (estimator, dataset, shard of pairs), that an
+executor runs (``executors``: in this process, a process pool, a Dask cluster; ``shards``:
+the task itself). Fitting stays here, once per job; the fitted state travels to the
+workers. ``local`` without ``shard_size`` runs the whole split as one in-process task.
 """
 
 from __future__ import annotations
 
 import inspect
 import dataclasses
-import itertools
 import shutil
 import time
-import traceback
+import uuid
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,141 +26,21 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from hmbench import cache, metrics, results
+from hmbench import cache, executors, metrics, results
 from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
+from hmbench.evaluation import (Evaluation, InvalidPredictions, evaluate)  # noqa: F401 (re-exported)
+from hmbench.executors import Executor, TaskInterrupted, TaskOutcome
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 from hmbench.registry import Entry
+from hmbench.shards import (FittedState, Shard, ShardStore, ShardTask, auto_shard_size, evaluate_in_process,
+                            failure_text, plan_shards, run_shard)
 
 TRAIN_SPLIT = "train"
 TEST_SPLIT = "test"
 BOOTSTRAP_RESAMPLES = 1000
-
-
-class InvalidPredictions(Exception):
-    """An estimator returned something that is not one speed per pair."""
-
-
-@dataclass
-class Evaluation:
-    """Predictions of one estimator on one stream of pairs, and how long they took.
-
-    Arrays are (N,) unless noted; ``omega_*`` are (N, 3) rad/s or None.
-    """
-
-    pair_ids: list[str]
-    dt_s: np.ndarray
-    truth_deg_s: np.ndarray
-    prediction_deg_s: np.ndarray
-    truth_omega_rad_s: np.ndarray | None
-    prediction_omega_rad_s: np.ndarray | None
-    batch_wall_s: list[float] = field(default_factory=list)
-    batch_cpu_s: list[float] = field(default_factory=list)
-    batch_sizes: list[int] = field(default_factory=list)
-
-    @property
-    def n(self) -> int:
-        return len(self.pair_ids)
-
-    def timing(self) -> dict[str, Any]:
-        """Median per-pair wall and process-CPU time over batches, and throughput."""
-        sizes = np.asarray(self.batch_sizes, dtype=float)
-        if sizes.size == 0:
-            return {"ms_per_pair_wall": None, "ms_per_pair_cpu": None, "pairs_per_s": None, "batches": 0}
-        wall = np.asarray(self.batch_wall_s) / sizes
-        cpu = np.asarray(self.batch_cpu_s) / sizes
-        total_wall = float(np.sum(self.batch_wall_s))
-        return {
-            "ms_per_pair_wall": float(np.median(wall) * 1e3),
-            "ms_per_pair_cpu": float(np.median(cpu) * 1e3),
-            "pairs_per_s": float(sizes.sum() / total_wall) if total_wall > 0 else None,
-            "batches": int(sizes.size),
-        }
-
-
-def _batches(pairs: Iterable[Pair], size: int) -> Iterator[list[Pair]]:
-    it = iter(pairs)
-    while batch := list(itertools.islice(it, size)):
-        yield batch
-
-
-def _check_speeds(values: Any, n: int, estimator: str) -> np.ndarray:
-    try:
-        out = np.asarray(values, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise InvalidPredictions(f"{estimator} returned {type(values).__name__}, not numbers: {exc}") from None
-    if out.shape != (n,):
-        raise InvalidPredictions(f"{estimator} returned {out.size} speeds for a batch of {n} pairs")
-    if np.any(np.isinf(out)) or np.any(out[np.isfinite(out)] < 0):
-        raise InvalidPredictions(f"{estimator} returned infinite or negative speeds (use NaN for 'cannot answer')")
-    return out
-
-
-def _check_omegas(values: Any, n: int, estimator: str) -> np.ndarray:
-    try:
-        out = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InvalidPredictions(f"{estimator} returned {type(values).__name__}, not numbers: {exc}") from None
-    if out.shape != (n, 3):
-        raise InvalidPredictions(f"{estimator} returned angular velocities of shape {out.shape}, expected ({n}, 3)")
-    if np.any(np.isinf(out)):
-        raise InvalidPredictions(f"{estimator} returned infinite angular velocities")
-    return out
-
-
-def evaluate(estimator: Estimator, pairs: Iterable[Pair], batch_size: int = 64,
-             on_batch: Callable[[int], None] | None = None) -> Evaluation:
-    """Run ``estimator`` over ``pairs`` in batches, handing it pairs without ground truth.
-
-    Pairs whose ``truth`` is None are passed over (they cannot be scored). Only the
-    estimator's own call is timed.
-    """
-    ids: list[str] = []
-    dts: list[float] = []
-    truths: list[float] = []
-    preds: list[np.ndarray] = []
-    truth_omegas: list[np.ndarray | None] = []
-    pred_omegas: list[np.ndarray] = []
-    wall_s: list[float] = []
-    cpu_s: list[float] = []
-    sizes: list[int] = []
-    with_direction = estimator.gives_direction
-    for batch in _batches((p for p in pairs if p.truth is not None), batch_size):
-        blind = [p.blind() for p in batch]
-        wall0, cpu0 = time.perf_counter(), time.process_time()
-        raw = (estimator.estimate_angular_velocity_batch(blind) if with_direction
-               else estimator.estimate_batch(blind))
-        wall1, cpu1 = time.perf_counter(), time.process_time()
-        if with_direction:
-            omega = _check_omegas(raw, len(batch), estimator.name)
-            pred_omegas.append(omega)
-            preds.append(np.degrees(np.linalg.norm(omega, axis=1)))
-        else:
-            preds.append(_check_speeds(raw, len(batch), estimator.name))
-        wall_s.append(wall1 - wall0)
-        cpu_s.append(cpu1 - cpu0)
-        sizes.append(len(batch))
-        for p in batch:
-            ids.append(p.pair_id)
-            dts.append(p.dt)
-            truths.append(float(p.truth))
-            truth_omegas.append(p.angular_velocity)
-        if on_batch is not None:
-            on_batch(len(batch))
-    have_truth_omega = bool(truth_omegas) and all(w is not None for w in truth_omegas)
-    return Evaluation(
-        pair_ids=ids,
-        dt_s=np.asarray(dts, dtype=np.float64),
-        truth_deg_s=np.asarray(truths, dtype=np.float64),
-        prediction_deg_s=np.concatenate(preds) if preds else np.zeros(0),
-        truth_omega_rad_s=np.stack(truth_omegas) if have_truth_omega else None,
-        prediction_omega_rad_s=np.concatenate(pred_omegas) if pred_omegas else None,
-        batch_wall_s=wall_s,
-        batch_cpu_s=cpu_s,
-        batch_sizes=sizes,
-    )
 
 
 def score_evaluation(ev: Evaluation, protocol: Protocol, seed: int) -> dict[str, Any]:
@@ -209,6 +93,16 @@ class RunPlan:
     #: Keep a dataset's test pairs in memory after the first estimator's pass, up to this
     #: many MB, so the others do not render or decode them again (0: always stream).
     pair_cache_mb: int = 2048
+    #: Where tasks run (``executors.create``): ``"local"``, ``"process"`` or ``"dask"``,
+    #: with ``workers`` (process pool or LocalCluster size) and ``scheduler`` (dask).
+    executor: str = "local"
+    workers: int | None = None
+    scheduler: str | None = None
+    #: Tries after a task's first failure (None: ``executors.DEFAULT_RETRIES``, none on local).
+    retries: int | None = None
+    #: Pairs per task, a multiple of ``batch_size`` (None: the whole split on local, about
+    #: four tasks per worker elsewhere).
+    shard_size: int | None = None
 
 
 class Reporter:
@@ -216,6 +110,7 @@ class Reporter:
 
     def job_started(self, estimator: str, dataset: str, phase: str, total: int | None) -> None: ...
     def advance(self, n: int) -> None: ...
+    def tasks_done(self, done: int, total: int) -> None: ...
     def job_finished(self, result: dict[str, Any]) -> None: ...
     def message(self, text: str) -> None: ...
 
@@ -234,9 +129,15 @@ def construct_estimator(entry: Entry, options: dict[str, dict[str, Any]]) -> Est
     (``--option NAME.KEY=VALUE``, ``--weights``) were asked for by name and are always
     passed, so a misspelt one fails that job with the estimator's own error.
     """
+    factory, kwargs = estimator_recipe(entry, options)
+    return factory(**kwargs)
+
+
+def estimator_recipe(entry: Entry, options: dict[str, dict[str, Any]]) -> tuple[Callable[..., Estimator], dict[str, Any]]:
+    """The factory and keyword arguments ``construct_estimator`` calls (what a worker calls too)."""
     general = options.get("*", {})
     named = option_names(entry) if general else set()
-    return entry.load()(**{**{k: v for k, v in general.items() if k in named}, **options.get(entry.name, {})})
+    return entry.load(), {**{k: v for k, v in general.items() if k in named}, **options.get(entry.name, {})}
 
 
 def option_names(entry: Entry) -> set[str]:
@@ -303,9 +204,8 @@ def train(plan: RunPlan, reporter: Reporter | None = None) -> list[dict[str, Any
                     info = _fit(estimator, dataset, plan, reporter)
                     row.update(info, fitted_dir=str(cache.fitted_dir(entry.name, info["fit_key"])))
             except Exception as exc:  # one broken estimator never takes down the others
-                row.update(status="failed", error=f"{type(exc).__name__}: {exc}",
-                           hint=getattr(exc, "hint", None),
-                           traceback=None if isinstance(exc, HmbenchError) else traceback.format_exc())
+                error, trace = failure_text(exc)
+                row.update(status="failed", error=error, hint=getattr(exc, "hint", None), traceback=trace)
     return rows
 
 
@@ -361,13 +261,20 @@ class TestPairs:
 
 
 def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
-            test_pairs: Iterable[Pair] | None = None) -> tuple[dict[str, Any], pd.DataFrame | None]:
-    """One estimator on one dataset. Raises only KeyboardInterrupt; failures are returned."""
+            test_pairs: Iterable[Pair] | None = None, executor: Executor | None = None,
+            dataset_factory: Callable[[str | None], Dataset] | None = None) -> tuple[dict[str, Any], pd.DataFrame | None]:
+    """One estimator on one dataset. Raises only KeyboardInterrupt; failures are returned.
+
+    ``executor`` runs the estimate step's tasks (default: in this process); workers open
+    the dataset as ``dataset_factory(dataset.arg)`` (default: its class).
+    """
     result: dict[str, Any] = {"estimator": entry.name, "dataset": dataset.label, "plugin": entry.plugin,
                               "status": "ok", "error": None}
+    executor = executor or executors.LocalExecutor()
     try:
         t0 = time.perf_counter()
-        estimator = construct_estimator(entry, plan.estimator_options)
+        factory, kwargs = estimator_recipe(entry, plan.estimator_options)
+        estimator = factory(**kwargs)
         estimator.device = plan.device
         setup_s = time.perf_counter() - t0
         result["estimator_info"] = estimator.describe()
@@ -379,10 +286,11 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
             result.update(status="skipped", error=f"needs training, and {dataset.label} has no {TRAIN_SPLIT} split")
             return result, None
         fit_info = _fit(estimator, dataset, plan, reporter) if estimator.trainable else {"fit_s": 0.0}
-        reporter.job_started(entry.name, dataset.label, "estimate", dataset.count(TEST_SPLIT, plan.protocol, plan.limit))
-        if test_pairs is None:
-            test_pairs = dataset.pairs(TEST_SPLIT, plan.protocol, plan.limit)
-        ev = evaluate(estimator, test_pairs, plan.batch_size, reporter.advance)
+        total = dataset.count(TEST_SPLIT, plan.protocol, plan.limit)
+        reporter.job_started(entry.name, dataset.label, "estimate", total)
+        job = _Job(entry, dataset, dataset_factory or type(dataset), plan, estimator, (factory, kwargs), fit_info,
+                   executor, test_pairs if test_pairs is not None else _Stream(dataset, plan))
+        ev, result["tasks"] = job.estimate(total, reporter)
         if ev.n == 0:
             raise HmbenchError(f"{dataset.label} has no scorable pairs in its {TEST_SPLIT} split")
         scores = score_evaluation(ev, plan.protocol, plan.seed)
@@ -390,13 +298,107 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
                       dt_s=float(np.median(ev.dt_s)),
                       timing={"setup_s": setup_s, **fit_info, **ev.timing(), **_thread_counts()})
         return result, predictions_frame(ev, entry.name, dataset.label, TEST_SPLIT)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, TaskInterrupted):
         result.update(status="interrupted", error="interrupted by the user")
         raise _Interrupted(result) from None
-    except Exception as exc:  # one broken estimator never takes down the others
-        result.update(status="failed", error=f"{type(exc).__name__}: {exc}",
-                      traceback=None if isinstance(exc, (HmbenchError, InvalidPredictions)) else traceback.format_exc())
+    except _ShardFailed as failed:
+        result.update(status="failed", error=failed.outcome.error, traceback=failed.outcome.traceback,
+                      tasks=failed.tasks)
         return result, None
+    except Exception as exc:  # one broken estimator never takes down the others
+        error, trace = failure_text(exc)
+        result.update(status="failed", error=error, traceback=trace)
+        return result, None
+
+
+class _Stream:
+    """A dataset's test split as ``pairs()`` gives it, opened afresh on every iteration."""
+
+    def __init__(self, dataset: Dataset, plan: RunPlan):
+        self.dataset, self.plan = dataset, plan
+
+    def __iter__(self) -> Iterator[Pair]:
+        return iter(self.dataset.pairs(TEST_SPLIT, self.plan.protocol, self.plan.limit))
+
+
+class _ShardFailed(Exception):
+    """A task of the job failed on every try; what finished is in the shard store."""
+
+    def __init__(self, outcome: TaskOutcome, tasks: dict[str, Any]):
+        super().__init__(outcome.error)
+        self.outcome, self.tasks = outcome, tasks
+
+
+@dataclass
+class _Job:
+    """The estimate step of one job: its shards as tasks on the executor, gathered in order."""
+
+    entry: Entry
+    dataset: Dataset
+    dataset_factory: Callable[[str | None], Dataset]
+    plan: RunPlan
+    estimator: Estimator
+    recipe: tuple[Callable[..., Estimator], dict[str, Any]]
+    fit_info: dict[str, Any]
+    executor: Executor
+    test_pairs: Iterable[Pair]
+
+    def shard_size(self, total: int | None) -> int | None:
+        if self.plan.shard_size is not None:
+            return self.plan.shard_size
+        if self.executor.in_process or not total:
+            return None
+        return auto_shard_size(total, self.plan.batch_size, self.executor.workers)
+
+    def calls(self, shards: list[Shard], reporter: Reporter) -> list[tuple[Shard, Callable[..., Any], tuple[Any, ...]]]:
+        """``(shard, fn, args)`` per shard, for ``executors.run_tasks``."""
+        plan, dataset = self.plan, self.dataset
+        if self.executor.in_process:  # the runner's own estimator; a whole split replays from memory
+            def pairs(shard: Shard) -> Callable[[], Iterable[Pair]]:
+                if len(shards) == 1:
+                    return lambda: self.test_pairs
+                return lambda: dataset.pairs_range(TEST_SPLIT, plan.protocol, shard.start, shard.stop)
+            return [(s, evaluate_in_process, (self.estimator, pairs(s), plan.batch_size, reporter.advance))
+                    for s in shards]
+        fitted = None
+        if self.estimator.trainable:  # what _fit wrote or found in the cache, as the workers will load it
+            fitted = FittedState.read(cache.fitted_dir(self.entry.name, self.fit_info["fit_key"]))
+        shared = self.executor.share(fitted)
+        factory, kwargs = self.recipe
+        job = uuid.uuid4().hex  # workers keep the estimator they built for this job's later shards
+        return [(s, run_shard, (ShardTask(job, factory, kwargs, plan.device, self.dataset_factory, dataset.arg,
+                                          TEST_SPLIT, plan.protocol, plan.limit, plan.batch_size, s), shared))
+                for s in shards]
+
+    def estimate(self, total: int | None, reporter: Reporter) -> tuple[Evaluation, dict[str, Any]]:
+        """The job's evaluation over every shard, and what run.json records about its tasks."""
+        size = self.shard_size(total)
+        shards = plan_shards(total, size)
+        store = ShardStore(self.plan.out_dir)
+        job_dir = store.job_dir(self.entry.name, self.dataset.label)
+        info: dict[str, Any] = {"count": len(shards), "shard_size": size, "retried": 0, "workers": 0}
+        parts: dict[Shard, Evaluation] = {}
+        workers: set[str] = set()
+        t0 = time.perf_counter()
+        for outcome in executors.run_tasks(self.executor, self.calls(shards, reporter),
+                                           effective_retries(self.plan, self.executor)):
+            info["retried"] += outcome.attempts - 1
+            if not outcome.ok:
+                info.update(failed_shard=[outcome.key.start, outcome.key.stop], attempts=outcome.attempts,
+                            finished=len(parts), finished_dir=str(job_dir) if parts else None)
+                raise _ShardFailed(outcome, info)
+            ev = outcome.value
+            if not self.executor.in_process:
+                ev = outcome.value.evaluation
+                workers.add(outcome.value.worker)
+                reporter.advance(ev.n)
+            parts[outcome.key] = ev
+            if len(shards) > 1:  # a lost worker or an interrupt loses no finished shard
+                store.write(job_dir, outcome.key, ev)
+                reporter.tasks_done(len(parts), len(shards))
+        info.update(estimate_wall_s=time.perf_counter() - t0, workers=len(workers) or 1)
+        store.discard(job_dir)
+        return Evaluation.concat([parts[s] for s in shards]), info
 
 
 class _Interrupted(Exception):
@@ -408,19 +410,50 @@ class _Interrupted(Exception):
 def _dataset_meta(dataset: Dataset, plan: RunPlan) -> dict[str, Any]:
     return {"name": dataset.name, "arg": dataset.arg, "fingerprint": dataset.fingerprint(),
             "version": dataset.version, "config": dataset.config(), "provides": sorted(dataset.provides),
-            "test_pairs": dataset.count(TEST_SPLIT, plan.protocol, plan.limit)}
+            "test_pairs": dataset.count(TEST_SPLIT, plan.protocol, plan.limit), "seekable": dataset.seekable}
 
 
-def run(plan: RunPlan, reporter: Reporter | None = None) -> tuple[str, list[dict[str, Any]]]:
+def effective_retries(plan: RunPlan, executor: Executor) -> int:
+    """``plan.retries``, or the default: none in this process, ``executors.DEFAULT_RETRIES`` elsewhere."""
+    if plan.retries is not None:
+        return plan.retries
+    return 0 if executor.in_process else executors.DEFAULT_RETRIES
+
+
+def check_shard_size(plan: RunPlan) -> None:
+    """Shards are cut at batch boundaries, so every executor batches pairs the same way."""
+    size, batch = plan.shard_size, plan.batch_size
+    if size is not None and (size < 1 or size % batch):
+        multiple = max(1, -(-size // batch)) * batch
+        raise HmbenchError(f"--shard-size {size} is not a multiple of --batch-size {batch}",
+                           hint=f"shards are cut at batch boundaries so that every executor gives the same "
+                                f"predictions; e.g. --shard-size {multiple}")
+
+
+def run(plan: RunPlan, reporter: Reporter | None = None,
+        executor: Executor | None = None) -> tuple[str, list[dict[str, Any]]]:
     """Run every job of the plan; returns the final status and the job results.
 
     Status is ``"complete"`` (every job ok or skipped), ``"failed"`` or ``"interrupted"``.
+    ``executor`` defaults to the one the plan names, started here and stopped at the end.
+
+    Raises:
+        HmbenchError: before anything is written, for an executor that cannot start (see
+            ``executors.create``) or a ``shard_size`` that is not a multiple of ``batch_size``.
     """
+    check_shard_size(plan)
+    if plan.retries is not None and plan.retries < 0:
+        raise HmbenchError(f"--retries {plan.retries} must be 0 or more", hint="e.g. --retries 2")
+    if executor is None:
+        with executors.create(plan.executor, plan.workers, plan.scheduler) as own:
+            return run(plan, reporter, own)
     reporter = reporter or Reporter()
     writer = results.RunWriter(plan.out_dir, {
         "command": plan.command, "seed": plan.seed, "protocol": plan.protocol.to_dict(),
         "limit": plan.limit, "device": plan.device, "batch_size": plan.batch_size,
         "bootstrap_resamples": BOOTSTRAP_RESAMPLES, "pair_cache_mb": plan.pair_cache_mb,
+        "executor": {**executor.describe(), "retries": effective_retries(plan, executor),
+                     "shard_size": plan.shard_size},
         "environment": results.environment(), "datasets": {},
     })
     done: list[dict[str, Any]] = []
@@ -444,7 +477,8 @@ def run(plan: RunPlan, reporter: Reporter | None = None) -> tuple[str, list[dict
                 continue
             test_pairs = TestPairs(dataset, plan)
             for entry in plan.estimators:
-                result, predictions = run_job(entry, dataset, plan, reporter, test_pairs)
+                result, predictions = run_job(entry, dataset, plan, reporter, test_pairs, executor,
+                                              dataset_entry.load())
                 if "dt_s" in result:  # the leaderboard states Δt in seconds too
                     writer.meta["datasets"][dataset.label].setdefault("dt_s", result["dt_s"])
                 writer.add_result(result, predictions)

@@ -1,0 +1,163 @@
+"""Running one estimator over a stream of pairs: batches, blind pairs, checks, timing.
+
+``evaluate`` is what every executor runs, in-process or on a worker: the runner calls it on
+a whole test split or on one shard of it (``Evaluation.concat`` joins shards back in order),
+so predictions do not depend on where they were computed.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hmbench.estimator import Estimator
+from hmbench.pair import Pair
+
+
+class InvalidPredictions(Exception):
+    """An estimator returned something that is not one speed per pair."""
+
+
+@dataclass
+class Evaluation:
+    """Predictions of one estimator on one stream of pairs, and how long they took.
+
+    Arrays are (N,) unless noted; ``omega_*`` are (N, 3) rad/s or None.
+    """
+
+    pair_ids: list[str]
+    dt_s: np.ndarray
+    truth_deg_s: np.ndarray
+    prediction_deg_s: np.ndarray
+    truth_omega_rad_s: np.ndarray | None
+    prediction_omega_rad_s: np.ndarray | None
+    batch_wall_s: list[float] = field(default_factory=list)
+    batch_cpu_s: list[float] = field(default_factory=list)
+    batch_sizes: list[int] = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        return len(self.pair_ids)
+
+    @classmethod
+    def concat(cls, parts: Sequence["Evaluation"]) -> "Evaluation":
+        """One evaluation from consecutive shards' evaluations, in the order given."""
+        parts = [p for p in parts if p.n] or list(parts[:1])  # a shard without scorable pairs adds nothing
+        if len(parts) == 1:
+            return parts[0]
+        omegas = [p.truth_omega_rad_s for p in parts]
+        preds = [p.prediction_omega_rad_s for p in parts]
+        return cls(
+            pair_ids=[i for p in parts for i in p.pair_ids],
+            dt_s=np.concatenate([p.dt_s for p in parts]),
+            truth_deg_s=np.concatenate([p.truth_deg_s for p in parts]),
+            prediction_deg_s=np.concatenate([p.prediction_deg_s for p in parts]),
+            truth_omega_rad_s=np.concatenate(omegas) if all(w is not None for w in omegas) else None,
+            prediction_omega_rad_s=np.concatenate(preds) if all(w is not None for w in preds) else None,
+            batch_wall_s=[s for p in parts for s in p.batch_wall_s],
+            batch_cpu_s=[s for p in parts for s in p.batch_cpu_s],
+            batch_sizes=[s for p in parts for s in p.batch_sizes],
+        )
+
+    def timing(self) -> dict[str, Any]:
+        """Median per-pair wall and process-CPU time over batches, and throughput."""
+        sizes = np.asarray(self.batch_sizes, dtype=float)
+        if sizes.size == 0:
+            return {"ms_per_pair_wall": None, "ms_per_pair_cpu": None, "pairs_per_s": None, "batches": 0}
+        wall = np.asarray(self.batch_wall_s) / sizes
+        cpu = np.asarray(self.batch_cpu_s) / sizes
+        total_wall = float(np.sum(self.batch_wall_s))
+        return {
+            "ms_per_pair_wall": float(np.median(wall) * 1e3),
+            "ms_per_pair_cpu": float(np.median(cpu) * 1e3),
+            "pairs_per_s": float(sizes.sum() / total_wall) if total_wall > 0 else None,
+            "batches": int(sizes.size),
+        }
+
+
+def _batches(pairs: Iterable[Pair], size: int) -> Iterator[list[Pair]]:
+    it = iter(pairs)
+    while batch := list(itertools.islice(it, size)):
+        yield batch
+
+
+def _check_speeds(values: Any, n: int, estimator: str) -> np.ndarray:
+    try:
+        out = np.asarray(values, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise InvalidPredictions(f"{estimator} returned {type(values).__name__}, not numbers: {exc}") from None
+    if out.shape != (n,):
+        raise InvalidPredictions(f"{estimator} returned {out.size} speeds for a batch of {n} pairs")
+    if np.any(np.isinf(out)) or np.any(out[np.isfinite(out)] < 0):
+        raise InvalidPredictions(f"{estimator} returned infinite or negative speeds (use NaN for 'cannot answer')")
+    return out
+
+
+def _check_omegas(values: Any, n: int, estimator: str) -> np.ndarray:
+    try:
+        out = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidPredictions(f"{estimator} returned {type(values).__name__}, not numbers: {exc}") from None
+    if out.shape != (n, 3):
+        raise InvalidPredictions(f"{estimator} returned angular velocities of shape {out.shape}, expected ({n}, 3)")
+    if np.any(np.isinf(out)):
+        raise InvalidPredictions(f"{estimator} returned infinite angular velocities")
+    return out
+
+
+def evaluate(estimator: Estimator, pairs: Iterable[Pair], batch_size: int = 64,
+             on_batch: Callable[[int], None] | None = None) -> Evaluation:
+    """Run ``estimator`` over ``pairs`` in batches, handing it pairs without ground truth.
+
+    Pairs whose ``truth`` is None are passed over (they cannot be scored). Only the
+    estimator's own call is timed.
+    """
+    ids: list[str] = []
+    dts: list[float] = []
+    truths: list[float] = []
+    preds: list[np.ndarray] = []
+    truth_omegas: list[np.ndarray | None] = []
+    pred_omegas: list[np.ndarray] = []
+    wall_s: list[float] = []
+    cpu_s: list[float] = []
+    sizes: list[int] = []
+    with_direction = estimator.gives_direction
+    for batch in _batches((p for p in pairs if p.truth is not None), batch_size):
+        blind = [p.blind() for p in batch]
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        raw = (estimator.estimate_angular_velocity_batch(blind) if with_direction
+               else estimator.estimate_batch(blind))
+        wall1, cpu1 = time.perf_counter(), time.process_time()
+        if with_direction:
+            omega = _check_omegas(raw, len(batch), estimator.name)
+            pred_omegas.append(omega)
+            preds.append(np.degrees(np.linalg.norm(omega, axis=1)))
+        else:
+            preds.append(_check_speeds(raw, len(batch), estimator.name))
+        wall_s.append(wall1 - wall0)
+        cpu_s.append(cpu1 - cpu0)
+        sizes.append(len(batch))
+        for p in batch:
+            ids.append(p.pair_id)
+            dts.append(p.dt)
+            truths.append(float(p.truth))
+            truth_omegas.append(p.angular_velocity)
+        if on_batch is not None:
+            on_batch(len(batch))
+    have_truth_omega = bool(truth_omegas) and all(w is not None for w in truth_omegas)
+    return Evaluation(
+        pair_ids=ids,
+        dt_s=np.asarray(dts, dtype=np.float64),
+        truth_deg_s=np.asarray(truths, dtype=np.float64),
+        prediction_deg_s=np.concatenate(preds) if preds else np.zeros(0),
+        truth_omega_rad_s=np.stack(truth_omegas) if have_truth_omega else None,
+        prediction_omega_rad_s=np.concatenate(pred_omegas) if pred_omegas else None,
+        batch_wall_s=wall_s,
+        batch_cpu_s=cpu_s,
+        batch_sizes=sizes,
+    )
