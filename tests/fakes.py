@@ -101,3 +101,66 @@ class NeedsDepth(hmbench.Estimator):
 
     def estimate(self, pair):
         return 0.0
+
+
+class _ShardMarked(hmbench.Estimator):
+    """Base of the executor fakes: does something once per batch, remembered in ``marker_dir``.
+
+    Files, not attributes, so that the memory survives a retry in another process.
+    """
+
+    def __init__(self, marker_dir, **config):
+        super().__init__(marker_dir=str(marker_dir), **config)
+        self.marker_dir = marker_dir
+
+    def first_time(self, pairs):
+        from pathlib import Path
+
+        marker = Path(self.marker_dir) / f"{self.name}-{pairs[0].pair_id.replace('/', '_')}"
+        if marker.exists():
+            return False
+        marker.write_text("seen")
+        return True
+
+
+class Flaky(_ShardMarked):
+    """Fails the first time it sees each batch, then answers 2 deg/s."""
+
+    name = "flaky"
+
+    def estimate_batch(self, pairs):
+        if self.first_time(pairs):
+            raise RuntimeError("flaky: first try")
+        return np.full(len(pairs), 2.0)
+
+
+class FailsOnPair(hmbench.Estimator):
+    """Always fails on a batch holding ``pair_id``; 3 deg/s elsewhere."""
+
+    name = "fails-on-pair"
+
+    def __init__(self, pair_id="test/0040", **config):
+        super().__init__(pair_id=pair_id, **config)
+        self.pair_id = pair_id
+
+    def estimate_batch(self, pairs):
+        if any(p.pair_id == self.pair_id for p in pairs):
+            raise RuntimeError(f"cannot do {self.pair_id}")
+        return np.full(len(pairs), 3.0)
+
+
+class DiesOnce(_ShardMarked):
+    """Kills its own worker process the first time it sees the batch holding ``pair_id``."""
+
+    name = "dies-once"
+
+    def __init__(self, marker_dir, pair_id="test/0040", **config):
+        super().__init__(marker_dir, pair_id=pair_id, **config)
+        self.pair_id = pair_id
+
+    def estimate_batch(self, pairs):
+        import os
+
+        if any(p.pair_id == self.pair_id for p in pairs) and self.first_time(pairs):
+            os._exit(13)  # what a crash, the OOM killer or a lost node looks like to the runner
+        return np.full(len(pairs), 4.0)
