@@ -30,7 +30,7 @@ from hmbench import cache, executors, metrics, results
 from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
-from hmbench.evaluation import (Evaluation, InvalidPredictions, evaluate)  # noqa: F401 (re-exported)
+from hmbench.evaluation import Evaluation, InvalidPredictions, evaluate  # noqa: F401 (re-exported)
 from hmbench.executors import Executor, TaskInterrupted, TaskOutcome
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
