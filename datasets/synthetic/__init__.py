@@ -7,7 +7,7 @@ Modules, one job each:
 - ``textures``: procedural textures (drapes, floor, ceiling, toys, the partner).
 - ``scene``: the lab's planes (room, table, partner) and the partner's own motion.
 - ``hands``: hand sprites and their screen-space visits.
-- ``render``: rasterising textured planar layers, supersampled, with a label image.
+- ``render``: rasterising textured planar layers, anti-aliased, with a label image.
 - ``effects``: motion blur, auto-exposure, sensor noise, JPEG.
 - ``groundtruth``: exact flow, hand mask and occlusions from labels and homographies.
 - ``sequence``: one sequence's motion, hands, effects and its frame renderer.

@@ -44,8 +44,8 @@ class SyntheticConfig:
         toys: number of toys on the table.
         noise, blur, exposure, compression: imaging effects (sensor noise, motion blur from
             head rotation, auto-exposure changes, JPEG artefacts).
-        supersample: frames are rendered at this multiple of the protocol's resolution and
-            downsampled (area filter), for anti-aliasing.
+        supersample: anti-aliasing: textures are drawn at this multiple of the protocol's
+            resolution and area-averaged down to it (see ``render``); 1 draws them at it.
         cache: keep rendered frames in an on-disk memory-mapped cache (not part of the
             fingerprint: it does not change the pairs).
     """
@@ -96,7 +96,7 @@ _OPTIONS: dict[str, tuple[str, float, float, str]] = {
     "blur": ("bool", 0, 1, "motion blur from head rotation"),
     "exposure": ("bool", 0, 1, "auto-exposure gain changes"),
     "compression": ("bool", 0, 1, "JPEG compression artefacts"),
-    "supersample": ("int", 1, 4, "render at this multiple of the protocol resolution"),
+    "supersample": ("int", 1, 4, "draw textures at this multiple of the protocol resolution, then area-average"),
     "cache": ("bool", 0, 1, "on-disk memory-mapped frame cache"),
 }
 

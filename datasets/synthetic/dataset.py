@@ -38,7 +38,8 @@ class SyntheticDataset(Dataset):
     """
 
     name: ClassVar[str] = "synthetic"
-    version: ClassVar[str] = "1"
+    # 2: textures prefiltered instead of 2x supersampled frames, blended cut-out edges.
+    version: ClassVar[str] = "2"
     splits: ClassVar[tuple[str, ...]] = ("train", "test")
     provides: ClassVar[frozenset[str]] = frozenset({"camera", "angular_velocity", "flow"})
 

@@ -65,13 +65,20 @@ def simulate_effects(orientations: np.ndarray, fps: float, rng: np.random.Genera
     )
 
 
-def noise_pool(sigma: float, width: int, height: int, rng: np.random.Generator) -> np.ndarray:
-    """(2H, 2W, 3) int16 Gaussian noise (``sigma`` levels) that frames cut their noise from."""
-    return np.rint(rng.standard_normal((2 * height, 2 * width, 3)) * sigma).astype(np.int16)
+def noise_pool(sigma: float, width: int, height: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian noise (``sigma`` levels) that frames cut their noise from, 2H x 2W pixels.
+
+    Returns:
+        ((2H, 2W, 3) uint8 positive part, (2H, 2W, 3) uint8 negative part) of the rounded
+        noise: adding one and subtracting the other, each saturating, is ``clip(x + noise)``
+        in two cheap uint8 operations.
+    """
+    noise = np.rint(rng.standard_normal((2 * height, 2 * width, 3)) * sigma)
+    return np.clip(noise, 0, 255).astype(np.uint8), np.clip(-noise, 0, 255).astype(np.uint8)
 
 
 def apply_effects(image: np.ndarray, frame: int, params: EffectParams, focal_px: float,
-                  pool: np.ndarray | None) -> np.ndarray:
+                  pool: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
     """The frame as the camera records it.
 
     Args:
@@ -88,14 +95,13 @@ def apply_effects(image: np.ndarray, frame: int, params: EffectParams, focal_px:
         out = cv2.LUT(out, lut)
     if params.noise_offset is not None and pool is not None:
         h, w = out.shape[:2]
-        oy, ox = (params.noise_offset[frame] * (pool.shape[0] - h, pool.shape[1] - w)).astype(int)
-        noisy = out.astype(np.int16)
-        noisy += pool[oy:oy + h, ox:ox + w]
-        out = np.clip(noisy, 0, 255).astype(np.uint8)
+        plus, minus = pool
+        oy, ox = (params.noise_offset[frame] * (plus.shape[0] - h, plus.shape[1] - w)).astype(int)
+        out = cv2.subtract(cv2.add(out, plus[oy:oy + h, ox:ox + w]), minus[oy:oy + h, ox:ox + w])
     if params.jpeg_quality is not None:
         bgr = cv2.cvtColor(out, cv2.COLOR_RGB2BGR)
         ok, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(params.jpeg_quality[frame])])
-        out = cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        out = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB)  # straight back to RGB
     return out
 
 

@@ -1,4 +1,4 @@
-"""Rasterise textured planar layers into a frame, above the output resolution, then downsample.
+"""Rasterise textured planar layers into a frame, anti-aliased, with a label image.
 
 Every layer (a room wall, the table, the partner, a hand) is a texture and a homography
 from its texels to image pixels, so drawing it is one ``cv2.warpPerspective`` into the
@@ -6,8 +6,15 @@ bounding box of its visible polygon. Layers are drawn in painter's order (later 
 cover earlier ones). A label image records which layer each pixel shows; the exact flow
 follows from it (``groundtruth``).
 
-Convention: homographies map texel ``(s, t, 1)`` (pixel-centre coordinates of the texture)
-to image pixels at the output resolution (pixel centres at integers, as in
+Anti-aliasing without drawing every pixel several times: textures are drawn at
+``prefilter_factor`` times the detail a frame resolves and area-averaged once, when the
+stack is built, so a pixel's colour is the mean of the fine texels it covers, as in a
+supersampled render; layers with an alpha (the partner, the hands, the table) are blended
+over what lies behind them by their coverage of each pixel, the bilinear sample of their
+area-averaged alpha. Only the creases between the room's faces stay hard-edged.
+
+Convention: homographies map texel ``(s, t, 1)`` (pixel-centre coordinates of the texture
+as drawn) to image pixels at the output resolution (pixel centres at integers, as in
 ``hmbench.Camera``); for perspective layers the third component is the point's depth.
 """
 
@@ -32,6 +39,9 @@ class Layer:
         texture: (h, w, 3) uint8 RGB.
         alpha: (h, w) uint8 coverage, or None for an opaque rectangle.
         perspective: True for world planes (clipped at the camera), False for screen-space sprites.
+
+    A layer with an alpha is blended over what lies behind it by its coverage of each
+    pixel; one without is drawn with hard edges (the room's faces, which tile the view).
     """
 
     texture: np.ndarray
@@ -40,109 +50,161 @@ class Layer:
 
 
 def supersample_matrix(factor: int) -> np.ndarray:
-    """(3, 3) output pixel -> pixel of a ``factor`` times larger image (``u' = f u + (f - 1) / 2``)."""
+    """(3, 3) coarse pixel -> pixel of a ``factor`` times finer grid (``u' = f u + (f - 1) / 2``)."""
     off = (factor - 1) / 2.0
     return np.array([[factor, 0.0, off], [0.0, factor, off], [0.0, 0.0, 1.0]])
+
+
+def prefilter(image: np.ndarray, factor: int, border: int) -> np.ndarray:
+    """Area-average ``image`` ((h, w) or (h, w, C) uint8) by ``factor``.
+
+    The far edges are first padded to a multiple of ``factor`` (``border``, a cv2 border
+    type), so a coarse texel ``s`` covers fine texels ``f s`` to ``f s + f - 1`` exactly.
+    """
+    if factor == 1:
+        return image
+    h, w = image.shape[:2]
+    bottom, right = -h % factor, -w % factor
+    padded = cv2.copyMakeBorder(image, 0, bottom, 0, right, border, value=0)
+    size = (padded.shape[1] // factor, padded.shape[0] // factor)
+    return cv2.resize(padded, size, interpolation=cv2.INTER_AREA)
 
 
 class LayerStack:
     """Layers in painter's order, ready to be drawn many times.
 
     Args:
-        layers: what to draw; a later layer covers an earlier one.
+        layers: what to draw; a later layer covers an earlier one. Homographies passed to
+            ``render`` refer to these textures' texels.
+        prefilter_factor: the textures hold this many texels per texel a frame resolves
+            (per axis); they are area-averaged by it once, here.
     """
 
-    def __init__(self, layers: Sequence[Layer]) -> None:
+    def __init__(self, layers: Sequence[Layer], prefilter_factor: int = 1) -> None:
         self.layers = list(layers)
+        f, m = int(prefilter_factor), _MARGIN_TEXELS
         corners = []
-        self._textures, self._alphas = [], []
+        # Per layer, what is warped: (h, w, 3) uint8 RGB for opaque layers, (h, w, 4) RGBA
+        # with colour premultiplied by alpha for cut-outs; both area-averaged and padded.
+        self._textures = []
         for layer in self.layers:
             th, tw = layer.texture.shape[:2]
             # The drawn polygon is the hull of the texel centres. Rasterisation may take in
             # pixels up to about a pixel outside it; a replicated margin gives them the
             # edge's colour instead of the border's black.
             corners.append([[0.0, tw - 1.0, tw - 1.0, 0.0], [0.0, 0.0, th - 1.0, th - 1.0], [1.0, 1.0, 1.0, 1.0]])
-            m = _MARGIN_TEXELS
-            self._textures.append(cv2.copyMakeBorder(layer.texture, m, m, m, m, cv2.BORDER_REPLICATE))
-            self._alphas.append(None if layer.alpha is None else
-                                cv2.copyMakeBorder(layer.alpha, m, m, m, m, cv2.BORDER_CONSTANT, value=0))
+            if layer.alpha is None:
+                tex = prefilter(layer.texture, f, cv2.BORDER_REPLICATE)
+                self._textures.append(cv2.copyMakeBorder(tex, m, m, m, m, cv2.BORDER_REPLICATE))
+            else:
+                # Premultiplied, so averaging (here and in the bilinear warp) mixes colour by coverage.
+                alpha = layer.alpha[..., None].astype(np.uint16)
+                rgb = ((layer.texture * alpha + 127) // 255).astype(np.uint8)
+                rgba = prefilter(np.dstack([rgb, layer.alpha]), f, cv2.BORDER_CONSTANT)
+                self._textures.append(cv2.copyMakeBorder(rgba, m, m, m, m, cv2.BORDER_CONSTANT, value=0))
         self._corners = np.array(corners, dtype=np.float64).reshape(len(self.layers), 3, 4)
         self._perspective = np.array([layer.perspective for layer in self.layers], dtype=bool)
-        # Padded texel -> texel.
-        self._unpad = np.array([[1.0, 0.0, -_MARGIN_TEXELS], [0.0, 1.0, -_MARGIN_TEXELS], [0.0, 0.0, 1.0]])
+        self._blended = [layer.alpha is not None for layer in self.layers]
+        self._fill = np.zeros((len(self.layers), 0, 0), np.uint8)  # see _label_fill
+        # Warped texel (area-averaged, padded) -> texel of the layer's texture.
+        unpad = np.array([[1.0, 0.0, -m], [0.0, 1.0, -m], [0.0, 0.0, 1.0]])
+        self._from_warped = supersample_matrix(f) @ unpad
 
     def __len__(self) -> int:
         return len(self.layers)
 
-    def render(self, homographies: np.ndarray, width: int, height: int, supersample: int = 2,
+    def render(self, homographies: np.ndarray, width: int, height: int,
                with_labels: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
-        """Draw the layers and downsample to ``width x height``.
+        """Draw the layers at ``width x height``.
 
         Args:
             homographies: (L, 3, 3) float64 texel -> output pixel per layer; rows of NaN
                 skip a layer.
             width, height: output size in pixels.
-            supersample: render at this multiple of the output size, then area-average.
-            with_labels: also return which layer each output pixel shows.
+            with_labels: also return which layer each pixel shows (at a blended edge: the
+                layer that covers at least half of the pixel).
 
         Returns:
             (H, W, 3) uint8 RGB, and (H, W) uint8 layer indices (``NO_LABEL`` where nothing
             was drawn) or None.
         """
-        f = int(supersample)
-        W, H = width * f, height * f
+        W, H = width, height
         image = np.zeros((H, W, 3), np.uint8)
         labels = np.full((H, W), NO_LABEL, np.uint8) if with_labels else None
         frame_rect = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [W - 0.5, H - 0.5], [-0.5, H - 0.5]], np.float32)
-        G = supersample_matrix(f) @ homographies
-        P = G @ self._corners                                    # (L, 3, 4) projected corners
-        depth_ok = P[:, 2, :] >= _MIN_DEPTH
-        drawable = np.isfinite(P).all(axis=(1, 2)) & (depth_ok.any(axis=1) | ~self._perspective)
-        in_front = (depth_ok.all(axis=1) | ~self._perspective).tolist()
+        shown = np.flatnonzero(np.isfinite(homographies[:, :, 2]).all(axis=1))
+        Hs = homographies[shown]
+        P = Hs @ self._corners[shown]                            # (n, 3, 4) projected corners
+        x, y, d = P[:, 0], P[:, 1], P[:, 2]
+        in_front = (d >= _MIN_DEPTH).all(axis=1) | ~self._perspective[shown]
+        # Frustum culling: a layer whose four corners all lie beyond one of the view's
+        # planes (near, left, right, top, bottom; homogeneous, so valid at any depth) is unseen.
+        beyond = np.stack([d < _MIN_DEPTH, x < -0.5 * d, x > (W - 0.5) * d, y < -0.5 * d, y > (H - 0.5) * d])
+        seen = ~beyond.all(axis=2).any(axis=0)
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = (P[:, :2, :] / P[:, 2:3, :]).transpose(0, 2, 1).astype(np.float32)
-        G_padded = G @ self._unpad                               # padded texel -> pixel
-        for k in np.flatnonzero(drawable).tolist():
-            layer = self.layers[k]
-            poly = xy[k] if in_front[k] else _clip_in_front(P[k])
+        G = Hs @ self._from_warped                               # warped texel -> pixel
+        for i in np.flatnonzero(seen).tolist():
+            k = int(shown[i])
+            poly = xy[i] if in_front[i] else _clip_in_front(P[i])
             area, visible = cv2.intersectConvexConvex(poly, frame_rect)
             if visible is None or area <= 0.0:
                 continue
-            # Every pixel whose centre may lie in the polygon.
+            blended = self._blended[k]
+            # Every pixel whose centre may lie in the polygon (and, for blended edges, the
+            # pixels its coverage ramp reaches).
             bx, by, bw, bh = cv2.boundingRect(visible)
-            x0, y0, x1, y1 = max(0, bx), max(0, by), min(W, bx + bw), min(H, by + bh)
+            grow = 1 if blended else 0
+            x0, y0 = max(0, bx - grow), max(0, by - grow)
+            x1, y1 = min(W, bx + bw + grow), min(H, by + bh + grow)
             if x1 <= x0 or y1 <= y0:
                 continue
-            M = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ G_padded[k]
+            M = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ G[i]
             size = (x1 - x0, y1 - y0)
             dst = image[y0:y1, x0:x1]
-            if layer.alpha is None and (area >= W * H - 1e-3 or _covers(visible, x0, y0, x1, y1)):
+            lab = labels[y0:y1, x0:x1] if labels is not None else None
+            if not blended and (area >= W * H - 1e-3 or _covers(visible, x0, y0, x1, y1)):
                 cv2.warpPerspective(self._textures[k], M, size, dst=dst, flags=cv2.INTER_LINEAR,
                                     borderMode=cv2.BORDER_CONSTANT)
-                if labels is not None:
-                    labels[y0:y1, x0:x1] = k
+                if lab is not None:
+                    lab[:] = k
                 continue
-            if layer.alpha is None or layer.perspective:
-                mask = np.zeros((size[1], size[0]), np.uint8)
-                shifted = ((visible.reshape(-1, 2) - (x0, y0)) * 16.0 + 0.5).astype(np.int32)
-                cv2.fillConvexPoly(mask, shifted, 255, cv2.LINE_8, 4)
-            if layer.alpha is not None:
-                cover = cv2.warpPerspective(self._alphas[k], M, size, flags=cv2.INTER_LINEAR,
-                                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-                # threshold, not cv2.compare: OpenCV reads a scalar next to a 1x1 array as a
-                # 4x1 array, and a layer clipped to one pixel would get a mask of the wrong size.
-                cover = cv2.threshold(cover, 127, 255, cv2.THRESH_BINARY)[1]
-                mask = cv2.bitwise_and(mask, cover) if layer.perspective else cover
-            colour = cv2.warpPerspective(self._textures[k], M, size, flags=cv2.INTER_LINEAR,
+            warped = cv2.warpPerspective(self._textures[k], M, size, flags=cv2.INTER_LINEAR,
                                          borderMode=cv2.BORDER_CONSTANT)
-            cv2.copyTo(colour, mask, dst)
-            if labels is not None:
-                cv2.copyTo(np.full(mask.shape, k, np.uint8), mask, labels[y0:y1, x0:x1])
-        if f > 1:
-            image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA)
-            if labels is not None:
-                labels = np.ascontiguousarray(labels[f // 2::f, f // 2::f])
+            polygon = None
+            if not blended or not in_front[i]:
+                polygon = np.zeros((size[1], size[0]), np.uint8)
+                cv2.fillPoly(polygon, [(visible.reshape(-1, 2) * 16.0 + 0.5).astype(np.int32)], 255,
+                             cv2.LINE_8, 4, (-16 * x0, -16 * y0))
+            if not blended:  # a room face: the faces tile the view, so hard edges leave no gaps
+                cv2.copyTo(warped, polygon, dst)
+                if lab is not None:
+                    cv2.copyTo(self._label_fill(k, size), polygon, lab)
+                continue
+            cover = cv2.extractChannel(warped, 3)
+            colour = cv2.cvtColor(warped, cv2.COLOR_RGBA2RGB)      # premultiplied by cover
+            if polygon is not None:                                # clipped at the camera
+                colour = cv2.multiply(colour, cv2.merge([polygon] * 3), scale=1 / 255)
+                cover = cv2.multiply(cover, polygon, scale=1 / 255)
+            _over(dst, colour, cover)
+            if lab is not None:
+                cv2.copyTo(self._label_fill(k, size), cv2.threshold(cover, 127, 255, cv2.THRESH_BINARY)[1], lab)
         return image, labels
+
+    def _label_fill(self, k: int, size: tuple[int, int]) -> np.ndarray:
+        """(h, w) uint8 filled with ``k``, a view of a cached array (to copy under a mask)."""
+        w, h = size
+        if self._fill.shape[1] < h or self._fill.shape[2] < w:
+            self._fill = np.broadcast_to(np.arange(len(self.layers), dtype=np.uint8)[:, None, None],
+                                         (len(self.layers), max(h, self._fill.shape[1]), max(w, self._fill.shape[2])))
+            self._fill = np.ascontiguousarray(self._fill)
+        return self._fill[k, :h, :w]
+
+
+def _over(dst: np.ndarray, colour: np.ndarray, cover: np.ndarray) -> None:
+    """``dst = colour + dst * (1 - cover)`` in place: (h, w, 3) uint8, premultiplied colour, (h, w) uint8 cover."""
+    cv2.multiply(dst, cv2.merge([cv2.bitwise_not(cover)] * 3), dst=dst, scale=1 / 255)
+    cv2.add(dst, colour, dst=dst)
 
 
 def _clip_in_front(P: np.ndarray) -> np.ndarray:

@@ -90,7 +90,8 @@ class FrameRenderer:
         cfg = sequence.cfg
         self.sequence, self.width, self.height = sequence, width, height
         self.camera = Camera.from_fov(width, height, cfg.fov_deg)
-        self.supersample = cfg.supersample
+        # Textures are drawn at ``supersample`` times the detail a frame resolves; the layer
+        # stack area-averages them back down (anti-aliasing, see ``render``).
         focal_render = self.camera.fx * cfg.supersample
         planes = scene.build_planes(cfg.preset, lambda part: sequence.rng(_SCENE, zlib.crc32(part.encode())),
                                     focal_render, cfg.toys, cfg.partner)
@@ -98,7 +99,9 @@ class FrameRenderer:
         sprite_px = int(round(_HAND_SPRITE_HEIGHT * height * cfg.supersample * max(1.0, cfg.hand_scale)))
         has_hands = sequence.hand_tracks.visible.size > 0
         self.sprites = hands.make_sprites(sequence.rng(_SPRITES), sprite_px) if has_hands else []
-        layers = [Layer(p.texture, p.alpha, perspective=True) for p in planes]
+        # An opaque alpha blends the table's edges over the floor; the room's faces tile the view.
+        layers = [Layer(p.texture, _opaque(p.texture) if p.name == "table" else p.alpha, perspective=True)
+                  for p in planes]
         n_slots = sequence.hand_tracks.visible.shape[1]
         # Hand layers: slot-major, so a later slot is drawn over an earlier one.
         self.hand_layer_of = {}
@@ -106,12 +109,19 @@ class FrameRenderer:
             for v, sprite in enumerate(self.sprites):
                 self.hand_layer_of[(slot, v)] = len(layers)
                 layers.append(Layer(sprite.texture, sprite.alpha, perspective=False))
-        self.layers = LayerStack(layers)
-        # Static planes: texel -> world as a (3, 3) [axis_u, axis_v, origin] per plane.
-        self._static = [k for k, p in enumerate(planes) if not p.moves]
-        self._static_basis = np.array([np.stack([planes[k].axis_u_m, planes[k].axis_v_m, planes[k].origin_m], axis=1)
-                                       for k in self._static]).reshape(-1, 3, 3)
+        self.layers = LayerStack(layers, prefilter_factor=cfg.supersample)
+        # Per plane, texel -> world as a (3, 3) [axis_u, axis_v, origin]; the partner's
+        # changes every frame, so it is worked out for all frames at once.
+        self._basis = np.array([np.stack([p.axis_u_m, p.axis_v_m, p.origin_m], axis=1) for p in planes]).reshape(-1, 3, 3)
         self._moving = [k for k, p in enumerate(planes) if p.moves]
+        self._moving_basis = np.zeros((sequence.n_frames, len(self._moving), 3, 3))
+        if self._moving:
+            Rp, tp = sequence.partner_motion
+            pivot_relative = self._basis[self._moving] - np.stack([np.zeros(3), np.zeros(3), scene.PARTNER_PIVOT_M], axis=1)
+            self._moving_basis = Rp[:, None] @ pivot_relative
+            self._moving_basis[:, :, :, 2] += scene.PARTNER_PIVOT_M + tp[:, None]
+        self._K = self.camera.K
+        self._absent = np.full((len(layers), 3, 3), np.nan)
         n = len(self.layers)
         self.is_hand = np.zeros(n, bool)
         self.is_hand[len(planes):] = True
@@ -127,16 +137,15 @@ class FrameRenderer:
         seq = self.sequence
         R = seq.motion.orientations[frame]
         c = seq.motion.positions_m[frame]
-        K = self.camera.K
-        out = np.full((len(self.layers), 3, 3), np.nan)
-        KRt = K @ R.T
-        G = KRt @ self._static_basis
-        G[:, :, 2] -= KRt @ c
-        out[self._static] = G
+        out = self._absent.copy()
+        basis = self._basis
         if self._moving:
-            Rp, tp = seq.partner_motion
-            for k in self._moving:
-                out[k] = self.planes[k].homography(K, R, c, (Rp[frame], tp[frame]))
+            basis = basis.copy()
+            basis[self._moving] = self._moving_basis[frame]
+        KRt = self._K @ R.T
+        n = len(basis)
+        out[:n] = KRt @ basis
+        out[:n, :, 2] -= KRt @ c
         tracks = seq.hand_tracks
         for slot in np.flatnonzero(tracks.visible[frame]):
             v = int(tracks.variant[frame, slot])
@@ -151,6 +160,11 @@ class FrameRenderer:
         ``homographies`` may pass in ``self.homographies(frame)`` when the caller has it.
         """
         G = self.homographies(frame) if homographies is None else homographies
-        image, labels = self.layers.render(G, self.width, self.height, self.supersample, with_labels)
+        image, labels = self.layers.render(G, self.width, self.height, with_labels)
         image = effects.apply_effects(image, frame, self.sequence.effect_params, self.camera.fx, self.noise_pool)
         return image, labels
+
+
+def _opaque(texture: np.ndarray) -> np.ndarray:
+    """(h, w) uint8 alpha of 255 for an (h, w, 3) texture."""
+    return np.full(texture.shape[:2], 255, np.uint8)
