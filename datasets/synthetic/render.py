@@ -135,15 +135,17 @@ class LayerStack:
         shown = np.flatnonzero(np.isfinite(homographies[:, :, 2]).all(axis=1))
         Hs = homographies[shown]
         P = Hs @ self._corners[shown]                            # (n, 3, 4) projected corners
-        x, y, d = P[:, 0], P[:, 1], P[:, 2]
-        in_front = (d >= _MIN_DEPTH).all(axis=1) | ~self._perspective[shown]
-        # Frustum culling: a layer whose four corners all lie beyond one of the view's
-        # planes (near, left, right, top, bottom; homogeneous, so valid at any depth) is unseen.
-        beyond = np.stack([d < _MIN_DEPTH, x < -0.5 * d, x > (W - 0.5) * d, y < -0.5 * d, y > (H - 0.5) * d])
-        seen = ~beyond.all(axis=2).any(axis=0)
+        # The view's planes as half-spaces of homogeneous pixels (x, y, depth), inside >= 0:
+        # near, left, right, top, bottom. Homogeneous, so valid for points at any depth.
+        view = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.5], [-1.0, 0.0, W - 0.5], [0.0, 1.0, 0.5], [0.0, -1.0, H - 0.5]])
+        F = view @ P                                             # (n, 5, 4)
+        F[:, 0] -= _MIN_DEPTH
+        in_front = (F[:, 0] >= 0.0).all(axis=1) | ~self._perspective[shown]
+        # Frustum culling: a layer whose corners all lie beyond one of the planes is unseen.
+        seen = ~(F < 0.0).all(axis=2).any(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = (P[:, :2, :] / P[:, 2:3, :]).transpose(0, 2, 1).astype(np.float32)
-        G = Hs @ self._from_warped                               # warped texel -> pixel
+        G = (Hs @ self._from_warped).tolist()                    # warped texel -> pixel
         for i in np.flatnonzero(seen).tolist():
             k = int(shown[i])
             poly = xy[i] if in_front[i] else _clip_in_front(P[i])
@@ -159,7 +161,9 @@ class LayerStack:
             x1, y1 = min(W, bx + bw + grow), min(H, by + bh + grow)
             if x1 <= x0 or y1 <= y0:
                 continue
-            M = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]]) @ G[i]
+            (a, b, c), (d, e, f), g = G[i]                       # shifted to the box's corner
+            M = np.array([[a - x0 * g[0], b - x0 * g[1], c - x0 * g[2]],
+                          [d - y0 * g[0], e - y0 * g[1], f - y0 * g[2]], g])
             size = (x1 - x0, y1 - y0)
             dst = image[y0:y1, x0:x1]
             lab = labels[y0:y1, x0:x1] if labels is not None else None
@@ -174,8 +178,8 @@ class LayerStack:
             polygon = None
             if not blended or not in_front[i]:
                 polygon = np.zeros((size[1], size[0]), np.uint8)
-                cv2.fillPoly(polygon, [(visible.reshape(-1, 2) * 16.0 + 0.5).astype(np.int32)], 255,
-                             cv2.LINE_8, 4, (-16 * x0, -16 * y0))
+                cv2.fillPoly(polygon, [(visible * 16.0 + 0.5).astype(np.int32)], 255, cv2.LINE_8, 4,
+                             (-16 * x0, -16 * y0))
             if not blended:  # a room face: the faces tile the view, so hard edges leave no gaps
                 cv2.copyTo(warped, polygon, dst)
                 if lab is not None:

@@ -2,15 +2,21 @@
 
 OpenCV is limited to one thread while these run, and the timer is the process's CPU time
 (``time.process_time``), so the numbers mean "on one core" and other programs competing for
-the CPUs slow them down less. Each round streams ``N_PAIRS`` pairs of
-the test split at the paper's protocol (frame step 5, stride 1: one new frame per pair)
-from a dataset whose textures and motion are already built. ``pairs_per_s`` (fastest
-round) lands in the benchmark's ``extra_info``.
+the CPUs slow them down less; the fastest round's wall-clock rate is recorded next to it.
+Each round streams ``N_PAIRS`` pairs of the test split at the paper's protocol (frame step
+5, stride 1: one new frame per pair) from a dataset whose textures and motion are already
+built. ``pairs_per_s`` (CPU time) and ``wall_pairs_per_s`` (fastest round) land in the
+benchmark's ``extra_info``.
 
-The target, 2,000 pairs/s, is checked for the fast configuration (rendered at the output
-resolution, no imaging effects, flow not read). The default configuration (2x
-supersampling, all effects) without and with reading the exact flow is recorded for
-comparison; on the 2-core reference machine it runs at roughly 800 and 600 pairs/s.
+``default`` is what ``hmbench run`` streams: the lab preset at its defaults (anti-aliased,
+all imaging effects), with the label images the exact flow is computed from, the flow
+itself not read. ``default+flow`` also reads the flow (pretraining, export). ``fast``
+draws textures at the output resolution, turns the imaging effects off and asks for no
+flow.
+
+The target, 2,000 pairs/s, is checked for the fast configuration only. The default one
+does not reach it on the 2-core reference machine (about 1,200-1,450 pairs/s of CPU time
+there): the JPEG round trip alone takes 0.15-0.25 ms of each frame.
 """
 
 import time
@@ -23,10 +29,11 @@ from hmbench_datasets.synthetic.dataset import SyntheticDataset
 
 N_PAIRS = 200
 TARGET_PAIRS_S = 2000.0
+# name -> (dataset arg, with_flow, read the flow, pairs/s to reach)
 CASES = {
-    "default": ("lab", False, None),
-    "default+flow": ("lab", True, None),
-    "fast": ("lab:supersample=1:effects=0", False, TARGET_PAIRS_S),
+    "default": ("lab", True, False, None),
+    "default+flow": ("lab", True, True, None),
+    "fast": ("lab:supersample=1:effects=0", False, False, TARGET_PAIRS_S),
 }
 
 
@@ -41,16 +48,19 @@ def one_thread():
 @pytest.mark.benchmark(timer=time.process_time, min_rounds=5)
 @pytest.mark.parametrize("case", list(CASES))
 def test_bench_synthetic_generation(benchmark, one_thread, case):
-    arg, with_flow, target = CASES[case]
+    arg, with_flow, read_flow, target = CASES[case]
     dataset = SyntheticDataset(arg)
     next(iter(dataset.pairs("test", PAPER, limit=1, with_flow=with_flow)))  # build textures and motion
+    wall_s = []
 
     def generate():
+        start = time.perf_counter()
         n = 0
         for pair in dataset.pairs("test", PAPER, limit=N_PAIRS, with_flow=with_flow):
-            if with_flow:
+            if read_flow:
                 pair.truth_extra["flow"]  # computed on first access
             n += 1
+        wall_s.append(time.perf_counter() - start)
         return n, pair
 
     n, last = benchmark(generate)
@@ -60,6 +70,7 @@ def test_bench_synthetic_generation(benchmark, one_thread, case):
         return
     pairs_s = N_PAIRS / benchmark.stats.stats.min
     benchmark.extra_info["pairs_per_s"] = round(pairs_s, 1)
+    benchmark.extra_info["wall_pairs_per_s"] = round(N_PAIRS / min(wall_s), 1)
     benchmark.extra_info["config"] = arg
     if target is not None:
         assert pairs_s >= target, f"synthetic {arg}: {pairs_s:.0f} pairs/s at 128x128 on one core, target {target:.0f}"
