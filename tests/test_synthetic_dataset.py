@@ -121,13 +121,13 @@ def test_counts_and_pairs_agree_under_other_protocols():
 
 def test_each_frame_is_rendered_once(monkeypatch):
     calls = []
-    original = FrameRenderer.render
+    original = FrameRenderer.render_frames
 
-    def counting(self, frame, *args, **kwargs):
-        calls.append(frame)
-        return original(self, frame, *args, **kwargs)
+    def counting(self, frames, *args, **kwargs):
+        calls.extend(frames)
+        return original(self, frames, *args, **kwargs)
 
-    monkeypatch.setattr(FrameRenderer, "render", counting)
+    monkeypatch.setattr(FrameRenderer, "render_frames", counting)
     n = sum(1 for _ in SyntheticDataset(SMALL).pairs("test", PAPER, limit=20))
     assert n == 20 and sorted(calls) == list(range(25))
 
@@ -141,12 +141,20 @@ def test_frame_cache_gives_the_same_frames_without_rendering(monkeypatch, tmp_pa
     def fail(*args, **kwargs):
         raise AssertionError("rendered a cached frame")
 
-    monkeypatch.setattr(FrameRenderer, "render", fail)
+    monkeypatch.setattr(FrameRenderer, "render_frames", fail)
     again = list(SyntheticDataset("lab:test_pairs=20:cache=1").pairs("test", PAPER, limit=6))
     for a, b, c in zip(plain, first, again):
         assert np.array_equal(a.first, c.first) and np.array_equal(b.second, c.second)
         assert np.array_equal(a.truth_extra["flow"], c.truth_extra["flow"])
         assert np.array_equal(a.truth_extra["hand_mask"], c.truth_extra["hand_mask"])
+
+
+def test_a_batch_of_frames_renders_like_single_frames():
+    renderer = SyntheticDataset(SMALL).sequences("test")[0].renderer(128, 128)
+    batch = renderer.render_frames([3, 4, 9], with_labels=True)
+    for frame, (image, labels) in zip([3, 4, 9], batch):
+        alone, alone_labels = renderer.render(frame, with_labels=True)
+        assert np.array_equal(image, alone) and np.array_equal(labels, alone_labels)
 
 
 def test_random_access_pair_equals_the_streamed_one(pairs):

@@ -2,8 +2,8 @@
 
 Like the paper's data (Sec. 4), the train split is three sequences and the test split one,
 each with its own seeds; at the paper's protocol (frame step 5, stride 1) they hold 24,950
-and 8,797 pairs. Pairs stream: frames are rendered once each, when first needed, and kept
-only while a pair still needs them.
+and 8,797 pairs. Pairs stream: frames are rendered once each, when first needed (with the
+next needed ones, a batch at a time), and kept only while a pair still needs them.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from hmbench_datasets.synthetic.motion import pair_speeds_deg_s
 from hmbench_datasets.synthetic.sequence import FrameRenderer, SyntheticSequence
 
 SEQUENCES = {"train": 3, "test": 1}
+_BATCH = 16  # frames rendered together when streaming
 
 
 class SyntheticDataset(Dataset):
@@ -107,10 +108,10 @@ class SyntheticDataset(Dataset):
         for seq in self.sequences(split):
             if remaining <= 0:
                 return
-            frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), with_labels=with_flow)
-            for f0 in _starts(seq.n_frames, protocol).tolist():
-                if remaining <= 0:
-                    return
+            starts = _starts(seq.n_frames, protocol)[:remaining]
+            frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), with_labels=with_flow,
+                                  needed=_needed(starts, protocol))
+            for f0 in starts.tolist():
                 yield self._make_pair(seq, frames, f0, protocol, with_flow)
                 remaining -= 1
                 frames.forget_before(f0 + stride)
@@ -123,7 +124,8 @@ class SyntheticDataset(Dataset):
         for seq in self.sequences(split):
             starts = _starts(seq.n_frames, protocol)
             if index < len(starts):
-                frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), with_labels=with_flow)
+                frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), with_labels=with_flow,
+                                      needed=_needed(starts[index:index + 1], protocol))
                 return self._make_pair(seq, frames, int(starts[index]), protocol, with_flow)
             index -= len(starts)
         raise AssertionError("unreachable")
@@ -166,12 +168,18 @@ class _Frame:
 
 
 class _FrameSource:
-    """Renders each frame of a sequence once, keeps it while pairs need it, uses the disk cache."""
+    """Renders each frame of a sequence once, keeps it while pairs need it, uses the disk cache.
+
+    Args:
+        needed: (F,) sorted frames the caller will ask for; a miss renders the next
+            ``_BATCH`` of them at once (``FrameRenderer.render_frames``).
+    """
 
     def __init__(self, dataset: SyntheticDataset, seq: SyntheticSequence, renderer: FrameRenderer,
-                 with_labels: bool) -> None:
+                 with_labels: bool, needed: np.ndarray) -> None:
         self.renderer = renderer
         self.with_labels = with_labels
+        self.needed = needed
         self.window: dict[int, _Frame] = {}
         self.disk = None
         if dataset.settings.cache:
@@ -180,25 +188,38 @@ class _FrameSource:
 
     def get(self, frame: int) -> _Frame:
         if frame not in self.window:
-            self.window[frame] = self._load(frame)
+            self._load_from(frame)
         return self.window[frame]
 
     def forget_before(self, frame: int) -> None:
         for old in [f for f in self.window if f < frame]:
             del self.window[old]
 
-    def _load(self, frame: int) -> _Frame:
-        G = self.renderer.homographies(frame)
-        if self.disk is not None:
-            hit = self.disk.get(frame)
-            if hit is None:
-                image, labels = self.renderer.render(frame, with_labels=True, homographies=G)
-                self.disk.put(frame, image, labels)
-            else:
-                image, labels = hit
-            return _Frame(image, labels if self.with_labels else None, G)
-        image, labels = self.renderer.render(frame, with_labels=self.with_labels, homographies=G)
-        return _Frame(image, labels, G)
+    def _load_from(self, frame: int) -> None:
+        """Load ``frame`` and the needed frames after it, up to ``_BATCH`` in all."""
+        i = int(np.searchsorted(self.needed, frame))
+        later = [f for f in self.needed[i:i + _BATCH].tolist() if f > frame and f not in self.window]
+        batch = [frame] + later[:_BATCH - 1]
+        Gs = {f: self.renderer.homographies(f) for f in batch}
+        if self.disk is None:
+            drawn = self.renderer.render_frames(batch, self.with_labels, [Gs[f] for f in batch])
+            for f, (image, labels) in zip(batch, drawn):
+                self.window[f] = _Frame(image, labels, Gs[f])
+            return
+        hits = {f: self.disk.get(f) for f in batch}
+        misses = [f for f in batch if hits[f] is None]
+        if misses:
+            for f, drawn in zip(misses, self.renderer.render_frames(misses, True, [Gs[f] for f in misses])):
+                self.disk.put(f, *drawn)
+                hits[f] = drawn
+        for f in batch:
+            image, labels = hits[f]
+            self.window[f] = _Frame(image, labels if self.with_labels else None, Gs[f])
+
+
+def _needed(starts: np.ndarray, protocol: Protocol) -> np.ndarray:
+    """(F,) sorted frames that the pairs starting at ``starts`` (P,) show."""
+    return np.union1d(starts, starts + protocol.frame_step)
 
 
 def _starts(n_frames: int, protocol: Protocol) -> np.ndarray:
