@@ -128,72 +128,83 @@ class LayerStack:
             (H, W, 3) uint8 RGB, and (H, W) uint8 layer indices (``NO_LABEL`` where nothing
             was drawn) or None.
         """
+        return self.render_batch([homographies], width, height, with_labels)[0]
+
+    def render_batch(self, homographies: Sequence[np.ndarray], width: int, height: int,
+                     with_labels: bool = False) -> list[tuple[np.ndarray, np.ndarray | None]]:
+        """``render`` for several frames ((L, 3, 3) homographies each), culled and projected at once."""
         W, H = width, height
-        image = np.zeros((H, W, 3), np.uint8)
-        labels = np.full((H, W), NO_LABEL, np.uint8) if with_labels else None
-        frame_rect = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [W - 0.5, H - 0.5], [-0.5, H - 0.5]], np.float32)
-        shown = np.flatnonzero(np.isfinite(homographies[:, :, 2]).all(axis=1))
-        Hs = homographies[shown]
-        P = Hs @ self._corners[shown]                            # (n, 3, 4) projected corners
+        Hb = np.stack(homographies)                              # (B, L, 3, 3)
+        P = Hb @ self._corners                                   # (B, L, 3, 4) projected corners
         # The view's planes as half-spaces of homogeneous pixels (x, y, depth), inside >= 0:
         # near, left, right, top, bottom. Homogeneous, so valid for points at any depth.
         view = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.5], [-1.0, 0.0, W - 0.5], [0.0, 1.0, 0.5], [0.0, -1.0, H - 0.5]])
-        F = view @ P                                             # (n, 5, 4)
-        F[:, 0] -= _MIN_DEPTH
-        in_front = (F[:, 0] >= 0.0).all(axis=1) | ~self._perspective[shown]
+        F = view @ P                                             # (B, L, 5, 4)
+        F[:, :, 0] -= _MIN_DEPTH
+        in_front = ((F[:, :, 0] >= 0.0).all(axis=2) | ~self._perspective).tolist()
         # Frustum culling: a layer whose corners all lie beyond one of the planes is unseen.
-        seen = ~(F < 0.0).all(axis=2).any(axis=1)
+        seen = np.isfinite(Hb[:, :, :, 2]).all(axis=2) & ~(F < 0.0).all(axis=3).any(axis=2)
         with np.errstate(divide="ignore", invalid="ignore"):
-            xy = (P[:, :2, :] / P[:, 2:3, :]).transpose(0, 2, 1).astype(np.float32)
-        G = (Hs @ self._from_warped).tolist()                    # warped texel -> pixel
-        for i in np.flatnonzero(seen).tolist():
-            k = int(shown[i])
-            poly = xy[i] if in_front[i] else _clip_in_front(P[i])
-            area, visible = cv2.intersectConvexConvex(poly, frame_rect)
-            if visible is None or area <= 0.0:
-                continue
-            blended = self._blended[k]
-            # Every pixel whose centre may lie in the polygon (and, for blended edges, the
-            # pixels its coverage ramp reaches).
-            bx, by, bw, bh = cv2.boundingRect(visible)
-            grow = 1 if blended else 0
-            x0, y0 = max(0, bx - grow), max(0, by - grow)
-            x1, y1 = min(W, bx + bw + grow), min(H, by + bh + grow)
-            if x1 <= x0 or y1 <= y0:
-                continue
-            (a, b, c), (d, e, f), g = G[i]                       # shifted to the box's corner
-            M = np.array([[a - x0 * g[0], b - x0 * g[1], c - x0 * g[2]],
-                          [d - y0 * g[0], e - y0 * g[1], f - y0 * g[2]], g])
-            size = (x1 - x0, y1 - y0)
-            dst = image[y0:y1, x0:x1]
-            lab = labels[y0:y1, x0:x1] if labels is not None else None
-            if not blended and (area >= W * H - 1e-3 or _covers(visible, x0, y0, x1, y1)):
-                cv2.warpPerspective(self._textures[k], M, size, dst=dst, flags=cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_CONSTANT)
-                if lab is not None:
-                    lab[:] = k
-                continue
-            warped = cv2.warpPerspective(self._textures[k], M, size, flags=cv2.INTER_LINEAR,
-                                         borderMode=cv2.BORDER_CONSTANT)
-            polygon = None
-            if not blended or not in_front[i]:
-                polygon = np.zeros((size[1], size[0]), np.uint8)
-                cv2.fillPoly(polygon, [(visible * 16.0 + 0.5).astype(np.int32)], 255, cv2.LINE_8, 4,
-                             (-16 * x0, -16 * y0))
-            if not blended:  # a room face: the faces tile the view, so hard edges leave no gaps
-                cv2.copyTo(warped, polygon, dst)
-                if lab is not None:
-                    cv2.copyTo(self._label_fill(k, size), polygon, lab)
-                continue
-            cover = cv2.extractChannel(warped, 3)
-            colour = cv2.cvtColor(warped, cv2.COLOR_RGBA2RGB)      # premultiplied by cover
-            if polygon is not None:                                # clipped at the camera
-                colour = cv2.multiply(colour, cv2.merge([polygon] * 3), scale=1 / 255)
-                cover = cv2.multiply(cover, polygon, scale=1 / 255)
-            _over(dst, colour, cover)
+            xy = (P[:, :, :2, :] / P[:, :, 2:3, :]).transpose(0, 1, 3, 2).astype(np.float32)
+        G = Hb @ self._from_warped                               # warped texel -> pixel
+        out = []
+        for b in range(len(Hb)):
+            image = np.zeros((H, W, 3), np.uint8)
+            labels = np.full((H, W), NO_LABEL, np.uint8) if with_labels else None
+            for k in np.flatnonzero(seen[b]).tolist():
+                poly = xy[b, k] if in_front[b][k] else _clip_in_front(P[b, k])
+                self._draw(k, poly, in_front[b][k], G[b, k].tolist(), image, labels)
+            out.append((image, labels))
+        return out
+
+    def _draw(self, k: int, poly: np.ndarray, in_front: bool, G: list[list[float]], image: np.ndarray,
+              labels: np.ndarray | None) -> None:
+        """Draw layer ``k`` (image polygon (K, 2) float32, warped texel -> pixel ``G``) into the frame."""
+        H, W = image.shape[:2]
+        frame_rect = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [W - 0.5, H - 0.5], [-0.5, H - 0.5]], np.float32)
+        area, visible = cv2.intersectConvexConvex(poly, frame_rect)
+        if visible is None or area <= 0.0:
+            return
+        blended = self._blended[k]
+        # Every pixel whose centre may lie in the polygon (and, for blended edges, the
+        # pixels its coverage ramp reaches).
+        bx, by, bw, bh = cv2.boundingRect(visible)
+        grow = 1 if blended else 0
+        x0, y0 = max(0, bx - grow), max(0, by - grow)
+        x1, y1 = min(W, bx + bw + grow), min(H, by + bh + grow)
+        if x1 <= x0 or y1 <= y0:
+            return
+        (a, b, c), (d, e, f), g = G                              # shifted to the box's corner
+        M = np.array([[a - x0 * g[0], b - x0 * g[1], c - x0 * g[2]], [d - y0 * g[0], e - y0 * g[1], f - y0 * g[2]], g])
+        size = (x1 - x0, y1 - y0)
+        dst = image[y0:y1, x0:x1]
+        lab = labels[y0:y1, x0:x1] if labels is not None else None
+        if not blended and (area >= W * H - 1e-3 or _covers(visible, x0, y0, x1, y1)):
+            cv2.warpPerspective(self._textures[k], M, size, dst=dst, flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_CONSTANT)
             if lab is not None:
-                cv2.copyTo(self._label_fill(k, size), cv2.threshold(cover, 127, 255, cv2.THRESH_BINARY)[1], lab)
-        return image, labels
+                lab[:] = k
+            return
+        warped = cv2.warpPerspective(self._textures[k], M, size, flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_CONSTANT)
+        polygon = None
+        if not blended or not in_front:
+            polygon = np.zeros((size[1], size[0]), np.uint8)
+            cv2.fillPoly(polygon, [(visible * 16.0 + 0.5).astype(np.int32)], 255, cv2.LINE_8, 4,
+                         (-16 * x0, -16 * y0))
+        if not blended:  # a room face: the faces tile the view, so hard edges leave no gaps
+            cv2.copyTo(warped, polygon, dst)
+            if lab is not None:
+                cv2.copyTo(self._label_fill(k, size), polygon, lab)
+            return
+        cover = cv2.extractChannel(warped, 3)
+        colour = cv2.cvtColor(warped, cv2.COLOR_RGBA2RGB)          # premultiplied by cover
+        if polygon is not None:                                    # clipped at the camera
+            colour = cv2.multiply(colour, cv2.merge([polygon] * 3), scale=1 / 255)
+            cover = cv2.multiply(cover, polygon, scale=1 / 255)
+        _over(dst, colour, cover)
+        if lab is not None:
+            cv2.copyTo(self._label_fill(k, size), cv2.threshold(cover, 127, 255, cv2.THRESH_BINARY)[1], lab)
 
     def _label_fill(self, k: int, size: tuple[int, int]) -> np.ndarray:
         """(h, w) uint8 filled with ``k``, a view of a cached array (to copy under a mask)."""

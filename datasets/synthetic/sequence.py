@@ -171,7 +171,7 @@ class FrameRenderer:
         about 15% faster than rendering them one by one.
         """
         Gs = [self.homographies(f) for f in frames] if homographies is None else homographies
-        drawn = [self.layers.render(G, self.width, self.height, with_labels) for G in Gs]
+        drawn = self.layers.render_batch(Gs, self.width, self.height, with_labels) if len(Gs) else []
         params = self.sequence.effect_params
         return [(effects.apply_effects(image, f, params, self.camera.fx, self.noise_pool), labels)
                 for f, (image, labels) in zip(frames, drawn)]
