@@ -137,7 +137,7 @@ class SyntheticDataset(Dataset):
         dt = protocol.frame_step / fps
         first, second = frames.get(f0), frames.get(f1)
         R = seq.motion.orientations
-        R_rel = geometry.relative_rotation(R[f0], R[f1])
+        rotvec = geometry.matrix_to_rotvec(geometry.relative_rotation(R[f0], R[f1]))  # its norm is the angle
         extra = {}
         if with_flow:
             renderer = frames.renderer
@@ -148,8 +148,8 @@ class SyntheticDataset(Dataset):
             second=second.image,
             dt=dt,
             camera=frames.renderer.camera,
-            truth=float(np.degrees(geometry.rotation_angle(R_rel)) / dt),
-            angular_velocity=geometry.matrix_to_rotvec(R_rel) / dt,
+            truth=float(np.degrees(np.linalg.norm(rotvec)) / dt),
+            angular_velocity=rotvec / dt,
             meta={"sequence": seq.name, "frame0": f0, "frame1": f1, "t0_s": f0 / fps, "t1_s": f1 / fps},
             pair_id=f"{seq.name}/{f0:06d}",
             truth_extra=extra,
@@ -200,7 +200,7 @@ class _FrameSource:
         i = int(np.searchsorted(self.needed, frame))
         later = [f for f in self.needed[i:i + _BATCH].tolist() if f > frame and f not in self.window]
         batch = [frame] + later[:_BATCH - 1]
-        Gs = {f: self.renderer.homographies(f) for f in batch}
+        Gs = dict(zip(batch, self.renderer.homographies_batch(batch)))
         if self.disk is None:
             drawn = self.renderer.render_frames(batch, self.with_labels, [Gs[f] for f in batch])
             for f, (image, labels) in zip(batch, drawn):

@@ -147,21 +147,24 @@ class LayerStack:
         with np.errstate(divide="ignore", invalid="ignore"):
             xy = (P[:, :, :2, :] / P[:, :, 2:3, :]).transpose(0, 1, 3, 2).astype(np.float32)
         G = Hb @ self._from_warped                               # warped texel -> pixel
+        frame_rect = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [W - 0.5, H - 0.5], [-0.5, H - 0.5]], np.float32)
         out = []
         for b in range(len(Hb)):
             image = np.zeros((H, W, 3), np.uint8)
             labels = np.full((H, W), NO_LABEL, np.uint8) if with_labels else None
             for k in np.flatnonzero(seen[b]).tolist():
                 poly = xy[b, k] if in_front[b][k] else _clip_in_front(P[b, k])
-                self._draw(k, poly, in_front[b][k], G[b, k].tolist(), image, labels)
+                self._draw(k, poly, in_front[b][k], G[b, k].tolist(), frame_rect, image, labels)
             out.append((image, labels))
         return out
 
-    def _draw(self, k: int, poly: np.ndarray, in_front: bool, G: list[list[float]], image: np.ndarray,
-              labels: np.ndarray | None) -> None:
-        """Draw layer ``k`` (image polygon (K, 2) float32, warped texel -> pixel ``G``) into the frame."""
+    def _draw(self, k: int, poly: np.ndarray, in_front: bool, G: list[list[float]], frame_rect: np.ndarray,
+              image: np.ndarray, labels: np.ndarray | None) -> None:
+        """Draw layer ``k`` (image polygon (K, 2) float32, warped texel -> pixel ``G``) into the frame.
+
+        ``frame_rect`` is the frame's outline, (4, 2) float32 pixels.
+        """
         H, W = image.shape[:2]
-        frame_rect = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [W - 0.5, H - 0.5], [-0.5, H - 0.5]], np.float32)
         area, visible = cv2.intersectConvexConvex(poly, frame_rect)
         if visible is None or area <= 0.0:
             return

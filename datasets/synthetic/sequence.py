@@ -135,23 +135,28 @@ class FrameRenderer:
 
     def homographies(self, frame: int) -> np.ndarray:
         """(L, 3, 3) texel -> output pixel per layer at ``frame``; NaN for layers not shown."""
+        return self.homographies_batch([frame])[0]
+
+    def homographies_batch(self, frames: Sequence[int]) -> np.ndarray:
+        """(B, L, 3, 3) ``homographies`` of several frames, the planes' worked out at once."""
         seq = self.sequence
-        R = seq.motion.orientations[frame]
-        c = seq.motion.positions_m[frame]
-        out = self._absent.copy()
-        basis = self._basis
+        idx = np.asarray(frames, dtype=np.int64)
+        R = seq.motion.orientations[idx]
+        c = seq.motion.positions_m[idx]
+        out = np.repeat(self._absent[None], len(idx), axis=0)
+        basis = np.repeat(self._basis[None], len(idx), axis=0)
         if self._moving:
-            basis = basis.copy()
-            basis[self._moving] = self._moving_basis[frame]
-        KRt = self._K @ R.T
-        n = len(basis)
-        out[:n] = KRt @ basis
-        out[:n, :, 2] -= KRt @ c
+            basis[:, self._moving] = self._moving_basis[idx]
+        KRt = self._K @ R.transpose(0, 2, 1)                   # (B, 3, 3)
+        n = basis.shape[1]
+        out[:, :n] = KRt[:, None] @ basis
+        out[:, :n, :, 2] -= (KRt @ c[:, :, None])[:, None, :, 0]
         tracks = seq.hand_tracks
-        for slot in np.flatnonzero(tracks.visible[frame]):
-            v = int(tracks.variant[frame, slot])
-            out[self.hand_layer_of[(slot, v)]] = hands.sprite_homography(
-                self.sprites[v], tracks.pose[frame, slot], self.width, self.height)
+        for b, frame in enumerate(idx.tolist()):
+            for slot in np.flatnonzero(tracks.visible[frame]).tolist():
+                v = int(tracks.variant[frame, slot])
+                out[b, self.hand_layer_of[(slot, v)]] = hands.sprite_homography(
+                    self.sprites[v], tracks.pose[frame, slot], self.width, self.height)
         return out
 
     def render(self, frame: int, with_labels: bool = False,
@@ -170,8 +175,10 @@ class FrameRenderer:
         textures and codec state stay in the CPU caches, which makes a batch of 16 frames
         about 15% faster than rendering them one by one.
         """
-        Gs = [self.homographies(f) for f in frames] if homographies is None else homographies
-        drawn = self.layers.render_batch(Gs, self.width, self.height, with_labels) if len(Gs) else []
+        if not len(frames):
+            return []
+        Gs = self.homographies_batch(frames) if homographies is None else homographies
+        drawn = self.layers.render_batch(Gs, self.width, self.height, with_labels)
         params = self.sequence.effect_params
         return [(effects.apply_effects(image, f, params, self.camera.fx, self.noise_pool), labels)
                 for f, (image, labels) in zip(frames, drawn)]
