@@ -155,6 +155,8 @@ def test_a_batch_of_frames_renders_like_single_frames():
     for frame, (image, labels) in zip([3, 4, 9], batch):
         alone, alone_labels = renderer.render(frame, with_labels=True)
         assert np.array_equal(image, alone) and np.array_equal(labels, alone_labels)
+        # Labels drawn on their own, as when a pair's flow is first read.
+        assert np.array_equal(renderer.render_labels(renderer.homographies(frame)), labels)
 
 
 def test_random_access_pair_equals_the_streamed_one(pairs):

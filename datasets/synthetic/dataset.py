@@ -95,8 +95,9 @@ class SyntheticDataset(Dataset):
                 first -> second), ``hand_mask`` ((H, W) bool, a hand in either frame) and
                 ``occlusion_mask`` ((H, W) bool, the first frame's point is hidden or out
                 of view in the second). They are computed when first read (a
-                ``groundtruth.LazyTruthExtra``), so pairs whose truth is never read cost
-                only the label images; False leaves ``truth_extra`` empty and skips those.
+                ``groundtruth.LazyTruthExtra``), and so are the label images they come
+                from, so pairs whose truth is never read cost nothing for them; False
+                leaves ``truth_extra`` empty.
 
         Yields:
             ``Pair`` with frames (H, W, 3) uint8 RGB, ``dt = frame_step / fps``, exact
@@ -109,8 +110,7 @@ class SyntheticDataset(Dataset):
             if remaining <= 0:
                 return
             starts = _starts(seq.n_frames, protocol)[:remaining]
-            frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), with_labels=with_flow,
-                                  needed=_needed(starts, protocol))
+            frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), _needed(starts, protocol))
             for f0 in starts.tolist():
                 yield self._make_pair(seq, frames, f0, protocol, with_flow)
                 remaining -= 1
@@ -124,8 +124,8 @@ class SyntheticDataset(Dataset):
         for seq in self.sequences(split):
             starts = _starts(seq.n_frames, protocol)
             if index < len(starts):
-                frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), with_labels=with_flow,
-                                      needed=_needed(starts[index:index + 1], protocol))
+                frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height),
+                                      _needed(starts[index:index + 1], protocol))
                 return self._make_pair(seq, frames, int(starts[index]), protocol, with_flow)
             index -= len(starts)
         raise AssertionError("unreachable")
@@ -161,10 +161,19 @@ class SyntheticDataset(Dataset):
 
 
 class _Frame:
-    __slots__ = ("image", "labels", "homographies")
+    """A rendered frame; its labels are drawn when first asked for, unless given."""
 
-    def __init__(self, image: np.ndarray, labels: np.ndarray | None, homographies: np.ndarray) -> None:
-        self.image, self.labels, self.homographies = image, labels, homographies
+    __slots__ = ("image", "_labels", "homographies", "_renderer")
+
+    def __init__(self, image: np.ndarray, labels: np.ndarray | None, homographies: np.ndarray,
+                 renderer: FrameRenderer) -> None:
+        self.image, self._labels, self.homographies, self._renderer = image, labels, homographies, renderer
+
+    def labels(self) -> np.ndarray:
+        """(H, W) uint8 layer per pixel (``render.NO_LABEL``: none)."""
+        if self._labels is None:
+            self._labels = self._renderer.render_labels(self.homographies)
+        return self._labels
 
 
 class _FrameSource:
@@ -176,9 +185,8 @@ class _FrameSource:
     """
 
     def __init__(self, dataset: SyntheticDataset, seq: SyntheticSequence, renderer: FrameRenderer,
-                 with_labels: bool, needed: np.ndarray) -> None:
+                 needed: np.ndarray) -> None:
         self.renderer = renderer
-        self.with_labels = with_labels
         self.needed = needed
         self.window: dict[int, _Frame] = {}
         self.disk = None
@@ -202,9 +210,10 @@ class _FrameSource:
         batch = [frame] + later[:_BATCH - 1]
         Gs = dict(zip(batch, self.renderer.homographies_batch(batch)))
         if self.disk is None:
-            drawn = self.renderer.render_frames(batch, self.with_labels, [Gs[f] for f in batch])
-            for f, (image, labels) in zip(batch, drawn):
-                self.window[f] = _Frame(image, labels, Gs[f])
+            # No labels yet: most callers never read the flow they are made for (the runner).
+            drawn = self.renderer.render_frames(batch, False, [Gs[f] for f in batch])
+            for f, (image, _) in zip(batch, drawn):
+                self.window[f] = _Frame(image, None, Gs[f], self.renderer)
             return
         hits = {f: self.disk.get(f) for f in batch}
         misses = [f for f in batch if hits[f] is None]
@@ -214,7 +223,7 @@ class _FrameSource:
                 hits[f] = drawn
         for f in batch:
             image, labels = hits[f]
-            self.window[f] = _Frame(image, labels if self.with_labels else None, Gs[f])
+            self.window[f] = _Frame(image, labels, Gs[f], self.renderer)
 
 
 def _needed(starts: np.ndarray, protocol: Protocol) -> np.ndarray:

@@ -132,4 +132,8 @@ def _motion_blur(image: np.ndarray, vector_px: np.ndarray) -> np.ndarray:
              (int(round((c + dx) * 16)), int(round((c + dy) * 16))), 1.0, over, cv2.LINE_AA, 4)
     kernel = cv2.resize(canvas, (size, size), interpolation=cv2.INTER_AREA)
     kernel /= kernel.sum()
-    return cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_REFLECT)
+    # Only the rows and columns the line crosses: a smear of mostly one direction then
+    # costs a few rows of taps, not a square of them.
+    x, y, w, h = cv2.boundingRect((kernel > 0).astype(np.uint8))
+    return cv2.filter2D(image, -1, kernel[y:y + h, x:x + w], anchor=(half - x, half - y),
+                        borderType=cv2.BORDER_REFLECT)

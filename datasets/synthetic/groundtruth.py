@@ -83,7 +83,7 @@ class LazyTruthExtra(MutableMapping):
 
     Holds ``flow``, ``hand_mask`` and ``occlusion_mask`` (see ``pair_flow``). The runner
     strips truth before estimators see a pair, so unread flow costs nothing; code that
-    wants it (flow pretraining, export, tests) just reads it. Picklable.
+    wants it (flow pretraining, export, tests) just reads it.
 
     Args:
         compute: called once, without arguments, returns the dict of arrays.
@@ -124,12 +124,17 @@ class LazyTruthExtra(MutableMapping):
         return f"LazyTruthExtra({', '.join(self)}; {state})"
 
 
-def lazy_pair_flow(labels0: np.ndarray, homographies0: np.ndarray, labels1: np.ndarray, homographies1: np.ndarray,
-                   groups: np.ndarray, is_hand: np.ndarray) -> LazyTruthExtra:
-    """``pair_flow``'s arrays as a ``LazyTruthExtra`` (same arguments)."""
+def lazy_pair_flow(labels0: Callable[[], np.ndarray], homographies0: np.ndarray, labels1: Callable[[], np.ndarray],
+                   homographies1: np.ndarray, groups: np.ndarray, is_hand: np.ndarray) -> LazyTruthExtra:
+    """``pair_flow``'s arrays as a ``LazyTruthExtra``.
+
+    Same arguments as ``pair_flow``, except that the label images come from functions
+    called only when the flow is first read (so they, too, are drawn only then).
+    """
     return LazyTruthExtra(partial(_flow_dict, labels0, homographies0, labels1, homographies1, groups, is_hand))
 
 
-def _flow_dict(*args: np.ndarray) -> dict[str, np.ndarray]:
-    flow, hand_mask, occlusion = pair_flow(*args)
+def _flow_dict(labels0: Callable[[], np.ndarray], homographies0: np.ndarray, labels1: Callable[[], np.ndarray],
+               homographies1: np.ndarray, groups: np.ndarray, is_hand: np.ndarray) -> dict[str, np.ndarray]:
+    flow, hand_mask, occlusion = pair_flow(labels0(), homographies0, labels1(), homographies1, groups, is_hand)
     return {"flow": flow, "hand_mask": hand_mask, "occlusion_mask": occlusion}

@@ -130,9 +130,12 @@ class LayerStack:
         """
         return self.render_batch([homographies], width, height, with_labels)[0]
 
-    def render_batch(self, homographies: Sequence[np.ndarray], width: int, height: int,
-                     with_labels: bool = False) -> list[tuple[np.ndarray, np.ndarray | None]]:
-        """``render`` for several frames ((L, 3, 3) homographies each), culled and projected at once."""
+    def render_batch(self, homographies: Sequence[np.ndarray], width: int, height: int, with_labels: bool = False,
+                     with_image: bool = True) -> list[tuple[np.ndarray | None, np.ndarray | None]]:
+        """``render`` for several frames ((L, 3, 3) homographies each), culled and projected at once.
+
+        ``with_image=False`` draws only the labels (image None): the same labels, for less work.
+        """
         W, H = width, height
         Hb = np.stack(homographies)                              # (B, L, 3, 3)
         P = Hb @ self._corners                                   # (B, L, 3, 4) projected corners
@@ -150,21 +153,22 @@ class LayerStack:
         frame_rect = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [W - 0.5, H - 0.5], [-0.5, H - 0.5]], np.float32)
         out = []
         for b in range(len(Hb)):
-            image = np.zeros((H, W, 3), np.uint8)
+            image = np.zeros((H, W, 3), np.uint8) if with_image else None
             labels = np.full((H, W), NO_LABEL, np.uint8) if with_labels else None
             for k in np.flatnonzero(seen[b]).tolist():
                 poly = xy[b, k] if in_front[b][k] else _clip_in_front(P[b, k])
-                self._draw(k, poly, in_front[b][k], G[b, k].tolist(), frame_rect, image, labels)
+                self._draw(k, poly, in_front[b][k], G[b, k].tolist(), frame_rect, (W, H), image, labels)
             out.append((image, labels))
         return out
 
     def _draw(self, k: int, poly: np.ndarray, in_front: bool, G: list[list[float]], frame_rect: np.ndarray,
-              image: np.ndarray, labels: np.ndarray | None) -> None:
+              size_px: tuple[int, int], image: np.ndarray | None, labels: np.ndarray | None) -> None:
         """Draw layer ``k`` (image polygon (K, 2) float32, warped texel -> pixel ``G``) into the frame.
 
-        ``frame_rect`` is the frame's outline, (4, 2) float32 pixels.
+        ``frame_rect`` is the frame's outline, (4, 2) float32 pixels, ``size_px`` its (W, H);
+        ``image`` or ``labels`` may be None (not drawn).
         """
-        H, W = image.shape[:2]
+        W, H = size_px
         area, visible = cv2.intersectConvexConvex(poly, frame_rect)
         if visible is None or area <= 0.0:
             return
@@ -180,32 +184,38 @@ class LayerStack:
         (a, b, c), (d, e, f), g = G                              # shifted to the box's corner
         M = np.array([[a - x0 * g[0], b - x0 * g[1], c - x0 * g[2]], [d - y0 * g[0], e - y0 * g[1], f - y0 * g[2]], g])
         size = (x1 - x0, y1 - y0)
-        dst = image[y0:y1, x0:x1]
+        dst = image[y0:y1, x0:x1] if image is not None else None
         lab = labels[y0:y1, x0:x1] if labels is not None else None
         if not blended and (area >= W * H - 1e-3 or _covers(visible, x0, y0, x1, y1)):
-            cv2.warpPerspective(self._textures[k], M, size, dst=dst, flags=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_CONSTANT)
+            if dst is not None:
+                cv2.warpPerspective(self._textures[k], M, size, dst=dst, flags=cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_CONSTANT)
             if lab is not None:
                 lab[:] = k
             return
-        warped = cv2.warpPerspective(self._textures[k], M, size, flags=cv2.INTER_LINEAR,
-                                     borderMode=cv2.BORDER_CONSTANT)
+        warped = None
+        if dst is not None or blended:  # a blended layer's labels need its coverage
+            warped = cv2.warpPerspective(self._textures[k], M, size, flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_CONSTANT)
         polygon = None
         if not blended or not in_front:
             polygon = np.zeros((size[1], size[0]), np.uint8)
             cv2.fillPoly(polygon, [(visible * 16.0 + 0.5).astype(np.int32)], 255, cv2.LINE_8, 4,
                          (-16 * x0, -16 * y0))
         if not blended:  # a room face: the faces tile the view, so hard edges leave no gaps
-            cv2.copyTo(warped, polygon, dst)
+            if dst is not None:
+                cv2.copyTo(warped, polygon, dst)
             if lab is not None:
                 cv2.copyTo(self._label_fill(k, size), polygon, lab)
             return
         cover = cv2.extractChannel(warped, 3)
-        colour = cv2.cvtColor(warped, cv2.COLOR_RGBA2RGB)          # premultiplied by cover
         if polygon is not None:                                    # clipped at the camera
-            colour = cv2.multiply(colour, cv2.merge([polygon] * 3), scale=1 / 255)
             cover = cv2.multiply(cover, polygon, scale=1 / 255)
-        _over(dst, colour, cover)
+        if dst is not None:
+            colour = cv2.cvtColor(warped, cv2.COLOR_RGBA2RGB)      # premultiplied by cover
+            if polygon is not None:
+                colour = cv2.multiply(colour, cv2.merge([polygon] * 3), scale=1 / 255)
+            _over(dst, colour, cover)
         if lab is not None:
             cv2.copyTo(self._label_fill(k, size), cv2.threshold(cover, 127, 255, cv2.THRESH_BINARY)[1], lab)
 

@@ -183,6 +183,14 @@ class FrameRenderer:
         return [(effects.apply_effects(image, f, params, self.camera.fx, self.noise_pool), labels)
                 for f, (image, labels) in zip(frames, drawn)]
 
+    def render_labels(self, homographies: np.ndarray) -> np.ndarray:
+        """(H, W) uint8 labels of the frame with these (L, 3, 3) homographies, without drawing its pixels.
+
+        The same labels as ``render(..., with_labels=True)`` gives.
+        """
+        return self.layers.render_batch([homographies], self.width, self.height, with_labels=True,
+                                        with_image=False)[0][1]
+
 
 def _opaque(texture: np.ndarray) -> np.ndarray:
     """(h, w) uint8 alpha of 255 for an (h, w, 3) texture."""
