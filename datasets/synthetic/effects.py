@@ -29,6 +29,7 @@ class EffectParams:
         blur_norm: (N, 2) float64 image motion of the optical centre during the exposure,
             in normalised image coordinates (pixels / focal length).
         gain: (N,) float64 exposure gain in linear light.
+        exposure_lut: (N, 256) uint8 per-frame look-up table of that gain on 8-bit values.
         noise_sigma: standard deviation of the sensor noise, 8-bit levels.
         noise_offset: (N, 2) float64 in [0, 1): where each frame's noise is cut from the pool.
         jpeg_quality: (N,) int64 JPEG quality, 0-100.
@@ -36,6 +37,7 @@ class EffectParams:
 
     blur_norm: np.ndarray | None
     gain: np.ndarray | None
+    exposure_lut: np.ndarray | None
     noise_sigma: float | None
     noise_offset: np.ndarray | None
     jpeg_quality: np.ndarray | None
@@ -56,9 +58,11 @@ def simulate_effects(orientations: np.ndarray, fps: float, rng: np.random.Genera
     offsets = rng.random((n, 2))
     base_quality = rng.uniform(55, 85)
     quality = np.clip(np.rint(base_quality + rng.normal(0.0, 4.0, n)), 20, 95).astype(np.int64)
+    gain = np.exp(0.15 * gain_noise)
     return EffectParams(
         blur_norm=_blur_vectors(orientations) if blur else None,
-        gain=np.exp(0.15 * gain_noise) if exposure else None,
+        gain=gain if exposure else None,
+        exposure_lut=_exposure_luts(gain) if exposure else None,
         noise_sigma=sigma if noise else None,
         noise_offset=offsets if noise else None,
         jpeg_quality=quality if compression else None,
@@ -90,9 +94,8 @@ def apply_effects(image: np.ndarray, frame: int, params: EffectParams, focal_px:
     out = image
     if params.blur_norm is not None:
         out = _motion_blur(out, params.blur_norm[frame] * focal_px)
-    if params.gain is not None:
-        lut = np.rint(255.0 * np.clip(_LINEAR * params.gain[frame], 0.0, 1.0) ** (1.0 / _GAMMA)).astype(np.uint8)
-        out = cv2.LUT(out, lut)
+    if params.exposure_lut is not None:
+        out = cv2.LUT(out, params.exposure_lut[frame])
     if params.noise_offset is not None and pool is not None:
         h, w = out.shape[:2]
         plus, minus = pool
@@ -103,6 +106,11 @@ def apply_effects(image: np.ndarray, frame: int, params: EffectParams, focal_px:
         ok, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(params.jpeg_quality[frame])])
         out = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB)  # straight back to RGB
     return out
+
+
+def _exposure_luts(gain: np.ndarray) -> np.ndarray:
+    """(N, 256) uint8: each 8-bit level after a linear-light gain of ``gain`` (N,), re-encoded."""
+    return np.rint(255.0 * np.clip(_LINEAR[None] * gain[:, None], 0.0, 1.0) ** (1.0 / _GAMMA)).astype(np.uint8)
 
 
 def _blur_vectors(orientations: np.ndarray) -> np.ndarray:
