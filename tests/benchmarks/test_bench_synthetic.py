@@ -14,9 +14,10 @@ itself not read. ``default+flow`` also reads the flow (pretraining, export). ``f
 draws textures at the output resolution, turns the imaging effects off and asks for no
 flow.
 
-The target, 2,000 pairs/s, is checked for the fast configuration only. The default one
-does not reach it on the 2-core reference machine (about 1,200-1,450 pairs/s of CPU time
-there): the JPEG round trip alone takes 0.15-0.25 ms of each frame.
+The target, 2,000 pairs/s, is checked for the fast configuration only (about 3,000 on the
+2-core reference machine). The default one comes close but does not reach it there:
+about 1,500-1,900 pairs/s of CPU time, depending on what else runs, of which the JPEG
+round trip alone takes 0.15-0.2 ms per frame.
 """
 
 import time
