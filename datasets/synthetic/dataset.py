@@ -2,8 +2,8 @@
 
 Like the paper's data (Sec. 4), the train split is three sequences and the test split one,
 each with its own seeds; at the paper's protocol (frame step 5, stride 1) they hold 24,950
-and 8,797 pairs. Pairs stream: frames are rendered once each, when first needed, and kept
-only while a pair still needs them.
+and 8,797 pairs. Pairs stream: frames are rendered once each, when first needed (with the
+next needed ones, a batch at a time), and kept only while a pair still needs them.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from hmbench_datasets.synthetic.motion import pair_speeds_deg_s
 from hmbench_datasets.synthetic.sequence import FrameRenderer, SyntheticSequence
 
 SEQUENCES = {"train": 3, "test": 1}
+_BATCH = 16  # frames rendered together when streaming
 
 
 class SyntheticDataset(Dataset):
@@ -38,7 +39,8 @@ class SyntheticDataset(Dataset):
     """
 
     name: ClassVar[str] = "synthetic"
-    version: ClassVar[str] = "1"
+    # 2: textures prefiltered instead of 2x supersampled frames, blended cut-out edges.
+    version: ClassVar[str] = "2"
     splits: ClassVar[tuple[str, ...]] = ("train", "test")
     provides: ClassVar[frozenset[str]] = frozenset({"camera", "angular_velocity", "flow"})
     seekable = True  # any frame renders on its own
@@ -94,8 +96,9 @@ class SyntheticDataset(Dataset):
                 first -> second), ``hand_mask`` ((H, W) bool, a hand in either frame) and
                 ``occlusion_mask`` ((H, W) bool, the first frame's point is hidden or out
                 of view in the second). They are computed when first read (a
-                ``groundtruth.LazyTruthExtra``), so pairs whose truth is never read cost
-                only the label images; False leaves ``truth_extra`` empty and skips those.
+                ``groundtruth.LazyTruthExtra``), and so are the label images they come
+                from, so pairs whose truth is never read cost nothing for them; False
+                leaves ``truth_extra`` empty.
 
         Yields:
             ``Pair`` with frames (H, W, 3) uint8 RGB, ``dt = frame_step / fps``, exact
@@ -122,7 +125,7 @@ class SyntheticDataset(Dataset):
             offset += len(starts)
             if not mine.size:
                 continue
-            frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), with_labels=with_flow)
+            frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), _needed(mine, protocol))
             for f0 in mine.tolist():
                 yield self._make_pair(seq, frames, f0, protocol, with_flow)
                 frames.forget_before(f0 + stride)
@@ -135,7 +138,8 @@ class SyntheticDataset(Dataset):
         for seq in self.sequences(split):
             starts = _starts(seq.n_frames, protocol)
             if index < len(starts):
-                frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), with_labels=with_flow)
+                frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height),
+                                      _needed(starts[index:index + 1], protocol))
                 return self._make_pair(seq, frames, int(starts[index]), protocol, with_flow)
             index -= len(starts)
         raise AssertionError("unreachable")
@@ -147,7 +151,7 @@ class SyntheticDataset(Dataset):
         dt = protocol.frame_step / fps
         first, second = frames.get(f0), frames.get(f1)
         R = seq.motion.orientations
-        R_rel = geometry.relative_rotation(R[f0], R[f1])
+        rotvec = geometry.matrix_to_rotvec(geometry.relative_rotation(R[f0], R[f1]))  # its norm is the angle
         extra = {}
         if with_flow:
             renderer = frames.renderer
@@ -158,8 +162,8 @@ class SyntheticDataset(Dataset):
             second=second.image,
             dt=dt,
             camera=frames.renderer.camera,
-            truth=float(np.degrees(geometry.rotation_angle(R_rel)) / dt),
-            angular_velocity=geometry.matrix_to_rotvec(R_rel) / dt,
+            truth=float(np.degrees(np.linalg.norm(rotvec)) / dt),
+            angular_velocity=rotvec / dt,
             meta={"sequence": seq.name, "frame0": f0, "frame1": f1, "t0_s": f0 / fps, "t1_s": f1 / fps},
             pair_id=f"{seq.name}/{f0:06d}",
             truth_extra=extra,
@@ -171,19 +175,33 @@ class SyntheticDataset(Dataset):
 
 
 class _Frame:
-    __slots__ = ("image", "labels", "homographies")
+    """A rendered frame; its labels are drawn when first asked for, unless given."""
 
-    def __init__(self, image: np.ndarray, labels: np.ndarray | None, homographies: np.ndarray) -> None:
-        self.image, self.labels, self.homographies = image, labels, homographies
+    __slots__ = ("image", "_labels", "homographies", "_renderer")
+
+    def __init__(self, image: np.ndarray, labels: np.ndarray | None, homographies: np.ndarray,
+                 renderer: FrameRenderer) -> None:
+        self.image, self._labels, self.homographies, self._renderer = image, labels, homographies, renderer
+
+    def labels(self) -> np.ndarray:
+        """(H, W) uint8 layer per pixel (``render.NO_LABEL``: none)."""
+        if self._labels is None:
+            self._labels = self._renderer.render_labels(self.homographies)
+        return self._labels
 
 
 class _FrameSource:
-    """Renders each frame of a sequence once, keeps it while pairs need it, uses the disk cache."""
+    """Renders each frame of a sequence once, keeps it while pairs need it, uses the disk cache.
+
+    Args:
+        needed: (F,) sorted frames the caller will ask for; a miss renders the next
+            ``_BATCH`` of them at once (``FrameRenderer.render_frames``).
+    """
 
     def __init__(self, dataset: SyntheticDataset, seq: SyntheticSequence, renderer: FrameRenderer,
-                 with_labels: bool) -> None:
+                 needed: np.ndarray) -> None:
         self.renderer = renderer
-        self.with_labels = with_labels
+        self.needed = needed
         self.window: dict[int, _Frame] = {}
         self.disk = None
         if dataset.settings.cache:
@@ -192,25 +210,39 @@ class _FrameSource:
 
     def get(self, frame: int) -> _Frame:
         if frame not in self.window:
-            self.window[frame] = self._load(frame)
+            self._load_from(frame)
         return self.window[frame]
 
     def forget_before(self, frame: int) -> None:
         for old in [f for f in self.window if f < frame]:
             del self.window[old]
 
-    def _load(self, frame: int) -> _Frame:
-        G = self.renderer.homographies(frame)
-        if self.disk is not None:
-            hit = self.disk.get(frame)
-            if hit is None:
-                image, labels = self.renderer.render(frame, with_labels=True, homographies=G)
-                self.disk.put(frame, image, labels)
-            else:
-                image, labels = hit
-            return _Frame(image, labels if self.with_labels else None, G)
-        image, labels = self.renderer.render(frame, with_labels=self.with_labels, homographies=G)
-        return _Frame(image, labels, G)
+    def _load_from(self, frame: int) -> None:
+        """Load ``frame`` and the needed frames after it, up to ``_BATCH`` in all."""
+        i = int(np.searchsorted(self.needed, frame))
+        later = [f for f in self.needed[i:i + _BATCH].tolist() if f > frame and f not in self.window]
+        batch = [frame] + later[:_BATCH - 1]
+        Gs = dict(zip(batch, self.renderer.homographies_batch(batch)))
+        if self.disk is None:
+            # No labels yet: most callers never read the flow they are made for (the runner).
+            drawn = self.renderer.render_frames(batch, False, [Gs[f] for f in batch])
+            for f, (image, _) in zip(batch, drawn):
+                self.window[f] = _Frame(image, None, Gs[f], self.renderer)
+            return
+        hits = {f: self.disk.get(f) for f in batch}
+        misses = [f for f in batch if hits[f] is None]
+        if misses:
+            for f, drawn in zip(misses, self.renderer.render_frames(misses, True, [Gs[f] for f in misses])):
+                self.disk.put(f, *drawn)
+                hits[f] = drawn
+        for f in batch:
+            image, labels = hits[f]
+            self.window[f] = _Frame(image, labels, Gs[f], self.renderer)
+
+
+def _needed(starts: np.ndarray, protocol: Protocol) -> np.ndarray:
+    """(F,) sorted frames that the pairs starting at ``starts`` (P,) show."""
+    return np.union1d(starts, starts + protocol.frame_step)
 
 
 def _starts(n_frames: int, protocol: Protocol) -> np.ndarray:

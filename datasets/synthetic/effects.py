@@ -29,6 +29,7 @@ class EffectParams:
         blur_norm: (N, 2) float64 image motion of the optical centre during the exposure,
             in normalised image coordinates (pixels / focal length).
         gain: (N,) float64 exposure gain in linear light.
+        exposure_lut: (N, 256) uint8 per-frame look-up table of that gain on 8-bit values.
         noise_sigma: standard deviation of the sensor noise, 8-bit levels.
         noise_offset: (N, 2) float64 in [0, 1): where each frame's noise is cut from the pool.
         jpeg_quality: (N,) int64 JPEG quality, 0-100.
@@ -36,6 +37,7 @@ class EffectParams:
 
     blur_norm: np.ndarray | None
     gain: np.ndarray | None
+    exposure_lut: np.ndarray | None
     noise_sigma: float | None
     noise_offset: np.ndarray | None
     jpeg_quality: np.ndarray | None
@@ -56,22 +58,31 @@ def simulate_effects(orientations: np.ndarray, fps: float, rng: np.random.Genera
     offsets = rng.random((n, 2))
     base_quality = rng.uniform(55, 85)
     quality = np.clip(np.rint(base_quality + rng.normal(0.0, 4.0, n)), 20, 95).astype(np.int64)
+    gain = np.exp(0.15 * gain_noise)
     return EffectParams(
         blur_norm=_blur_vectors(orientations) if blur else None,
-        gain=np.exp(0.15 * gain_noise) if exposure else None,
+        gain=gain if exposure else None,
+        exposure_lut=_exposure_luts(gain) if exposure else None,
         noise_sigma=sigma if noise else None,
         noise_offset=offsets if noise else None,
         jpeg_quality=quality if compression else None,
     )
 
 
-def noise_pool(sigma: float, width: int, height: int, rng: np.random.Generator) -> np.ndarray:
-    """(2H, 2W, 3) int16 Gaussian noise (``sigma`` levels) that frames cut their noise from."""
-    return np.rint(rng.standard_normal((2 * height, 2 * width, 3)) * sigma).astype(np.int16)
+def noise_pool(sigma: float, width: int, height: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian noise (``sigma`` levels) that frames cut their noise from, 2H x 2W pixels.
+
+    Returns:
+        ((2H, 2W, 3) uint8 positive part, (2H, 2W, 3) uint8 negative part) of the rounded
+        noise: adding one and subtracting the other, each saturating, is ``clip(x + noise)``
+        in two cheap uint8 operations.
+    """
+    noise = np.rint(rng.standard_normal((2 * height, 2 * width, 3)) * sigma)
+    return np.clip(noise, 0, 255).astype(np.uint8), np.clip(-noise, 0, 255).astype(np.uint8)
 
 
 def apply_effects(image: np.ndarray, frame: int, params: EffectParams, focal_px: float,
-                  pool: np.ndarray | None) -> np.ndarray:
+                  pool: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
     """The frame as the camera records it.
 
     Args:
@@ -83,20 +94,23 @@ def apply_effects(image: np.ndarray, frame: int, params: EffectParams, focal_px:
     out = image
     if params.blur_norm is not None:
         out = _motion_blur(out, params.blur_norm[frame] * focal_px)
-    if params.gain is not None:
-        lut = np.rint(255.0 * np.clip(_LINEAR * params.gain[frame], 0.0, 1.0) ** (1.0 / _GAMMA)).astype(np.uint8)
-        out = cv2.LUT(out, lut)
+    if params.exposure_lut is not None:
+        out = cv2.LUT(out, params.exposure_lut[frame])
     if params.noise_offset is not None and pool is not None:
         h, w = out.shape[:2]
-        oy, ox = (params.noise_offset[frame] * (pool.shape[0] - h, pool.shape[1] - w)).astype(int)
-        noisy = out.astype(np.int16)
-        noisy += pool[oy:oy + h, ox:ox + w]
-        out = np.clip(noisy, 0, 255).astype(np.uint8)
+        plus, minus = pool
+        oy, ox = (params.noise_offset[frame] * (plus.shape[0] - h, plus.shape[1] - w)).astype(int)
+        out = cv2.subtract(cv2.add(out, plus[oy:oy + h, ox:ox + w]), minus[oy:oy + h, ox:ox + w])
     if params.jpeg_quality is not None:
         bgr = cv2.cvtColor(out, cv2.COLOR_RGB2BGR)
         ok, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(params.jpeg_quality[frame])])
-        out = cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        out = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB)  # straight back to RGB
     return out
+
+
+def _exposure_luts(gain: np.ndarray) -> np.ndarray:
+    """(N, 256) uint8: each 8-bit level after a linear-light gain of ``gain`` (N,), re-encoded."""
+    return np.rint(255.0 * np.clip(_LINEAR[None] * gain[:, None], 0.0, 1.0) ** (1.0 / _GAMMA)).astype(np.uint8)
 
 
 def _blur_vectors(orientations: np.ndarray) -> np.ndarray:
@@ -126,4 +140,8 @@ def _motion_blur(image: np.ndarray, vector_px: np.ndarray) -> np.ndarray:
              (int(round((c + dx) * 16)), int(round((c + dy) * 16))), 1.0, over, cv2.LINE_AA, 4)
     kernel = cv2.resize(canvas, (size, size), interpolation=cv2.INTER_AREA)
     kernel /= kernel.sum()
-    return cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_REFLECT)
+    # Only the rows and columns the line crosses: a smear of mostly one direction then
+    # costs a few rows of taps, not a square of them.
+    x, y, w, h = cv2.boundingRect((kernel > 0).astype(np.uint8))
+    return cv2.filter2D(image, -1, kernel[y:y + h, x:x + w], anchor=(half - x, half - y),
+                        borderType=cv2.BORDER_REFLECT)
