@@ -30,9 +30,9 @@ def test_a_synthetic_shard_across_sequences_renders_only_its_frames(monkeypatch)
     ds = SyntheticDataset("lab:train_pairs=45:test_pairs=10")  # three train sequences of 15 pairs
     everything = list(ds.pairs("train", SMALL, with_flow=False))
     rendered: list[int] = []
-    render = FrameRenderer.render
-    monkeypatch.setattr(FrameRenderer, "render",
-                        lambda self, frame, **kw: rendered.append(frame) or render(self, frame, **kw))
+    render_frames = FrameRenderer.render_frames
+    monkeypatch.setattr(FrameRenderer, "render_frames",
+                        lambda self, frames, *a, **kw: rendered.extend(frames) or render_frames(self, frames, *a, **kw))
     shard = list(SyntheticDataset("lab:train_pairs=45:test_pairs=10").pairs_range("train", SMALL, 12, 33,
                                                                                  with_flow=False))
     _same(shard, everything[12:33])
