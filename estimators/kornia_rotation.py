@@ -87,9 +87,12 @@ DEFAULTS: dict[str, Any] = {
     "block_cap": 0.3,
     "prealign": True,
     "retry_below": 0.6,
+    "retry_iterations": 2,
     "refine_roll_deg": 1.5,
     "refine_flow_method": "dis-fast",
     "min_support": 0.05,
+    "pivot_m": (0.0, 0.10, -0.09),
+    "max_inverse_depth_m": 0.0,
     "assume_hfov_deg": None,
     "seed": 0,
 }
@@ -224,6 +227,8 @@ class KorniaRotationEstimator(Estimator):
             score_points=(torch.arange(0, h, 2, device=dev).view(-1, 1) * w
                           + torch.arange(0, w, 2, device=dev).view(1, -1)).reshape(-1),
             init_rotvec=None if init_omega is None else init_omega.to(dev, dtype) * dt_s.to(dev, dtype).unsqueeze(1),
+            pivot_m=None if o["pivot_m"] is None else torch.tensor(o["pivot_m"], dtype=dtype, device=dev),
+            max_inverse_depth_m=float(o["max_inverse_depth_m"]),
         )
         omega = fit.rotvec / dt_s.to(dev, dtype).unsqueeze(1)
         ok = (fit.coverage >= float(o["min_support"])).unsqueeze(1)
@@ -285,6 +290,21 @@ class KorniaRotationEstimator(Estimator):
             return
         om2, _, _ = self._fit(np.stack([f for flows in extra for f in flows]), np.stack([tex[j] for j in owner]),
                               K[owner], dt[owner])
+        for _ in range(int(self.opts["retry_iterations"])):
+            # DIS recovers only part of a residual motion of ~10 px or more (and periodic
+            # texture such as drapes holds it there): warp by each candidate, compute the
+            # flow again and refit, so that candidates converge before they are compared.
+            live = [r for r in range(len(owner)) if np.all(np.isfinite(om2[r]))]
+            if not live:
+                break
+            flows = hflow.thread_map(lambda r: prealigned_flow(
+                *greys[owner[r]], geometry.rotation_homography(K[owner[r]], geometry.rotvec_to_matrix(om2[r] * dt[owner[r]])),
+                self.opts["flow_method"]), live)
+            js = [owner[r] for r in live]
+            om3, _, _ = self._fit(np.stack(flows), np.stack([tex[j] for j in js]), K[js], dt[js])
+            for q, r in enumerate(live):
+                if np.all(np.isfinite(om3[q])):
+                    om2[r] = om3[q]
         cands: dict[int, list[np.ndarray]] = {j: [omega[j].copy()] for j in retry}
         for r, j in enumerate(owner):
             cands[j].append(om2[r])

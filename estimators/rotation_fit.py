@@ -100,21 +100,63 @@ def triad(a1: torch.Tensor, c1: torch.Tensor, a2: torch.Tensor, c2: torch.Tensor
     return F2 @ F1.transpose(-1, -2), ok1 & ok2
 
 
-def reprojection_error_px(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+def reprojection_error_px(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torch.Tensor,
+                          pivot_m: torch.Tensor | None = None, max_inverse_depth_m: float = 0.0) -> torch.Tensor:
     """(B, N) pixel distance between ``K M b1`` projected and ``target_px`` (B, N, 2).
 
-    Rays that land behind the second camera get a large error (1e6 px).
+    With ``pivot_m``, each point's parallax is explained by its best inverse depth (see
+    ``_project``). Rays that land behind the second camera get a large error (1e6 px).
     """
-    X = b1 @ (K @ M).transpose(-1, -2)
-    z = X[..., 2]
-    front = z > 1e-6
-    uv = X[..., :2] / torch.where(front, z, torch.ones_like(z)).unsqueeze(-1)
-    e = (uv - target_px).norm(dim=-1)
+    ru, rv, front, _ = _project(M, b1, target_px, K, pivot_m, max_inverse_depth_m)
+    e = torch.sqrt(ru * ru + rv * rv)
     return torch.where(front, e, torch.full_like(e, 1e6))
 
 
+def _project(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torch.Tensor,
+             pivot_m: torch.Tensor | None, max_inverse_depth_m: float):
+    """Residuals of the rotation ``M`` (B, 3, 3), optionally about a pivot, for B x N rays.
+
+    Pivot model: the camera turns about a point ``pivot_m`` (B, 3) metres, in the first
+    camera's frame (a head camera turns about the neck), so it also translates by
+    ``t = (I - M) pivot``: a point at range ``1 / rho`` moves ``rho * t`` further, along its
+    epipolar line. Each point gets the ``rho`` in ``[0, max_inverse_depth_m]`` (1/m) that
+    best explains its flow (one linearised step), so depth-dependent parallax is not an
+    error.
+
+    Returns:
+        ru, rv: (B, N) residual px (model minus target); front: (B, N) bool, the ray lands
+        in front of the second camera; free: (B, N) bool, the point's ``rho`` is strictly
+        inside its range (its residual along the epipolar line is absorbed), or None
+        without a pivot.
+    """
+    fx, fy = K[:, 0, 0].unsqueeze(1), K[:, 1, 1].unsqueeze(1)
+    cx, cy = K[:, 0, 2].unsqueeze(1), K[:, 1, 2].unsqueeze(1)
+    X = b1 @ M.transpose(-1, -2)  # rays in the second camera frame
+    free = None
+    if pivot_m is not None and max_inverse_depth_m > 0:
+        t = pivot_m - (M @ pivot_m.unsqueeze(-1)).squeeze(-1)  # (B, 3) metres
+        z = X[..., 2]
+        zs = torch.where(z > 1e-6, z, torch.ones_like(z))
+        ru0 = fx * X[..., 0] / zs + cx - target_px[..., 0]
+        rv0 = fy * X[..., 1] / zs + cy - target_px[..., 1]
+        gu = fx * (t[:, 0:1] - X[..., 0] / zs * t[:, 2:3]) / zs  # d(u, v) / d rho at rho = 0
+        gv = fy * (t[:, 1:2] - X[..., 1] / zs * t[:, 2:3]) / zs
+        g2 = (gu * gu + gv * gv).clamp_min(1e-12)
+        rho_free = -(ru0 * gu + rv0 * gv) / g2
+        rho = rho_free.clamp(0.0, max_inverse_depth_m)
+        free = (rho_free > 0) & (rho_free < max_inverse_depth_m)
+        X = X + rho.detach().unsqueeze(-1) * t.unsqueeze(1)
+    z = X[..., 2]
+    front = z > 1e-6
+    zs = torch.where(front, z, torch.ones_like(z))
+    ru = fx * X[..., 0] / zs + cx - target_px[..., 0]
+    rv = fy * X[..., 1] / zs + cy - target_px[..., 1]
+    return ru, rv, front, free
+
+
 def gauss_newton_step(
-    M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, w: torch.Tensor, K: torch.Tensor, tukey_c_px: float
+    M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, w: torch.Tensor, K: torch.Tensor, tukey_c_px: float,
+    pivot_m: torch.Tensor | None = None, max_inverse_depth_m: float = 0.0,
 ) -> torch.Tensor:
     """One Tukey-reweighted Gauss-Newton step on SO(3) for the reprojection error.
 
@@ -125,23 +167,31 @@ def gauss_newton_step(
         w: (B, N) trust weights.
         K: (B, 3, 3) intrinsics.
         tukey_c_px: Tukey biweight cut-off, pixels.
+        pivot_m, max_inverse_depth_m: the pivot model of ``_project`` (None: pure rotation).
 
     Returns:
         (B, 3, 3) updated ``exp([delta]x) M``; unchanged where no vector has weight.
     """
-    X = b1 @ M.transpose(-1, -2)  # rays in the second camera frame
-    z = X[..., 2]
-    front = z > 1e-6
-    zs = torch.where(front, z, torch.ones_like(z))
+    ru, rv, front, free = _project(M, b1, target_px, K, pivot_m, max_inverse_depth_m)
+    X = b1 @ M.transpose(-1, -2)
+    zs = torch.where(front, X[..., 2], torch.ones_like(X[..., 2]))
     a, b = X[..., 0] / zs, X[..., 1] / zs
     fx, fy = K[:, 0, 0].unsqueeze(1), K[:, 1, 1].unsqueeze(1)
-    ru = fx * a + K[:, 0, 2].unsqueeze(1) - target_px[..., 0]
-    rv = fy * b + K[:, 1, 2].unsqueeze(1) - target_px[..., 1]
     r2 = ((ru * ru + rv * rv) / tukey_c_px ** 2).clamp(max=1.0)  # (e / c)^2, no sqrt: smooth at e = 0
     wi = torch.where(front, w * (1.0 - r2) ** 2, torch.zeros_like(w))
     # d(u, v)/d(delta) for M <- exp([delta]x) M, delta a small rotation vector.
     ju = torch.stack([-a * b, 1.0 + a * a, -b], dim=-1) * fx.unsqueeze(-1)  # (B, N, 3)
     jv = torch.stack([-(1.0 + b * b), a * b, a], dim=-1) * fy.unsqueeze(-1)
+    if free is not None:
+        # Where rho is free, motion along the epipolar line is absorbed by depth: only
+        # the Jacobian's component across the line constrains the rotation.
+        t = pivot_m - (M @ pivot_m.unsqueeze(-1)).squeeze(-1)
+        gu = fx * (t[:, 0:1] - a * t[:, 2:3]) / zs
+        gv = fy * (t[:, 1:2] - b * t[:, 2:3]) / zs
+        n = torch.sqrt(gu * gu + gv * gv).clamp_min(1e-12)
+        nu, nv = (gu / n) * free, (gv / n) * free
+        along = ju * nu.unsqueeze(-1) + jv * nv.unsqueeze(-1)
+        ju, jv = ju - nu.unsqueeze(-1) * along, jv - nv.unsqueeze(-1) * along
     wu, wv = ju * wi.unsqueeze(-1), jv * wi.unsqueeze(-1)
     A = wu.transpose(-1, -2) @ ju + wv.transpose(-1, -2) @ jv  # (B, 3, 3)
     g = (wu * ru.unsqueeze(-1) + wv * rv.unsqueeze(-1)).sum(dim=1)  # (B, 3)
@@ -167,6 +217,8 @@ def fit_rotation(
     block_cap: float = 0.3,
     score_points: torch.Tensor | None = None,
     init_rotvec: torch.Tensor | None = None,
+    pivot_m: torch.Tensor | None = None,
+    max_inverse_depth_m: float = 0.0,
 ) -> RotationFit:
     """Robustly fit the relative camera rotation to flow vectors, for B pairs at once.
 
@@ -191,6 +243,10 @@ def fit_rotation(
             evenly spread subset saves time; the refinement uses all); None: all.
         init_rotvec: (B, 3) rad, a rotation vector of ``R_rel`` to start the refinement
             from instead of RANSAC (when a good estimate is already known).
+        pivot_m: (3,) or (B, 3) metres, the point the camera turns about, in its own frame
+            (see ``_project``); None: a pure rotation about the camera centre.
+        max_inverse_depth_m: with ``pivot_m``, the largest inverse depth (1/m) a point may
+            take to explain its parallax; 0 turns the pivot model off.
 
     Returns:
         A ``RotationFit``; rows whose weights are all zero come back as identity with no
@@ -234,10 +290,12 @@ def fit_rotation(
     else:
         M = torch.eye(3, dtype=b1.dtype, device=b1.device).expand(B, 3, 3)
 
+    if pivot_m is not None:
+        pivot_m = pivot_m.to(b1.dtype).expand(B, 3)
     for _ in range(irls_iterations):
-        M = gauss_newton_step(M, b1, target, w, K, tukey_c_px)
+        M = gauss_newton_step(M, b1, target, w, K, tukey_c_px, pivot_m, max_inverse_depth_m)
 
-    e = reprojection_error_px(M, b1, target, K)
+    e = reprojection_error_px(M, b1, target, K, pivot_m, max_inverse_depth_m)
     inliers = (e < tukey_c_px) & (w > 0)
     coverage = _coverage((w * inliers).unsqueeze(-1), onehot, block_cap).squeeze(-1)
     evidence = _coverage(w.unsqueeze(-1), onehot, block_cap).squeeze(-1)

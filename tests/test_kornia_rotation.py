@@ -256,3 +256,20 @@ def test_cuda_matches_cpu():
     on_cpu = est.estimate_angular_velocity_batch(pairs)
     est.device = "cuda"
     np.testing.assert_allclose(est.estimate_angular_velocity_batch(pairs), on_cpu, atol=1e-4)
+
+
+def test_pivot_model_explains_the_parallax_of_a_camera_turning_about_the_neck():
+    """A camera 13 cm from its pivot translates as it turns; near points then move more than
+    the rotation explains. The pivot model gives each point its own inverse depth."""
+    pivot_m = np.array([0.0, 0.10, -0.09])
+    r = np.array([-6.0, 12.0, 1.0]) * DEG
+    R = geometry.rotvec_to_matrix(r)
+    v, u = np.mgrid[0:CAM.height, 0:CAM.width].astype(np.float64)
+    depth_m = 0.4 + 2.5 * (v / CAM.height) ** 2 + 0.3 * np.sin(u / 9.0) ** 2  # a near table, a far wall
+    X1 = np.stack([(u - CAM.cx) / CAM.fx, (v - CAM.cy) / CAM.fy, np.ones_like(u)], -1) * depth_m[..., None]
+    X2 = (X1 - pivot_m) @ R + pivot_m  # X2 = R^T (X1 - pivot) + pivot
+    flow = np.stack([CAM.fx * X2[..., 0] / X2[..., 2] + CAM.cx - u, CAM.fy * X2[..., 1] / X2[..., 2] + CAM.cy - v], -1)
+    plain, _ = _fit_flow(KorniaRotationEstimator(tukey_c_px=5.0), flow[None])
+    pivot, _ = _fit_flow(KorniaRotationEstimator(tukey_c_px=5.0, max_inverse_depth_m=4.0), flow[None])
+    err = lambda g: np.degrees(np.linalg.norm(g[0] - r))
+    assert err(pivot) < 0.05 and err(pivot) < err(plain) / 4, (err(pivot), err(plain))
