@@ -269,7 +269,7 @@ def test_pivot_model_explains_the_parallax_of_a_camera_turning_about_the_neck():
     X1 = np.stack([(u - CAM.cx) / CAM.fx, (v - CAM.cy) / CAM.fy, np.ones_like(u)], -1) * depth_m[..., None]
     X2 = (X1 - pivot_m) @ R + pivot_m  # X2 = R^T (X1 - pivot) + pivot
     flow = np.stack([CAM.fx * X2[..., 0] / X2[..., 2] + CAM.cx - u, CAM.fy * X2[..., 1] / X2[..., 2] + CAM.cy - v], -1)
-    plain, _ = _fit_flow(KorniaRotationEstimator(tukey_c_px=5.0), flow[None])
-    pivot, _ = _fit_flow(KorniaRotationEstimator(tukey_c_px=5.0, max_inverse_depth_m=4.0), flow[None])
+    plain, _ = _fit_flow(KorniaRotationEstimator(tukey_c_px=5.0, irls_iterations=10), flow[None])
+    pivot, _ = _fit_flow(KorniaRotationEstimator(tukey_c_px=5.0, irls_iterations=10, max_inverse_depth_m=4.0), flow[None])
     err = lambda g: np.degrees(np.linalg.norm(g[0] - r))
     assert err(pivot) < 0.05 and err(pivot) < err(plain) / 4, (err(pivot), err(plain))
