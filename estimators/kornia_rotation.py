@@ -88,6 +88,7 @@ DEFAULTS: dict[str, Any] = {
     "prealign": True,
     "retry_below": 0.6,
     "retry_iterations": 2,
+    "prefer_motion_margin": 0.1,
     "refine_roll_deg": 1.5,
     "refine_flow_method": "dis-fast",
     "min_support": 0.05,
@@ -310,8 +311,16 @@ class KorniaRotationEstimator(Estimator):
             cands[j].append(om2[r])
         scores = hflow.thread_map(
             lambda j: [photometric_agreement(*greys[j], tex[j], K[j], w * dt[j]) for w in cands[j]], retry)
+        margin = float(self.opts["prefer_motion_margin"])
         for j, sc in zip(retry, scores):
-            omega[j] = cands[j][int(np.argmax(sc))]
+            best = int(np.argmax(sc))
+            # A region that stays put while the rest of the view streams by is more likely
+            # the wearer's hand than the world: a larger rotation within ``margin`` wins.
+            size = [np.linalg.norm(c) if np.all(np.isfinite(c)) else -1.0 for c in cands[j]]
+            close = [k for k in range(len(sc)) if sc[k] >= sc[best] - margin and size[k] > size[best]]
+            if close:
+                best = max(close, key=lambda k: sc[k])
+            omega[j] = cands[j][best]
 
     def _fit(self, flows: np.ndarray, tex: np.ndarray, K: np.ndarray, dt: np.ndarray, init: np.ndarray | None = None):
         """``angular_velocity_from_flow`` on numpy arrays: (omega, coverage, explained) as numpy."""
