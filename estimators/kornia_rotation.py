@@ -27,14 +27,25 @@ Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
    within 8 px. The retry computes DIS again after pre-aligning the second frame by each
    candidate: the global shifts of the two largest clusters of template displacements, and
    the rotations fitted to the template and to ORB matches (rotation invariant, for fast
-   roll). The candidate whose rotation best aligns the frames (texture-weighted share of
-   pixels whose 7 x 7 normalised cross-correlation exceeds 0.8) wins.
+   roll). Each candidate is then refined ``retry_iterations`` = 2 times (warp by it,
+   DIS again, refit): DIS recovers only part of a residual over ~10 px, and the lab's
+   periodic drapes hold it ~25 % short. The candidate whose rotation best aligns the
+   frames (texture-weighted share of pixels whose 7 x 7 normalised cross-correlation
+   exceeds 0.8) wins, except that a larger rotation within ``prefer_motion_margin`` = 0.1
+   of that score is preferred: a region that stays put while the view streams by is more
+   likely the wearer's hand than the world.
 5. **Roll refinement.** DIS's smoothness term shrinks flow gradients, so a roll of 4
    degrees per pair comes out ~3 % short. Pairs with more than ``refine_roll_deg`` = 1.5
    degrees of roll are fitted again (IRLS from the first estimate) on the flow computed
    after warping the second frame by the first estimate, where only a small residual is
    left for DIS (``refine_flow_method``, the fast preset, suffices).
-6. ``omega = rotvec(R_rel) / dt`` (rad/s, first camera frame, as ``Pair.angular_velocity``);
+6. **Pivot model** (opt-in, ``max_inverse_depth_m`` > 0): the camera turns about
+   ``pivot_m`` (default 10 cm below and 9 cm behind it, the neck), so it also translates;
+   each vector gets the inverse depth in ``[0, max_inverse_depth_m]`` that explains its
+   parallax. It halves the speed bias on the textured synthetic scene, but off by default
+   because a yaw about a pivot behind the camera is nearly a sideways translation: on pure
+   rotation it takes ~10 % of the yaw as parallax.
+7. ``omega = rotvec(R_rel) / dt`` (rad/s, first camera frame, as ``Pair.angular_velocity``);
    the speed is its norm in deg/s. **NaN** where the inliers' block coverage is below
    ``min_support`` = 5 %: too little trustworthy flow (a textureless view, a hand
    filling the frame).
@@ -106,6 +117,7 @@ class KorniaRotationEstimator(Estimator):
     docstring): ``flow_method``, ``grid_step_px``, ``min_texture``, ``n_hypotheses``,
     ``ransac_threshold_px``, ``irls_iterations``, ``tukey_c_px``, ``blocks``,
     ``block_cap``, ``prealign`` (False: no large-motion retry), ``retry_below``,
+    ``retry_iterations``, ``prefer_motion_margin``, ``pivot_m`` and ``max_inverse_depth_m``,
     ``refine_roll_deg``, ``refine_flow_method``, ``min_support``, ``assume_hfov_deg`` (horizontal field of view,
     degrees, of the centred camera assumed for pairs without intrinsics) and ``seed``
     (RANSAC samples; the same for every pair, so a pair's answer does not depend on its

@@ -273,3 +273,23 @@ def test_pivot_model_explains_the_parallax_of_a_camera_turning_about_the_neck():
     pivot, _ = _fit_flow(KorniaRotationEstimator(tukey_c_px=5.0, irls_iterations=10, max_inverse_depth_m=4.0), flow[None])
     err = lambda g: np.degrees(np.linalg.norm(g[0] - r))
     assert err(pivot) < 0.05 and err(pivot) < err(plain) / 4, (err(pivot), err(plain))
+
+
+@pytest.mark.parametrize("rotvec_deg", [(0.0, 30.0, 0.0), (0.0, 36.0, 5.0)])
+def test_rotation_far_beyond_dis_range_is_recovered(rotvec_deg):
+    """30-36 degrees per Δt moves the image 50-65 px, twice what DIS finds from zero."""
+    r = np.array(rotvec_deg) * DEG
+    got = KorniaRotationEstimator().estimate_angular_velocity_batch([RotatingScene(seed=2).pair(r)])[0]
+    assert np.degrees(np.abs(got * DT_S - r)).max() < 0.1
+
+
+def test_a_patch_that_stays_put_during_a_fast_turn_is_not_followed():
+    """A third of the frame stays put (a hand moving with the head) while the view turns 25
+    degrees: on this scene both explain the frames about equally well, and the larger
+    rotation wins (``prefer_motion_margin``)."""
+    r = np.array([0.0, 25.0, 0.0]) * DEG
+    pair = _paste_moving_patch(RotatingScene(seed=4).pair(r), shift_px=(0, 0))
+    got = KorniaRotationEstimator().estimate_angular_velocity_batch([pair])[0]
+    assert np.degrees(np.abs(got * DT_S - r)).max() < 0.2
+    plain = KorniaRotationEstimator(prefer_motion_margin=0.0).estimate_angular_velocity_batch([pair])[0]
+    assert np.degrees(np.linalg.norm(plain * DT_S)) < 1.0
