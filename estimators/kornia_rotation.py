@@ -27,14 +27,25 @@ Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
    within 8 px. The retry computes DIS again after pre-aligning the second frame by each
    candidate: the global shifts of the two largest clusters of template displacements, and
    the rotations fitted to the template and to ORB matches (rotation invariant, for fast
-   roll). The candidate whose rotation best aligns the frames (texture-weighted share of
-   pixels whose 7 x 7 normalised cross-correlation exceeds 0.8) wins.
+   roll). Each candidate is then refined ``retry_iterations`` = 2 times (warp by it,
+   DIS again, refit): DIS recovers only part of a residual over ~10 px, and the lab's
+   periodic drapes hold it ~25 % short. The candidate whose rotation best aligns the
+   frames (texture-weighted share of pixels whose 7 x 7 normalised cross-correlation
+   exceeds 0.8) wins, except that a larger rotation within ``prefer_motion_margin`` = 0.1
+   of that score is preferred: a region that stays put while the view streams by is more
+   likely the wearer's hand than the world.
 5. **Roll refinement.** DIS's smoothness term shrinks flow gradients, so a roll of 4
    degrees per pair comes out ~3 % short. Pairs with more than ``refine_roll_deg`` = 1.5
    degrees of roll are fitted again (IRLS from the first estimate) on the flow computed
    after warping the second frame by the first estimate, where only a small residual is
    left for DIS (``refine_flow_method``, the fast preset, suffices).
-6. ``omega = rotvec(R_rel) / dt`` (rad/s, first camera frame, as ``Pair.angular_velocity``);
+6. **Pivot model** (opt-in, ``max_inverse_depth_m`` > 0): the camera turns about
+   ``pivot_m`` (default 10 cm below and 9 cm behind it, the neck), so it also translates;
+   each vector gets the inverse depth in ``[0, max_inverse_depth_m]`` that explains its
+   parallax. It halves the speed bias on the textured synthetic scene, but off by default
+   because a yaw about a pivot behind the camera is nearly a sideways translation: on pure
+   rotation it takes ~10 % of the yaw as parallax.
+7. ``omega = rotvec(R_rel) / dt`` (rad/s, first camera frame, as ``Pair.angular_velocity``);
    the speed is its norm in deg/s. **NaN** where the inliers' block coverage is below
    ``min_support`` = 5 %: too little trustworthy flow (a textureless view, a hand
    filling the frame).
@@ -87,9 +98,13 @@ DEFAULTS: dict[str, Any] = {
     "block_cap": 0.3,
     "prealign": True,
     "retry_below": 0.6,
+    "retry_iterations": 2,
+    "prefer_motion_margin": 0.1,
     "refine_roll_deg": 1.5,
     "refine_flow_method": "dis-fast",
     "min_support": 0.05,
+    "pivot_m": (0.0, 0.10, -0.09),
+    "max_inverse_depth_m": 0.0,
     "assume_hfov_deg": None,
     "seed": 0,
 }
@@ -102,6 +117,7 @@ class KorniaRotationEstimator(Estimator):
     docstring): ``flow_method``, ``grid_step_px``, ``min_texture``, ``n_hypotheses``,
     ``ransac_threshold_px``, ``irls_iterations``, ``tukey_c_px``, ``blocks``,
     ``block_cap``, ``prealign`` (False: no large-motion retry), ``retry_below``,
+    ``retry_iterations``, ``prefer_motion_margin``, ``pivot_m`` and ``max_inverse_depth_m``,
     ``refine_roll_deg``, ``refine_flow_method``, ``min_support``, ``assume_hfov_deg`` (horizontal field of view,
     degrees, of the centred camera assumed for pairs without intrinsics) and ``seed``
     (RANSAC samples; the same for every pair, so a pair's answer does not depend on its
@@ -224,6 +240,8 @@ class KorniaRotationEstimator(Estimator):
             score_points=(torch.arange(0, h, 2, device=dev).view(-1, 1) * w
                           + torch.arange(0, w, 2, device=dev).view(1, -1)).reshape(-1),
             init_rotvec=None if init_omega is None else init_omega.to(dev, dtype) * dt_s.to(dev, dtype).unsqueeze(1),
+            pivot_m=None if o["pivot_m"] is None else torch.tensor(o["pivot_m"], dtype=dtype, device=dev),
+            max_inverse_depth_m=float(o["max_inverse_depth_m"]),
         )
         omega = fit.rotvec / dt_s.to(dev, dtype).unsqueeze(1)
         ok = (fit.coverage >= float(o["min_support"])).unsqueeze(1)
@@ -285,13 +303,36 @@ class KorniaRotationEstimator(Estimator):
             return
         om2, _, _ = self._fit(np.stack([f for flows in extra for f in flows]), np.stack([tex[j] for j in owner]),
                               K[owner], dt[owner])
+        for _ in range(int(self.opts["retry_iterations"])):
+            # DIS recovers only part of a residual motion of ~10 px or more (and periodic
+            # texture such as drapes holds it there): warp by each candidate, compute the
+            # flow again and refit, so that candidates converge before they are compared.
+            live = [r for r in range(len(owner)) if np.all(np.isfinite(om2[r]))]
+            if not live:
+                break
+            flows = hflow.thread_map(lambda r: prealigned_flow(
+                *greys[owner[r]], geometry.rotation_homography(K[owner[r]], geometry.rotvec_to_matrix(om2[r] * dt[owner[r]])),
+                self.opts["flow_method"]), live)
+            js = [owner[r] for r in live]
+            om3, _, _ = self._fit(np.stack(flows), np.stack([tex[j] for j in js]), K[js], dt[js])
+            for q, r in enumerate(live):
+                if np.all(np.isfinite(om3[q])):
+                    om2[r] = om3[q]
         cands: dict[int, list[np.ndarray]] = {j: [omega[j].copy()] for j in retry}
         for r, j in enumerate(owner):
             cands[j].append(om2[r])
         scores = hflow.thread_map(
             lambda j: [photometric_agreement(*greys[j], tex[j], K[j], w * dt[j]) for w in cands[j]], retry)
+        margin = float(self.opts["prefer_motion_margin"])
         for j, sc in zip(retry, scores):
-            omega[j] = cands[j][int(np.argmax(sc))]
+            best = int(np.argmax(sc))
+            # A region that stays put while the rest of the view streams by is more likely
+            # the wearer's hand than the world: a larger rotation within ``margin`` wins.
+            size = [np.linalg.norm(c) if np.all(np.isfinite(c)) else -1.0 for c in cands[j]]
+            close = [k for k in range(len(sc)) if sc[k] >= sc[best] - margin and size[k] > size[best]]
+            if close:
+                best = max(close, key=lambda k: sc[k])
+            omega[j] = cands[j][best]
 
     def _fit(self, flows: np.ndarray, tex: np.ndarray, K: np.ndarray, dt: np.ndarray, init: np.ndarray | None = None):
         """``angular_velocity_from_flow`` on numpy arrays: (omega, coverage, explained) as numpy."""
