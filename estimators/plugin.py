@@ -28,3 +28,19 @@ def register_estimators(register):
              summary="Paper Sec. 3.1: VGG-A-BN CNN on flow + both frames, early fusion (learned)")
     register("hmbench_estimators.cnn.estimators:VggDoubleVisual", name="vgg-double-visual", needs=set(),
              summary="Paper Sec. 3.1: VGG-A-BN CNN on both frames, no flow (learned)")
+    register("hmbench_estimators.cnn.flownet_estimators:FlowNetWhole", name="flownet-whole", needs=set(),
+             summary="Paper Sec. 3.2: FlowNet+ on both frames from random weights, all trained (learned)")
+    register("hmbench_estimators.cnn.flownet_estimators:FlowNetLast", name="flownet-last", needs=set(),
+             summary="Paper Sec. 3.2: pretrained FlowNetS frozen, only the added layers trained (learned)")
+    register("hmbench_estimators.cnn.flownet_estimators:FlowNetFinetune", name="flownet-finetune", needs=set(),
+             summary="Paper Sec. 3.2: pretrained FlowNet+ all fine-tuned, learning rate / 100 (learned)")
+    register("hmbench_estimators.cnn.flownet_estimators:FlowNetOnly", name="flownet-only", needs=set(),
+             summary="Paper Sec. 3.2: trained flownet-last, then only FlowNetS trained, head frozen (learned)")
+
+
+@hmbench.hookimpl
+def register_commands(cli):
+    from hmbench_estimators.cnn.cli import figure, pretrain
+
+    cli.add_command(pretrain)
+    cli.add_command(figure)

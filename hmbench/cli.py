@@ -104,6 +104,9 @@ def _learned_options(fn: Any) -> Any:
     fn = click.option("--option", "estimator_option", multiple=True, metavar="NAME.KEY=VALUE",
                       help="an option for one estimator, e.g. kornia-rotation.assume_hfov_deg=70 (repeatable; "
                            "VALUE is read as JSON when it parses, else as text)")(fn)
+    fn = click.option("--flownet-weights", type=click.Path(exists=True, dir_okay=False), default=None,
+                      metavar="PATH", help="FlowNetS weights (a state dict, see hmbench_estimators.cnn.flownet) "
+                                           "for the flownet-* estimators instead of hmbench's own pretraining")(fn)
     fn = click.option("--weights", multiple=True, metavar="[NAME=]PATH",
                       help="use this checkpoint instead of training; NAME=PATH for one estimator (repeatable)")(fn)
     return click.option("--profile", default=None, metavar="NAME",
@@ -191,7 +194,8 @@ def _estimator_options(profile: str | None, weights: tuple[str, ...], seed: int,
 def run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: Path | None, device: str,
         frame_step: int, resolution: str, batch_size: int, profile: str | None, weights: tuple[str, ...],
         pair_cache_mb: int, estimator_option: tuple[str, ...], executor: str, workers: int | None,
-        scheduler: str | None, retries: int | None, shard_size: int | None) -> None:
+        scheduler: str | None, retries: int | None, shard_size: int | None,
+        flownet_weights: str | None = None) -> None:
     """Run estimators on datasets and score them the way the paper does.
 
     Learned estimators train on the train split first, unless their fitted state is in the
@@ -205,6 +209,8 @@ def run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: P
     _check_device(device)
     estimator_entries = plugins.estimator_registry().select(estimators)
     options = _estimator_options(profile, weights, seed, estimator_entries, estimator_option)
+    if flownet_weights is not None:  # to every selected estimator whose signature takes it
+        options["*"]["flownet_weights"] = flownet_weights
     dataset_registry = plugins.dataset_registry()
     dataset_entries = [(dataset_registry.get(name), arg) for name, arg in runner.parse_dataset_specs(datasets)]
     out_dir = out_dir or Path("results") / datetime.now().strftime("%Y%m%d-%H%M%S")

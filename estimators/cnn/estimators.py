@@ -134,20 +134,38 @@ class VggEstimator(Estimator):
         with kept:
             bin_deg = self.profile.bin_deg
             self.scale_deg_per_dt = max(bin_deg, math.ceil(kept.info["p999_deg_per_dt"] / bin_deg) * bin_deg)
-            torch.manual_seed(self.seed)
-            model = self.build_model()
-            data = training.TrainingData(deg_per_dt=kept.deg_per_dt, is_val=kept.is_val,
-                                         inputs=lambda idx: inputs.to_tensor(kept.raw(idx, self.layout.parts),
-                                                                             self.layout))
-            key = cache.cache_key({"estimator": self.describe(), "data": kept.digest(),
-                                   "scale": self.scale_deg_per_dt})
-            resume = cache.cache_dir() / "cnn-training" / self.name / key / "resume.pt"
-            result = training.train(model, data, self.profile, self.scale_deg_per_dt, device=str(device),
-                                    seed=self.seed, progress=progress, resume_path=resume)
-            shutil.rmtree(resume.parent, ignore_errors=True)
+            model, summary = self._fit_kept(kept, device, progress)
             stream = {"stream_pairs": kept.info["seen"], "stream_bin_counts": kept.info["bin_counts"]}
         self.model = model.eval()
-        self.training_summary = {**result.to_dict(), **stream, "device": str(device)}
+        self.training_summary = {**summary, **stream, "device": str(device)}
+
+    def _fit_kept(self, kept: store.PairStore, device: torch.device,
+                  progress: TrainingProgress) -> tuple[torch.nn.Module, dict[str, Any]]:
+        """Train a fresh network on the kept pairs; (trained model, training summary).
+
+        Subclasses that start from other weights or freeze layers override this and call
+        ``_train_model``.
+        """
+        torch.manual_seed(self.seed)
+        model = self.build_model()
+        result = self._train_model(model, kept, device, progress)
+        return model, result.to_dict()
+
+    def _train_model(self, model: torch.nn.Module, kept: store.PairStore, device: torch.device,
+                     progress: TrainingProgress, stage: str = "", **train_options: Any) -> training.TrainResult:
+        """``training.train`` on the kept pairs, resumable under a key of this estimator, the
+        data and ``stage``; ``train_options`` go to ``training.train`` (``trainable``,
+        ``learning_rate_factor``). Trains ``model`` in place."""
+        data = training.TrainingData(deg_per_dt=kept.deg_per_dt, is_val=kept.is_val,
+                                     inputs=lambda idx: inputs.to_tensor(kept.raw(idx, self.layout.parts),
+                                                                         self.layout))
+        key = cache.cache_key({"estimator": self.describe(), "data": kept.digest(),
+                               "scale": self.scale_deg_per_dt, **({"stage": stage} if stage else {})})
+        resume = cache.cache_dir() / "cnn-training" / self.name / key / "resume.pt"
+        result = training.train(model, data, self.profile, self.scale_deg_per_dt, device=str(device),
+                                seed=self.seed, progress=progress, resume_path=resume, **train_options)
+        shutil.rmtree(resume.parent, ignore_errors=True)
+        return result
 
     # -- inference -----------------------------------------------------------------------
 

@@ -15,6 +15,7 @@ call with the same ``resume_path`` continues after the last finished epoch.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 import time
@@ -117,6 +118,7 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
           device: str = "cpu", seed: int = 0, progress: TrainingProgress | None = None,
           resume_path: Path | None = None,
           optimizer_factory: Callable[[nn.Module, Profile], torch.optim.Optimizer] = default_optimizer,
+          trainable: Callable[[str], bool] | None = None, learning_rate_factor: float = 1.0,
           ) -> TrainResult:
     """Train ``model`` in place and leave the best epoch's weights in it.
 
@@ -131,6 +133,9 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
         progress: receives the bar and per-epoch lines.
         resume_path: resume checkpoint file (written after every epoch, removed at the end).
         optimizer_factory: builds the optimiser (default: Adam with default settings).
+        trainable: parameter name -> whether it trains; the others get ``requires_grad``
+            False and stay as they are (None: all train).
+        learning_rate_factor: multiplies ``profile.learning_rate`` (fine-tuning: 1/100).
 
     Raises:
         HmbenchError: the data has no train pairs.
@@ -148,6 +153,14 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
 
     torch.manual_seed(seed)
     model.to(device)
+    if trainable is not None:
+        for name, param in model.named_parameters():
+            param.requires_grad_(bool(trainable(name)))
+        if not any(p.requires_grad for p in model.parameters()):
+            raise HmbenchError("no parameter of the model is left to train", hint="check the trainable predicate")
+    if learning_rate_factor != 1.0:
+        profile = dataclasses.replace(profile, learning_rate=profile.learning_rate * float(learning_rate_factor))
+    initial_state = copy.deepcopy(model.state_dict())
     optimizer = optimizer_factory(model, profile)
     loss_fn = nn.MSELoss()
     history: list[dict[str, Any]] = []
@@ -165,7 +178,7 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
         except Exception as exc:  # an unreadable resume file costs the epochs it held, nothing more
             progress.message(f"ignoring unreadable resume checkpoint {resume_path}: {type(exc).__name__}: {exc}")
             torch.manual_seed(seed)
-            model.apply(_reset)
+            model.load_state_dict(initial_state)  # the weights training started from (pretrained ones too)
             optimizer = optimizer_factory(model, profile)
             history, start, best_score, best_epoch, best_state = [], 0, math.inf, 0, None
 
@@ -213,11 +226,6 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
     best_val = next((h["val_wme_deg"] for h in history if h["epoch"] == best_epoch), None)
     return TrainResult(best_epoch=best_epoch, best_val_wme_deg=best_val, history=history, resumed_after_epoch=start,
                        train_pairs=int(train_idx.size), val_pairs=int(val_idx.size))
-
-
-def _reset(module: nn.Module) -> None:
-    if hasattr(module, "reset_parameters"):
-        module.reset_parameters()
 
 
 def _save_resume(path: Path, model: nn.Module, optimizer: torch.optim.Optimizer, history: list[dict[str, Any]],

@@ -1,0 +1,215 @@
+"""FlowNetS, the FlowNet⁺ head, pretraining and the four FlowNet estimators (tiny sizes)."""
+
+import numpy as np
+import pytest
+import torch
+
+from hmbench.errors import HmbenchError
+from hmbench_estimators.cnn import flownet, flownet_estimators as fe, pretrain, training
+from hmbench_estimators.cnn.profiles import PROFILES
+from tests.test_cnn_training import shift_pairs
+
+TINY = PROFILES["tiny"]
+FOUR = [fe.FlowNetWhole, fe.FlowNetLast, fe.FlowNetFinetune, fe.FlowNetOnly]
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_flownets_shapes_at_every_scale():
+    net = flownet.FlowNetS(width=1 / 16).train()
+    outs = net(torch.randn(2, 6, 64, 64))
+    assert [tuple(o.shape) for o in outs] == [(2, 2, 16, 16), (2, 2, 8, 8), (2, 2, 4, 4), (2, 2, 2, 2), (2, 2, 1, 1)]
+    assert tuple(net.eval()(torch.randn(2, 6, 128, 128)).shape) == (2, 2, 32, 32)
+    with pytest.raises(ValueError, match="multiple of 64"):
+        net(torch.randn(1, 6, 48, 48))
+
+
+def test_published_strides_and_full_width_channels():
+    net = flownet.FlowNetS(width=1.0)
+    assert net.conv1[0].kernel_size == (7, 7) and net.conv1[0].stride == (2, 2)
+    assert net.conv6_1[0].out_channels == 1024 and net.deconv2[0].out_channels == 64
+    assert [getattr(net, n)[0].stride[0] for n, *_ in flownet.CONTRACTING] == [2, 2, 2, 1, 2, 1, 2, 1, 2, 1]
+
+
+def test_flownet_plus_head_and_resizing():
+    model = flownet.FlowNetPlus(width=1 / 16, net_px=64)
+    convs = [m for m in model.head.features if isinstance(m, torch.nn.Conv2d)]
+    assert [c.out_channels for c in convs] == [32, 64, 128]
+    assert sum(isinstance(m, torch.nn.MaxPool2d) for m in model.head.features) == 2
+    y = model.eval()(torch.randn(3, 6, 32, 32))  # resized to 64 first
+    assert y.shape == (3,) and bool(((y >= 0) & (y <= 1)).all())
+
+
+def test_multiscale_epe_is_zero_for_exact_flow_and_ignores_invalid_pixels():
+    target = torch.zeros(1, 2, 64, 64)
+    target[:, 0] = 3.0
+    preds = [torch.full((1, 2, 64 // s, 64 // s), 0.0) for s in (4, 8, 16, 32, 64)]
+    for p in preds:
+        p[:, 0] = 3.0 / flownet.DIV_FLOW
+    assert float(flownet.multiscale_epe(preds, target)) == pytest.approx(0.0, abs=1e-6)
+    bad = target.clone()
+    bad[..., :8, :] = 1e6
+    valid = torch.ones(1, 64, 64, dtype=torch.bool)
+    valid[:, :8, :] = False
+    assert float(flownet.multiscale_epe(preds, bad, valid)) == pytest.approx(0.0, abs=1e-5)
+
+
+@pytest.mark.parametrize("cls,trained_prefix", [(fe.FlowNetWhole, ("flownet.", "head.")),
+                                                (fe.FlowNetLast, ("head.",)),
+                                                (fe.FlowNetFinetune, ("flownet.", "head.")),
+                                                (fe.FlowNetOnly, ("flownet.",))])
+def test_which_parameters_train_in_each_mode(cls, trained_prefix):
+    """The shared trainer leaves frozen parameters exactly as they were and moves the others."""
+    torch.manual_seed(0)
+    model = cls(profile="tiny").build_model()
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    rng = np.random.default_rng(0)
+    x = torch.from_numpy(rng.uniform(-0.5, 0.5, (24, 6, 32, 32)).astype(np.float32))
+    data = training.TrainingData(deg_per_dt=rng.uniform(0, 20, 24), is_val=np.zeros(24, bool),
+                                 inputs=lambda idx: x[torch.from_numpy(idx)])
+    profile = TINY.__class__(**{**TINY.to_dict(), "epochs": 1, "batch_size": 8, "learning_rate": 1e-2})
+    training.train(model, data, profile, 20.0, trainable=fe.TRAINABLE[cls.trains],
+                   learning_rate_factor=cls.learning_rate_factor * 10)
+    for name, param in model.named_parameters():
+        moved = not torch.equal(param.detach(), before[name])
+        should = name.startswith(trained_prefix)
+        assert param.requires_grad == should, name
+        if not should:
+            assert not moved, name
+    assert any(not torch.equal(p.detach(), before[n]) for n, p in model.named_parameters() if p.requires_grad)
+
+
+def test_learning_rate_rule():
+    assert fe.FlowNetFinetune.learning_rate_factor == 0.01
+    assert {c.learning_rate_factor for c in FOUR if c is not fe.FlowNetFinetune} == {1.0}
+    seen = []
+
+    def factory(model, profile):
+        seen.append(profile.learning_rate)
+        return training.default_optimizer(model, profile)
+
+    model = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(4, 1), torch.nn.Sigmoid(), torch.nn.Flatten(0))
+    data = training.TrainingData(deg_per_dt=np.linspace(0, 9, 8), is_val=np.zeros(8, bool),
+                                 inputs=lambda idx: torch.ones(len(idx), 4))
+    profile = TINY.__class__(**{**TINY.to_dict(), "epochs": 1})
+    training.train(model, data, profile, 10.0, optimizer_factory=factory, learning_rate_factor=0.01)
+    assert seen == [pytest.approx(TINY.learning_rate / 100)]
+
+
+def test_tiny_pretraining_lowers_endpoint_error():
+    state, report = pretrain.pretrain(pretrain.SETTINGS["tiny"], seed=0)
+    epe = report["epe_px"]
+    assert epe["pretrained"] < 0.8 * epe["untrained"]
+    assert {"dis", "zero_flow"} <= set(epe) and report["held_out_pairs"] > 0
+    flownet.FlowNetS(pretrain.SETTINGS["tiny"].width).load_state_dict(state)
+
+
+def test_four_estimators_train_tiny_and_round_trip(tmp_path):
+    pairs = shift_pairs(96)
+    test = [p.blind() for p in shift_pairs(6, seed=5)]
+    preds = {}
+    for cls in FOUR:
+        est = cls(profile="tiny")
+        est.fit(iter(pairs))
+        preds[cls.name] = est.estimate_batch(test)
+        assert preds[cls.name].shape == (6,) and np.isfinite(preds[cls.name]).all()
+        if cls in (fe.FlowNetLast, fe.FlowNetFinetune):
+            assert est.pretrain_report.get("cache") in ("hit", "miss")
+        est.save_fitted(tmp_path / cls.name)
+        again = cls(profile="tiny")
+        again.load_fitted(tmp_path / cls.name)
+        assert np.allclose(again.estimate_batch(test), preds[cls.name], atol=1e-5)
+    assert "first_stage" in est.training_summary  # flownet-only started from the trained flownet-last
+
+
+def test_flownet_only_starts_from_flownet_lasts_head(monkeypatch):
+    pairs = shift_pairs(64)
+    last = fe.FlowNetLast(profile="tiny")
+    last.fit(iter(pairs))
+    only = fe.FlowNetOnly(profile="tiny")
+    only.fit(iter(pairs))
+    assert only.training_summary["first_stage"]["cache"] == "hit"
+    for k, v in last.model.head.state_dict().items():
+        assert torch.equal(v, only.model.head.state_dict()[k]), k  # frozen head: unchanged
+
+
+def test_flownet_weights_from_a_state_dict_file(tmp_path):
+    width = pretrain.SETTINGS["tiny"].width
+    torch.manual_seed(3)
+    saved = flownet.FlowNetS(width).state_dict()
+    path = tmp_path / "flownets.pth"
+    torch.save({"state_dict": saved}, path)  # the PyTorch port's checkpoint form
+    loaded = flownet.load_flownets_state(path, width)
+    assert set(loaded) == set(saved) and "conv1.0.weight" in loaded and "predict_flow2.weight" in loaded
+    assert all(torch.equal(loaded[k], saved[k]) for k in saved)
+    with pytest.raises(HmbenchError, match="do not fit"):
+        flownet.load_flownets_state(path, 1.0)
+    with pytest.raises(HmbenchError, match="no FlowNetS weights"):
+        fe.FlowNetLast(profile="tiny", flownet_weights=tmp_path / "missing.pth")
+    est = fe.FlowNetLast(profile="tiny", flownet_weights=path)
+    assert est.describe()["training"]["flownets"]["file_sha256"]
+    est.fit(iter(shift_pairs(48)))
+    for k, v in saved.items():  # frozen in flownet-last: the file's weights, unchanged
+        assert torch.equal(est.model.flownet.state_dict()[k], v), k
+
+
+def test_pretrain_command_reports_and_caches():
+    import json
+
+    from click.testing import CliRunner
+
+    from hmbench.cli import main
+
+    runner = CliRunner()
+    first = runner.invoke(main, ["pretrain", "flownet", "--profile", "tiny", "--json"])
+    assert first.exit_code == 0, first.output
+    report = json.loads(first.stdout[first.stdout.index("{"):])
+    assert report["cache"] == "miss" and set(report["epe_px"]) >= {"untrained", "pretrained", "dis"}
+    again = runner.invoke(main, ["pretrain", "flownet", "--profile", "tiny"])
+    assert again.exit_code == 0 and "pretrained FlowNetS" in again.stdout
+
+
+def test_flownet_whole_ignores_flownet_weights(tmp_path):
+    path = tmp_path / "w.pth"
+    torch.save(flownet.FlowNetS(1 / 16).state_dict(), path)
+    assert "flownet_weights" not in fe.FlowNetWhole(profile="tiny", flownet_weights=path).describe()["config"]
+    assert fe.FlowNetOnly(profile="tiny", flownet_weights=path).describe()["config"]["flownet_weights"] == str(path)
+
+
+def test_flownet_only_trains_flownet_last_first_when_it_is_not_cached():
+    only = fe.FlowNetOnly(profile="tiny")
+    only.fit(iter(shift_pairs(48)))
+    stage = only.training_summary["first_stage"]
+    assert stage["cache"] == "miss" and stage["best_epoch"] >= 1
+    assert only.pretrain_report["cache"] == "miss"  # the stage pretrained FlowNetS on the way
+
+
+def test_flow_difference_figure_from_trained_estimators(tmp_path):
+    from click.testing import CliRunner
+
+    from hmbench.cli import main
+
+    spec = "synthetic:lab:train_pairs=90:test_pairs=12"
+    runner = CliRunner()
+    trained = runner.invoke(main, ["train", "flownet-last,flownet-only", "--profile", "tiny", "--datasets", spec])
+    assert trained.exit_code == 0, trained.output
+    out = tmp_path / "fd.png"
+    fig = runner.invoke(main, ["figure", "flow-difference", "--profile", "tiny", "--datasets", spec, "--out", str(out)])
+    assert fig.exit_code == 0, fig.output
+    assert out.stat().st_size > 1000 and "suppressed on hands" in fig.stdout
+
+
+def test_flow_difference_figure_refuses_untrained():
+    from click.testing import CliRunner
+
+    from hmbench.cli import main
+
+    res = CliRunner().invoke(main, ["figure", "flow-difference", "--profile", "tiny", "--datasets",
+                                    "synthetic:lab:train_pairs=90:test_pairs=12"])
+    assert res.exit_code != 0 and "not trained" in res.output
