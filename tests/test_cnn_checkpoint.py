@@ -9,7 +9,9 @@ import torch
 
 from hmbench.errors import HmbenchError
 from hmbench_estimators.cnn import checkpoint, estimators
-from tests.test_cnn_training import one_torch_thread, shift_pairs  # noqa: F401 - an autouse fixture
+from tests.test_cnn_training import shift_pairs
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,8 @@ from hmbench import cache, plugins, runner
 from hmbench.cli import main
 from hmbench.registry import Entry
 from tests import fakes
-from tests.test_cnn_training import one_torch_thread  # noqa: F401 - an autouse fixture
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 TINY_RUN = ["--datasets", "tiny:48", "--resolution", "32x32", "--profile", "tiny"]
 

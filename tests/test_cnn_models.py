@@ -7,7 +7,8 @@ import torch
 from hmbench_estimators.cnn import estimators, inputs, models
 from hmbench_estimators.cnn.profiles import PROFILES
 from tests.helpers_images import shifted_pair
-from tests.test_cnn_training import one_torch_thread  # noqa: F401 - an autouse fixture
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 VARIANTS = [  # class, input channels, streams
     (estimators.VggFlow, 2, (2,)),

@@ -15,13 +15,7 @@ TINY = PROFILES["tiny"]
 DT_S = 5 / 30
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """One intra-op thread: on a shared 2-core machine two threads are many times slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def shift_pairs(n, seed=0, size_px=32):
