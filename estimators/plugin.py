@@ -5,6 +5,28 @@ Targets are lazy ``"module:attr"`` strings so that ``hmbench list`` imports noth
 
 import hmbench
 
+#: The paper's learned estimators: (target, name, summary); they need nothing of a dataset.
+LEARNED = (
+    ("hmbench_estimators.cnn.estimators:VggFlow", "vgg-flow",
+     "Paper Sec. 3.1: VGG-A-BN CNN on dense optical flow (learned; --profile, --weights)"),
+    ("hmbench_estimators.cnn.estimators:VggFlowVisual", "vgg-flow-visual",
+     "Paper Sec. 3.1: VGG-A-BN CNN on flow + first frame, early fusion (learned)"),
+    ("hmbench_estimators.cnn.estimators:VggFlowVisualLate", "vgg-flow-visual-late",
+     "Paper Sec. 3.1: flow and first frame in two VGG-A-BN streams, late fusion (learned)"),
+    ("hmbench_estimators.cnn.estimators:VggFlowDoubleVisual", "vgg-flow-double-visual",
+     "Paper Sec. 3.1: VGG-A-BN CNN on flow + both frames, early fusion (learned)"),
+    ("hmbench_estimators.cnn.estimators:VggDoubleVisual", "vgg-double-visual",
+     "Paper Sec. 3.1: VGG-A-BN CNN on both frames, no flow (learned)"),
+    ("hmbench_estimators.cnn.flownet_estimators:FlowNetWhole", "flownet-whole",
+     "Paper Sec. 3.2: FlowNet+ on both frames from random weights, all trained (learned)"),
+    ("hmbench_estimators.cnn.flownet_estimators:FlowNetLast", "flownet-last",
+     "Paper Sec. 3.2: pretrained FlowNetS frozen, only the added layers trained (learned)"),
+    ("hmbench_estimators.cnn.flownet_estimators:FlowNetFinetune", "flownet-finetune",
+     "Paper Sec. 3.2: pretrained FlowNet+ all fine-tuned, learning rate / 100 (learned)"),
+    ("hmbench_estimators.cnn.flownet_estimators:FlowNetOnly", "flownet-only",
+     "Paper Sec. 3.2: trained flownet-last, then only FlowNetS trained, head frozen (learned)"),
+)
+
 
 @hmbench.hookimpl
 def register_estimators(register):
@@ -18,25 +40,8 @@ def register_estimators(register):
     register("hmbench_estimators.kornia_rotation:KorniaRotationEstimator", name="kornia-rotation",
              needs={"camera"},
              summary="Robust rotation fit to DIS flow (RANSAC + Tukey IRLS on SO(3), torch/kornia); gives direction too")
-    register("hmbench_estimators.cnn.estimators:VggFlow", name="vgg-flow", needs=set(),
-             summary="Paper Sec. 3.1: VGG-A-BN CNN on dense optical flow (learned; --profile, --weights)")
-    register("hmbench_estimators.cnn.estimators:VggFlowVisual", name="vgg-flow-visual", needs=set(),
-             summary="Paper Sec. 3.1: VGG-A-BN CNN on flow + first frame, early fusion (learned)")
-    register("hmbench_estimators.cnn.estimators:VggFlowVisualLate", name="vgg-flow-visual-late", needs=set(),
-             summary="Paper Sec. 3.1: flow and first frame in two VGG-A-BN streams, late fusion (learned)")
-    register("hmbench_estimators.cnn.estimators:VggFlowDoubleVisual", name="vgg-flow-double-visual", needs=set(),
-             summary="Paper Sec. 3.1: VGG-A-BN CNN on flow + both frames, early fusion (learned)")
-    register("hmbench_estimators.cnn.estimators:VggDoubleVisual", name="vgg-double-visual", needs=set(),
-             summary="Paper Sec. 3.1: VGG-A-BN CNN on both frames, no flow (learned)")
-    register("hmbench_estimators.cnn.flownet_estimators:FlowNetWhole", name="flownet-whole", needs=set(),
-             summary="Paper Sec. 3.2: FlowNet+ on both frames from random weights, all trained (learned)")
-    register("hmbench_estimators.cnn.flownet_estimators:FlowNetLast", name="flownet-last", needs=set(),
-             summary="Paper Sec. 3.2: pretrained FlowNetS frozen, only the added layers trained (learned)")
-    register("hmbench_estimators.cnn.flownet_estimators:FlowNetFinetune", name="flownet-finetune", needs=set(),
-             summary="Paper Sec. 3.2: pretrained FlowNet+ all fine-tuned, learning rate / 100 (learned)")
-    register("hmbench_estimators.cnn.flownet_estimators:FlowNetOnly", name="flownet-only", needs=set(),
-             summary="Paper Sec. 3.2: trained flownet-last, then only FlowNetS trained, head frozen (learned)")
-
+    for target, name, summary in LEARNED:
+        register(target, name=name, needs=set(), summary=summary)
 
 @hmbench.hookimpl
 def register_commands(cli):
