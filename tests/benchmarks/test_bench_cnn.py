@@ -1,7 +1,10 @@
-"""Inference pairs/s of the five VGG estimators through ``estimate_batch``, at 128x128.
+"""Inference pairs/s of the learned estimators through ``estimate_batch``, at 128x128.
 
-Targets on the 2-core reference machine: ``cpu`` profile >= 200 pairs/s, ``paper`` profile
->= 12 pairs/s, every variant (late fusion runs two streams, so it has the least margin).
+Targets on the 2-core reference machine for the five VGG estimators: ``cpu`` profile >= 200
+pairs/s, ``paper`` profile >= 12 pairs/s, every variant (late fusion runs two streams, so it
+has the least margin). The four FlowNet⁺ estimators share one network (FlowNet⁺ on both
+frames, no flow computed outside it), so ``flownet-last`` stands for all of them: ``cpu``
+>= 100 pairs/s, ``paper`` (full-width FlowNetS) >= 2 pairs/s.
 Checked on the fastest round when benchmarks are enabled (``make bench``); a machine busy
 with other work can miss them (measured idle: 410-1570 pairs/s for the cpu profile, 26-56
 for the paper profile, torch on 2 threads).
@@ -21,13 +24,15 @@ import pytest
 import torch
 
 from hmbench_estimators.cnn import estimators, inputs
+from hmbench_estimators.cnn.flownet_estimators import FlowNetLast
 from tests.helpers_images import random_pairs
 
 TARGET_PAIRS_S = {"cpu": 200.0, "paper": 12.0}
+FLOWNET_TARGET_PAIRS_S = {"cpu": 100.0, "paper": 2.0}
 PAIRS = {"cpu": 128, "paper": 32}
 QUICK_PAIRS = 4
 VARIANTS = [estimators.VggFlow, estimators.VggFlowVisual, estimators.VggFlowVisualLate,
-            estimators.VggFlowDoubleVisual, estimators.VggDoubleVisual]
+            estimators.VggFlowDoubleVisual, estimators.VggDoubleVisual, FlowNetLast]
 
 
 @pytest.fixture(scope="module")
@@ -74,5 +79,5 @@ def test_bench_cnn_estimate_batch(benchmark, cls, profile, all_pairs):
         pairs_per_s=round(pairs_s, 1), pairs_per_s_mean=round(n / benchmark.stats.stats.mean, 1),
         flow_ms_per_pair=round(flow_s / n * 1e3, 2), net_ms_per_pair=round(net_s / n * 1e3, 2),
         torch_threads=torch.get_num_threads(), pairs=n)
-    target = TARGET_PAIRS_S[profile]
+    target = (FLOWNET_TARGET_PAIRS_S if cls is FlowNetLast else TARGET_PAIRS_S)[profile]
     assert pairs_s >= target, f"{cls.name} ({profile}): {pairs_s:.0f} pairs/s at 128x128, target {target:.0f}"
