@@ -18,10 +18,12 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The main job: every registered estimator on the embedded synthetic dataset, then the
-# committed leaderboard is refreshed from that run.
+# committed leaderboard is refreshed from that run, with the paper's Figure 4c (where the
+# trained FlowNet+ suppresses flow) from the two FlowNet+ estimators it trained.
 run: setup
 	$(BIN)/hmbench run --estimators all --out results/make-run
 	$(BIN)/hmbench report results/make-run --out reports/synthetic.md --with-paper
+	$(BIN)/hmbench figure flow-difference --limit 2000 --out reports/synthetic-figures/flow-difference.png
 
 # Benchmarks run once each as correctness checks here; `make bench` times them.
 test: setup

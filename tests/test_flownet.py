@@ -13,12 +13,7 @@ TINY = PROFILES["tiny"]
 FOUR = [fe.FlowNetWhole, fe.FlowNetLast, fe.FlowNetFinetune, fe.FlowNetOnly]
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_flownets_shapes_at_every_scale():
@@ -77,11 +72,11 @@ def test_which_parameters_train_in_each_mode(cls, trained_prefix):
     training.train(model, data, profile, 20.0, trainable=fe.TRAINABLE[cls.trains],
                    learning_rate_factor=cls.learning_rate_factor * 10)
     for name, param in model.named_parameters():
-        moved = not torch.equal(param.detach(), before[name])
         should = name.startswith(trained_prefix)
         assert param.requires_grad == should, name
-        if not should:
-            assert not moved, name
+    for name, value in model.state_dict().items():  # buffers too: frozen batch norm keeps its statistics
+        if not name.startswith(trained_prefix):
+            assert torch.equal(value, before[name]), name
     assert any(not torch.equal(p.detach(), before[n]) for n, p in model.named_parameters() if p.requires_grad)
 
 
@@ -105,9 +100,31 @@ def test_learning_rate_rule():
 def test_tiny_pretraining_lowers_endpoint_error():
     state, report = pretrain.pretrain(pretrain.SETTINGS["tiny"], seed=0)
     epe = report["epe_px"]
-    assert epe["pretrained"] < 0.8 * epe["untrained"]
+    assert epe["pretrained"] < 0.7 * epe["untrained"]
     assert {"dis", "zero_flow"} <= set(epe) and report["held_out_pairs"] > 0
-    flownet.FlowNetS(pretrain.SETTINGS["tiny"].width).load_state_dict(state)
+    slow_and_fast = report["epe_px_by_speed"]["pretrained"]
+    assert slow_and_fast["all"] == pytest.approx(epe["pretrained"]) and set(slow_and_fast) == {"all", "slow", "fast"}
+    assert len(report["history"]) == 10 and report["history"][-1]["step"] == pretrain.SETTINGS["tiny"].steps
+    pretrain.new_flownets(pretrain.SETTINGS["tiny"]).load_state_dict(state)
+
+
+def test_fast_motion_is_oversampled_in_pretraining_batches():
+    mean_flow_px = np.array([0.5] * 90 + [30.0] * 10)
+    p = pretrain._batch_weights(mean_flow_px, balance_px=4.0, balanced_share=1.0)
+    assert p[mean_flow_px > 5].sum() == pytest.approx(0.5)  # two bands, equally likely
+    half = pretrain._batch_weights(mean_flow_px, balance_px=4.0, balanced_share=0.5)
+    assert half.sum() == pytest.approx(1.0) and half[mean_flow_px > 5].sum() == pytest.approx(0.5 * 0.5 + 0.5 * 0.1)
+    assert pretrain._batch_weights(mean_flow_px, None, 0.5) is None
+
+
+def test_flownets_bn_layout_loads_and_rejects_the_other_kind(tmp_path):
+    saved = flownet.FlowNetS(1 / 16, batch_norm=True).state_dict()
+    assert "conv1.1.running_mean" in saved and "conv1.0.bias" not in saved
+    path = tmp_path / "bn.pth"
+    torch.save(saved, path)
+    assert set(flownet.load_flownets_state(path, 1 / 16, batch_norm=True)) == set(saved)
+    with pytest.raises(HmbenchError, match="FlowNetS of width"):
+        flownet.load_flownets_state(path, 1 / 16, batch_norm=False)
 
 
 def test_four_estimators_train_tiny_and_round_trip(tmp_path):
@@ -142,14 +159,14 @@ def test_flownet_only_starts_from_flownet_lasts_head(monkeypatch):
 def test_flownet_weights_from_a_state_dict_file(tmp_path):
     width = pretrain.SETTINGS["tiny"].width
     torch.manual_seed(3)
-    saved = flownet.FlowNetS(width).state_dict()
+    saved = flownet.FlowNetS(width, batch_norm=pretrain.SETTINGS["tiny"].batch_norm).state_dict()
     path = tmp_path / "flownets.pth"
     torch.save({"state_dict": saved}, path)  # the PyTorch port's checkpoint form
-    loaded = flownet.load_flownets_state(path, width)
+    loaded = flownet.load_flownets_state(path, width, batch_norm=True)
     assert set(loaded) == set(saved) and "conv1.0.weight" in loaded and "predict_flow2.weight" in loaded
     assert all(torch.equal(loaded[k], saved[k]) for k in saved)
     with pytest.raises(HmbenchError, match="do not fit"):
-        flownet.load_flownets_state(path, 1.0)
+        flownet.load_flownets_state(path, 1.0, batch_norm=True)
     with pytest.raises(HmbenchError, match="no FlowNetS weights"):
         fe.FlowNetLast(profile="tiny", flownet_weights=tmp_path / "missing.pth")
     est = fe.FlowNetLast(profile="tiny", flownet_weights=path)
@@ -177,7 +194,7 @@ def test_pretrain_command_reports_and_caches():
 
 def test_flownet_whole_ignores_flownet_weights(tmp_path):
     path = tmp_path / "w.pth"
-    torch.save(flownet.FlowNetS(1 / 16).state_dict(), path)
+    torch.save(pretrain.new_flownets(pretrain.SETTINGS["tiny"]).state_dict(), path)
     assert "flownet_weights" not in fe.FlowNetWhole(profile="tiny", flownet_weights=path).describe()["config"]
     assert fe.FlowNetOnly(profile="tiny", flownet_weights=path).describe()["config"]["flownet_weights"] == str(path)
 
@@ -213,3 +230,18 @@ def test_flow_difference_figure_refuses_untrained():
     res = CliRunner().invoke(main, ["figure", "flow-difference", "--profile", "tiny", "--datasets",
                                     "synthetic:lab:train_pairs=90:test_pairs=12"])
     assert res.exit_code != 0 and "not trained" in res.output
+
+
+@pytest.mark.parametrize("k", range(8))
+def test_dihedral_augmentation_keeps_the_pair_exact(k):
+    """A pair whose second frame is the first shifted by (dx, dy) stays a pair shifted by its new flow."""
+    rng = np.random.default_rng(k)
+    first = torch.from_numpy(rng.uniform(-0.5, 0.5, (1, 3, 16, 16)).astype(np.float32))
+    dx, dy = 3, -2
+    second = torch.roll(first, shifts=(dy, dx), dims=(-2, -1))
+    flow_px = torch.tensor([float(dx), float(dy)]).view(1, 2, 1, 1).expand(1, 2, 16, 16)
+    frames, new_flow, valid = pretrain.dihedral(torch.cat([first, second], 1), flow_px,
+                                                torch.ones(1, 16, 16, dtype=torch.bool), k)
+    ndx, ndy = (int(v) for v in new_flow[0, :, 0, 0])
+    assert torch.equal(torch.roll(frames[:, :3], shifts=(ndy, ndx), dims=(-2, -1)), frames[:, 3:])
+    assert bool(valid.all()) and {abs(ndx), abs(ndy)} == {3, 2}

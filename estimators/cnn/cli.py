@@ -37,14 +37,16 @@ def pretrain_flownet(profile: str, seed: int, force: bool, as_json: bool) -> Non
     if as_json:
         click.echo(json.dumps({k: v for k, v in report.items()}, indent=2))
         return
-    epe = report["epe_px"]
+    by_speed = report["epe_px_by_speed"]
+    fast_px = report["fast_px"]
     table = Table(title=f"FlowNetS pretraining ({profile}, seed {seed}, cache {report['cache']}): "
                         f"EPE on {report['held_out_pairs']} held-out synthetic pairs")
-    for col in ("flow", "EPE px"):
+    for col in ("flow", "EPE px, all", f"slow (< {fast_px:g} px)", f"fast ({report['held_out_fast_pairs']} pairs)"):
         table.add_column(col)
     for label, key in (("untrained FlowNetS", "untrained"), ("pretrained FlowNetS", "pretrained"),
                        ("OpenCV DIS (medium)", "dis"), ("zero flow", "zero_flow")):
-        table.add_row(label, f"{epe[key]:.3f}")
+        table.add_row(label, *("-" if by_speed[key][part] is None else f"{by_speed[key][part]:.3f}"
+                               for part in ("all", "slow", "fast")))
     Console().print(table)
     err.print(f"weights: {report['path']}", highlight=False)
 

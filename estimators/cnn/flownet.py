@@ -36,7 +36,10 @@ release (``conv1.0.weight``, ``conv1.0.bias``, ... ``conv6_1.0.bias``, ``deconv5
 ... ``deconv2.0.weight``, ``predict_flow6.weight`` ... ``predict_flow2.weight``,
 ``upsampled_flow6_to_5.weight`` ... ``upsampled_flow3_to_2.weight``), the convolutions
 with biases, the transposed ones without; a file holding either that dict or
-``{"state_dict": ...}`` (the port's checkpoint form). Shapes must match ``width``.
+``{"state_dict": ...}`` (the port's checkpoint form). Shapes must match ``width``. The
+``cpu`` and ``tiny`` profiles use FlowNetS-BN, whose contracting convolutions have no bias
+and are followed by batch normalisation (``conv1.1.weight``, ``conv1.1.running_mean`` ...:
+the port's ``flownets_bn`` layout).
 
 FlowNet⁺ (``FlowNetPlus``): FlowNetS, then on ``predict_flow2`` (2 channels at S/4) three
 3x3 convolutions of 32, 64 and 128 filters with ReLU and a 2x2 max-pool after the first two,
@@ -67,7 +70,10 @@ HEAD_CHANNELS = (32, 64, 128)
 INPUT_MULTIPLE = 64
 
 
-def _conv(cin: int, cout: int, k: int, stride: int) -> nn.Sequential:
+def _conv(cin: int, cout: int, k: int, stride: int, batch_norm: bool) -> nn.Sequential:
+    if batch_norm:  # FlowNetS-BN: no conv bias, BN after the convolution (keys convN.0, convN.1)
+        return nn.Sequential(nn.Conv2d(cin, cout, k, stride, (k - 1) // 2, bias=False), nn.BatchNorm2d(cout),
+                             nn.LeakyReLU(0.1, inplace=True))
     return nn.Sequential(nn.Conv2d(cin, cout, k, stride, (k - 1) // 2, bias=True), nn.LeakyReLU(0.1, inplace=True))
 
 
@@ -86,15 +92,20 @@ class FlowNetS(nn.Module):
     ``forward`` returns in training mode the tuple ``(flow2, flow3, flow4, flow5, flow6)``,
     flow2 ``(B, 2, S/4, S/4)`` ... flow6 ``(B, 2, S/64, S/64)``; in evaluation mode flow2
     alone. Values: input-resolution pixels / ``DIV_FLOW``.
+
+    ``batch_norm`` gives FlowNetS-BN (batch normalisation after each contracting
+    convolution, as in the common PyTorch port's ``flownets_bn``): the same network, but it
+    trains in the few thousand steps a CPU affords; the published one does not.
     """
 
-    def __init__(self, width: float = 1.0) -> None:
+    def __init__(self, width: float = 1.0, batch_norm: bool = False) -> None:
         super().__init__()
         self.width = float(width)
+        self.batch_norm = bool(batch_norm)
         c = {name: scaled_channels(ch, width) for name, _, _, ch in CONTRACTING}
         cin = 6
         for name, k, stride, _ in CONTRACTING:
-            setattr(self, name, _conv(cin, c[name], k, stride))
+            setattr(self, name, _conv(cin, c[name], k, stride, batch_norm))
             cin = c[name]
         d5, d4, d3, d2 = (scaled_channels(v, width) for v in (512, 256, 128, 64))
         self.deconv5 = _deconv(c["conv6_1"], d5)
@@ -204,12 +215,12 @@ class FlowNetPlus(nn.Module):
         head: the added layers (``head.*``).
     """
 
-    def __init__(self, width: float = 1.0, net_px: int = 128) -> None:
+    def __init__(self, width: float = 1.0, net_px: int = 128, batch_norm: bool = False) -> None:
         super().__init__()
         if net_px % INPUT_MULTIPLE or net_px <= 0:
             raise ValueError(f"net_px must be a positive multiple of {INPUT_MULTIPLE}, got {net_px}")
         self.net_px = int(net_px)
-        self.flownet = FlowNetS(width)
+        self.flownet = FlowNetS(width, batch_norm)
         self.head = SpeedHead(net_px // 4)
 
     def flow2(self, x: torch.Tensor) -> torch.Tensor:
@@ -223,7 +234,7 @@ class FlowNetPlus(nn.Module):
         return self.head(self.flow2(x))
 
 
-def load_flownets_state(path: Path, width: float) -> dict[str, torch.Tensor]:
+def load_flownets_state(path: Path, width: float, batch_norm: bool = False) -> dict[str, torch.Tensor]:
     """FlowNetS weights from a file in the documented layout (module docstring), checked.
 
     Accepts a plain state dict, ``{"state_dict": ...}`` or an hmbench checkpoint
@@ -244,12 +255,13 @@ def load_flownets_state(path: Path, width: float) -> dict[str, torch.Tensor]:
     if not isinstance(state, dict):
         raise HmbenchError(f"{path} holds no state dict", hint="torch.save(model.state_dict(), path)")
     state = {k.removeprefix("module."): v for k, v in state.items()}
-    net = FlowNetS(width)
+    net = FlowNetS(width, batch_norm)
     try:
         net.load_state_dict(state)
     except RuntimeError as exc:
-        raise HmbenchError(f"FlowNetS weights {path} do not fit a FlowNetS of width {width:g}: "
+        kind = "FlowNetS-BN" if batch_norm else "FlowNetS"
+        raise HmbenchError(f"FlowNetS weights {path} do not fit a {kind} of width {width:g}: "
                            f"{str(exc).splitlines()[0][:200]}",
-                           hint="see hmbench_estimators.cnn.flownet for the key layout; the width follows "
-                                "the profile (paper: 1)") from None
+                           hint="see hmbench_estimators.cnn.flownet for the key layout; width and batch "
+                                "normalisation follow the profile (paper: width 1, no batch norm)") from None
     return net.state_dict()

@@ -11,7 +11,8 @@ name                   starts from                    trains
 
 Input: both frames (6 channels, layout ``first+second``), as value/255 - 0.5, resized to
 the FlowNetS input side of the profile (``pretrain.SETTINGS``: cpu 128, tiny 64, paper
-128). FlowNetS's width follows the pretraining settings too (cpu 1/4, tiny 1/16, paper 1).
+128). FlowNetS's width and normalisation follow the pretraining settings too (cpu 1/4 and
+tiny 1/16 with batch normalisation, paper 1 without: the published network).
 Training is the shared trainer (``training.train``: L2 on normalised speed, Adam, batches
 of 32, bin-balanced epochs, best validation epoch), with its ``trainable`` predicate and
 ``learning_rate_factor``.
@@ -61,7 +62,7 @@ class FlowNetEstimator(VggEstimator):
             instead of hmbench's own pretraining (ignored by ``flownet-whole``).
     """
 
-    version = "1"
+    version = "2"  # 2: FlowNetS-BN for the cpu and tiny profiles
     layout = inputs.DOUBLE_VISUAL
     start: ClassVar[str] = "random"  # random | pretrained | last
     trains: ClassVar[str] = "all"  # a key of TRAINABLE
@@ -92,20 +93,22 @@ class FlowNetEstimator(VggEstimator):
         start = {"random": "random weights", "last": "the trained flownet-last"}.get(self.start, "pretrained FlowNetS")
         info["training"].update({"network": "FlowNet+ (FlowNetS + 3 conv + FC 128 + sigmoid)", "starts_from": start,
                                  "trains": self.trains, "learning_rate_factor": self.learning_rate_factor,
-                                 "flownet_width": s.width, "flownet_input_px": s.net_px})
+                                 "flownet_width": s.width, "flownet_batch_norm": s.batch_norm,
+                                 "flownet_input_px": s.net_px})
         if self.start != "random":
             info["training"]["flownets"] = ({"file_sha256": self._flownet_sha256} if self._flownet_sha256 else
                                             {"pretraining": {**s.to_dict(), "version": pretrain.VERSION}})
         return info
 
     def build_model(self) -> FlowNetPlus:  # type: ignore[override]
-        return FlowNetPlus(self.settings.width, self.settings.net_px)
+        return FlowNetPlus(self.settings.width, self.settings.net_px, self.settings.batch_norm)
 
     def _meta(self) -> dict[str, Any]:
         meta = {"architecture": self.name, "layout": self.layout.name, "profile": self.profile.to_dict(),
                 "speed_scale_deg_per_dt": self.scale_deg_per_dt, "image_mean": inputs.IMAGE_MEAN,
                 "seed": self.seed, "training": self.training_summary}
         meta["network"] = {"base": "flownet-plus", "flownet_width": self.settings.width,
+                           "flownet_batch_norm": self.settings.batch_norm,
                            "net_px": self.settings.net_px, "input_px": self.profile.input_px}
         if self.pretrain_report:
             meta["flownets_pretraining"] = {k: v for k, v in self.pretrain_report.items() if k != "history"}
@@ -119,7 +122,7 @@ class FlowNetEstimator(VggEstimator):
 
     def _flownets_state(self, progress: TrainingProgress) -> dict[str, torch.Tensor]:
         if self.flownet_weights is not None:
-            return load_flownets_state(self.flownet_weights, self.settings.width)
+            return load_flownets_state(self.flownet_weights, self.settings.width, self.settings.batch_norm)
         state, report = pretrain.pretrained_flownets(self.profile, self.seed, log=progress.message)
         self.pretrain_report = report
         epe = report["epe_px"]

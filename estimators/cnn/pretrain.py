@@ -1,13 +1,18 @@
 """Pretraining FlowNetS on the synthetic generator's exact flow (the role FlyingChairs played).
 
 No pretrained FlowNetS can be downloaded here, so hmbench trains it itself: pairs of a
-synthetic ``lab`` world with its own seed (``PRETRAIN_SEED_OFFSET + seed``, so neither the
-benchmark's train nor its test pairs are among them), rendered at the network's input
+few synthetic ``lab`` worlds with their own seeds (``PRETRAIN_SEED_OFFSET + 1000 * seed + k``,
+so neither the benchmark's train nor its test pairs are among them), rendered at the network's input
 side, their exact flow ``truth_extra["flow"]`` as target, the multi-scale endpoint-error
-loss (``flownet.multiscale_epe``), Adam. The last sequence of that world's train split is
-held out: the report gives the endpoint error (EPE, input pixels, per pair the mean over
-valid pixels: not occluded, finite, at most the input side long, then the mean over pairs) there of the untrained network, of the pretrained one and of
-OpenCV's DIS flow (``hmbench.flow``, the flow the VGG estimators use) on the same pairs.
+loss (``flownet.multiscale_epe``), Adam with a one-cycle schedule, batches that over-sample
+fast motion (``PretrainSettings.balance_px``), each batch flipped or transposed at random
+(``dihedral``). The scored pairs come from another world's test split: the report gives
+the endpoint error there (EPE, input pixels; per pair
+the mean over valid pixels: not occluded, finite, at most the input side long; then the
+mean over pairs) of the untrained network, the pretrained one, OpenCV's DIS flow
+(``hmbench.flow``, the flow the VGG estimators use) and zero flow, over all held-out pairs
+and separately over slow and fast ones (mean true flow below / above ``FAST_PX``): the
+mean is dominated by the few fast pairs, where DIS fails.
 
 The result is cached under ``<cache>/flownet-pretrain/<key>/`` (``flownets.pt``, an
 ``hmbench-checkpoint/1`` with architecture ``flownets``; ``report.json``), keyed by the
@@ -31,15 +36,17 @@ from hmbench.errors import HmbenchError
 from hmbench.protocol import from_command_line
 
 from hmbench_estimators.cnn import checkpoint
-from hmbench_estimators.cnn.flownet import FlowNetS, endpoint_error_px, multiscale_epe
+from hmbench_estimators.cnn.flownet import MULTISCALE_WEIGHTS, FlowNetS, endpoint_error_px, multiscale_epe
 from hmbench_estimators.cnn.inputs import IMAGE_MEAN
 from hmbench_estimators.cnn.profiles import Profile
 
-VERSION = "3"
+VERSION = "4"
 FILE = "flownets.pt"
 REPORT = "report.json"
 PRETRAIN_SEED_OFFSET = 1000
 _EVAL_BATCH = 32
+#: Held-out pairs are reported in two groups by their mean true flow: slow below this, fast above.
+FAST_PX = 5.0
 
 
 @dataclass(frozen=True)
@@ -49,37 +56,63 @@ class PretrainSettings:
     Attributes:
         width: FlowNetS channel multiplier (1: published).
         net_px: input side (multiple of 64); frames are rendered at it.
-        train_pairs, held_out_pairs: the pretraining world's train split has three sequences,
-            ``train_pairs / 2`` pairs each; the first two are trained on, ``held_out_pairs``
-            pairs spread over the last are scored (at most ``train_pairs / 2``).
-        epochs, batch_size, learning_rate: Adam schedule.
+        batch_norm: FlowNetS-BN (``flownet.FlowNetS``); the short CPU schedules need it.
+        worlds, train_pairs: the pairs trained on come from the train splits of ``worlds``
+            synthetic lab worlds (three sequences, each its own room and head motion),
+            ``train_pairs`` in all: many short sequences, because neighbouring pairs of one
+            sequence are nearly the same and a network memorises a few rooms.
+        held_out_pairs: scored pairs, spread over the test split of one more world.
+        steps, batch_size, learning_rate: Adam with a one-cycle schedule peaking at
+            ``learning_rate``, ``steps`` batches drawn with replacement.
+        balance_px, balanced_share: batches draw ``balanced_share`` of their pairs so that each
+            band of ``balance_px`` px of mean true flow is equally likely, the rest uniformly
+            (``balance_px`` None: all uniformly). Head motion is mostly still, so without it the
+            fast pairs that dominate the endpoint error are rarely seen (FlyingChairs, the
+            original pretraining set, has a broad motion distribution); with only balanced
+            batches the network never learns to say "almost still" precisely.
+        loss_weights: multi-scale loss weights of flow2 ... flow6 (``flownet.MULTISCALE_WEIGHTS``
+            is the published long schedule's; short schedules weigh every scale equally, so
+            that flow2, the scale FlowNet⁺ reads, learns early).
     """
 
     width: float
     net_px: int
+    batch_norm: bool
+    worlds: int
     train_pairs: int
     held_out_pairs: int
-    epochs: int
+    steps: int
     batch_size: int
     learning_rate: float
+    balance_px: float | None
+    balanced_share: float
+    loss_weights: tuple[float, ...]
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
 
 SETTINGS: dict[str, PretrainSettings] = {
-    "paper": PretrainSettings(width=1.0, net_px=128, train_pairs=20000, held_out_pairs=1000, epochs=30,
-                              batch_size=8, learning_rate=1e-4),
-    "cpu": PretrainSettings(width=0.25, net_px=128, train_pairs=1000, held_out_pairs=100, epochs=14,
-                            batch_size=16, learning_rate=2e-4),
-    "tiny": PretrainSettings(width=1 / 16, net_px=64, train_pairs=48, held_out_pairs=12, epochs=4,
-                             batch_size=8, learning_rate=1e-3),
+    "paper": PretrainSettings(width=1.0, net_px=128, batch_norm=False, worlds=40, train_pairs=40000,
+                              held_out_pairs=1000, steps=100_000, batch_size=8, learning_rate=1e-4,
+                              balance_px=4.0, balanced_share=0.5, loss_weights=MULTISCALE_WEIGHTS),
+    "cpu": PretrainSettings(width=0.25, net_px=128, batch_norm=True, worlds=16, train_pairs=6000,
+                            held_out_pairs=100, steps=3000, batch_size=16, learning_rate=1e-3,
+                            balance_px=4.0, balanced_share=0.5, loss_weights=(1.0,) * 5),
+    "tiny": PretrainSettings(width=1 / 16, net_px=64, batch_norm=True, worlds=2, train_pairs=48,
+                             held_out_pairs=12, steps=80, batch_size=8, learning_rate=1e-2,
+                             balance_px=None, balanced_share=0.0, loss_weights=(1.0,) * 5),
 }
 
 
 def settings_for(profile: Profile) -> PretrainSettings:
     """The pretraining settings of a profile (unknown profile names fall back to ``cpu``'s)."""
     return SETTINGS.get(profile.name, SETTINGS["cpu"])
+
+
+def new_flownets(settings: PretrainSettings) -> FlowNetS:
+    """A freshly initialised FlowNetS of these settings' width and normalisation."""
+    return FlowNetS(settings.width, settings.batch_norm)
 
 
 def frames_tensor(first: np.ndarray, second: np.ndarray) -> torch.Tensor:
@@ -89,33 +122,56 @@ def frames_tensor(first: np.ndarray, second: np.ndarray) -> torch.Tensor:
 
 
 def synthetic_flow_pairs(settings: PretrainSettings, seed: int) -> dict[str, np.ndarray]:
-    """Render the pretraining world: ``first``, ``second`` (N, S, S, 3) uint8, ``flow`` (N, S, S, 2)
+    """Render the pretraining pairs: ``first``, ``second`` (N, S, S, 3) uint8, ``flow`` (N, S, S, 2)
     float32 px (0 where not valid), ``valid`` (N, S, S) bool (not occluded, finite, at most S px
-    long: the synthetic truth is undefined elsewhere) and ``held_out`` (N,) bool (the last
-    sequence)."""
+    long: the synthetic truth is undefined elsewhere), ``mean_flow_px`` (N,) mean valid true
+    flow length and ``held_out`` (N,) bool (the scored pairs)."""
+    protocol = from_command_line(5, f"{settings.net_px}x{settings.net_px}")
+    per_world = max(3, settings.train_pairs // settings.worlds)
+    parts = [_render_pairs(_world(seed, k, per_world, 1), "train", protocol, settings.net_px, None)
+             for k in range(settings.worlds)]
+    held = _render_pairs(_world(seed, settings.worlds, 3, settings.held_out_pairs * 10), "test", protocol,
+                         settings.net_px, settings.held_out_pairs)
+    data = {key: np.concatenate([part[key] for part in [*parts, held]]) for key in held}
+    data["held_out"] = np.arange(len(data["flow"])) >= sum(len(part["flow"]) for part in parts)
+    return data
+
+
+def _world(seed: int, index: int, train_pairs: int, test_pairs: int) -> Any:
+    """The ``index``-th pretraining world: a lab of its own seed, unrelated to any benchmark seed."""
     from hmbench_datasets.synthetic.dataset import SyntheticDataset
 
-    n = settings.train_pairs * 3 // 2
-    dataset = SyntheticDataset(f"lab:seed={PRETRAIN_SEED_OFFSET + seed}:train_pairs={n}:test_pairs=1")
-    protocol = from_command_line(5, f"{settings.net_px}x{settings.net_px}")
-    first, second, flows, valid, ids = [], [], [], [], []
-    for pair in dataset.pairs("train", protocol):
-        first.append(pair.first)
-        second.append(pair.second)
+    world_seed = PRETRAIN_SEED_OFFSET + 1000 * seed + index
+    return SyntheticDataset(f"lab:seed={world_seed}:train_pairs={train_pairs}:test_pairs={test_pairs}")
+
+
+def _render_pairs(dataset: Any, split: str, protocol: Any, size_px: int, keep: int | None) -> dict[str, np.ndarray]:
+    """The pairs of one split (every ``len / keep``-th one when ``keep`` is given) as arrays."""
+    pairs = list(dataset.pairs(split, protocol))
+    if keep is not None:
+        pairs = pairs[::max(1, len(pairs) // keep)][:keep]
+    flows, valid = [], []
+    for pair in pairs:
         f = np.asarray(pair.truth_extra["flow"], dtype=np.float32)
         ok = ~np.asarray(pair.truth_extra["occlusion_mask"], bool) & np.isfinite(f).all(-1) \
-            & (np.linalg.norm(np.nan_to_num(f), axis=-1) <= settings.net_px)
+            & (np.linalg.norm(np.nan_to_num(f), axis=-1) <= size_px)
         flows.append(np.where(ok[..., None], f, 0.0).astype(np.float32))
         valid.append(ok)
-        ids.append(pair.pair_id)
-    last_seq = ids[-1].split("/")[1]
-    held_out = np.array([i.split("/")[1] == last_seq for i in ids])
-    return {"first": np.stack(first), "second": np.stack(second), "flow": np.stack(flows), "valid": np.stack(valid),
-            "held_out": held_out}
+    flow_px, valid_px = np.stack(flows), np.stack(valid)
+    return {"first": np.stack([p.first for p in pairs]), "second": np.stack([p.second for p in pairs]),
+            "flow": flow_px, "valid": valid_px,
+            "mean_flow_px": _mean_valid(np.linalg.norm(flow_px, axis=-1), valid_px)}
 
 
-def evaluate_epe(net: FlowNetS, data: dict[str, np.ndarray], indices: np.ndarray) -> float:
-    """Mean endpoint error (input px) of ``net`` over the pairs at ``indices``."""
+def _mean_valid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(N, H, W) values, (N, H, W) bool -> (N,) mean over each pair's valid pixels (0 if none)."""
+    count = valid.reshape(len(valid), -1).sum(1)
+    total = np.where(valid, values, 0.0).reshape(len(valid), -1).sum(1)
+    return np.where(count > 0, total / np.maximum(count, 1), 0.0)
+
+
+def network_epe(net: FlowNetS, data: dict[str, np.ndarray], indices: np.ndarray) -> np.ndarray:
+    """Per-pair endpoint error (input px) of ``net`` over the pairs at ``indices``, (len(indices),)."""
     net.eval()
     errs = []
     with torch.inference_mode():
@@ -125,60 +181,97 @@ def evaluate_epe(net: FlowNetS, data: dict[str, np.ndarray], indices: np.ndarray
             target = torch.from_numpy(data["flow"][idx].transpose(0, 3, 1, 2).copy())
             valid = torch.from_numpy(data["valid"][idx])
             errs.append(endpoint_error_px(net(x), target, valid).double().numpy())
-    return float(np.concatenate(errs).mean())
+    return np.concatenate(errs)
 
 
-def dis_epe(data: dict[str, np.ndarray], indices: np.ndarray) -> float:
-    """Mean endpoint error (px) of OpenCV DIS (``hmbench.flow``) on the same pairs."""
+def dis_epe(data: dict[str, np.ndarray], indices: np.ndarray) -> np.ndarray:
+    """Per-pair endpoint error (px) of OpenCV DIS (``hmbench.flow``) on the same pairs."""
     est = flow.dense_flow_batch(list(data["first"][indices]), list(data["second"][indices]), "dis")
     est = np.nan_to_num(est, nan=0.0, posinf=0.0, neginf=0.0)
-    err = np.linalg.norm(est - data["flow"][indices], axis=-1)
-    valid = data["valid"][indices]
-    return float(np.mean([e[v].mean() if v.any() else 0.0 for e, v in zip(err, valid)]))
+    return _mean_valid(np.linalg.norm(est - data["flow"][indices], axis=-1), data["valid"][indices])
+
+
+def _summary(per_pair: np.ndarray, fast: np.ndarray) -> dict[str, float | None]:
+    """Mean endpoint error over all held-out pairs, the slow ones and the fast ones (None: no such pair)."""
+    return {"all": float(per_pair.mean()), "slow": float(per_pair[~fast].mean()) if (~fast).any() else None,
+            "fast": float(per_pair[fast].mean()) if fast.any() else None}
+
+
+def dihedral(frames: torch.Tensor, flow_px: torch.Tensor, valid: torch.Tensor,
+             k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The ``k``-th (0..7) of the square's eight flips and transposes, applied to (B, 6, S, S)
+    frames, (B, 2, S, S) flow and (B, S, S) valid, the flow's components moved with it: an
+    exact new training pair (a left-right flip turns rightward motion leftward)."""
+    if k & 1:  # left-right
+        frames, flow_px, valid = frames.flip(-1), flow_px.flip(-1) * flow_px.new_tensor([-1.0, 1.0])[:, None, None], \
+            valid.flip(-1)
+    if k & 2:  # up-down
+        frames, flow_px, valid = frames.flip(-2), flow_px.flip(-2) * flow_px.new_tensor([1.0, -1.0])[:, None, None], \
+            valid.flip(-2)
+    if k & 4:  # transpose: x and y swap
+        frames, flow_px, valid = frames.transpose(-1, -2), flow_px.transpose(-1, -2).flip(1), valid.transpose(-1, -2)
+    return frames.contiguous(), flow_px.contiguous(), valid.contiguous()
+
+
+def _batch_weights(mean_flow_px: np.ndarray, balance_px: float | None, balanced_share: float) -> np.ndarray | None:
+    """(N,) sampling probabilities: ``balanced_share`` spread so that every ``balance_px`` band of
+    mean flow is equally likely, the rest uniform (None: uniform)."""
+    if balance_px is None or balanced_share <= 0:
+        return None
+    band = (mean_flow_px // balance_px).astype(int)
+    balanced = 1.0 / np.bincount(band)[band]
+    return balanced_share * balanced / balanced.sum() + (1.0 - balanced_share) / len(mean_flow_px)
 
 
 def pretrain(settings: PretrainSettings, seed: int = 0, log: Any = None) -> tuple[dict[str, torch.Tensor],
                                                                                     dict[str, Any]]:
-    """Pretrain a FlowNetS; (state dict, report: EPE of untrained / pretrained / DIS, timing)."""
+    """Pretrain a FlowNetS; (state dict, report: held-out EPE of untrained / pretrained / DIS /
+    zero flow, each over all, slow and fast pairs, and timing)."""
     log = log or (lambda text: None)
     t0 = time.perf_counter()
     data = synthetic_flow_pairs(settings, seed)
     render_s = time.perf_counter() - t0
     train_idx, held_idx = np.flatnonzero(~data["held_out"]), np.flatnonzero(data["held_out"])
-    held_idx = held_idx[::max(1, held_idx.size // settings.held_out_pairs)][:settings.held_out_pairs]
-    if train_idx.size == 0 or held_idx.size == 0:
-        raise HmbenchError("pretraining needs train and held-out pairs", hint="raise train_pairs / held_out_pairs")
+    fast = data["mean_flow_px"][held_idx] >= FAST_PX
     torch.manual_seed(seed)
-    net = FlowNetS(settings.width)
-    untrained = evaluate_epe(net, data, held_idx)
+    net = new_flownets(settings)
+    untrained = network_epe(net, data, held_idx)
     optimizer = torch.optim.Adam(net.parameters(), lr=settings.learning_rate)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=settings.learning_rate,
+                                                   total_steps=settings.steps, pct_start=0.1)
     rng = np.random.default_rng([seed, 7])
-    history = []
+    p = _batch_weights(data["mean_flow_px"][train_idx], settings.balance_px, settings.balanced_share)
+    history, loss_sum, seen = [], 0.0, 0
+    log_every = max(1, settings.steps // 10)
     t1 = time.perf_counter()
-    for epoch in range(settings.epochs):
-        net.train()
-        order = rng.permutation(train_idx)
-        loss_sum, seen = 0.0, 0
-        for lo in range(0, len(order), settings.batch_size):
-            idx = np.sort(order[lo:lo + settings.batch_size])
-            x = frames_tensor(data["first"][idx], data["second"][idx])
-            target = torch.from_numpy(data["flow"][idx].transpose(0, 3, 1, 2).copy())
-            loss = multiscale_epe(net(x), target, torch.from_numpy(data["valid"][idx]))
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            loss_sum += float(loss.detach()) * len(idx)
-            seen += len(idx)
-        history.append({"epoch": epoch + 1, "train_loss": loss_sum / max(seen, 1)})
-        log(f"flownets pretraining: epoch {epoch + 1}/{settings.epochs}  loss {loss_sum / max(seen, 1):.4f}")
+    net.train()
+    for step in range(1, settings.steps + 1):
+        idx = np.sort(rng.choice(train_idx, settings.batch_size, replace=True, p=p))
+        x, target, valid = dihedral(frames_tensor(data["first"][idx], data["second"][idx]),
+                                    torch.from_numpy(data["flow"][idx].transpose(0, 3, 1, 2).copy()),
+                                    torch.from_numpy(data["valid"][idx]), int(rng.integers(8)))
+        loss = multiscale_epe(net(x), target, valid, settings.loss_weights)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        schedule.step()
+        loss_sum, seen = loss_sum + float(loss.detach()), seen + 1
+        if step % log_every == 0 or step == settings.steps:
+            history.append({"step": step, "train_loss": loss_sum / seen})
+            log(f"flownets pretraining: step {step}/{settings.steps}  loss {loss_sum / seen:.4f}")
+            loss_sum, seen = 0.0, 0
     train_s = time.perf_counter() - t1
-    pretrained = evaluate_epe(net, data, held_idx)
+    pretrained = network_epe(net, data, held_idx)
+    zero = data["mean_flow_px"][held_idx]
+    dis = dis_epe(data, held_idx)
     report = {"settings": settings.to_dict(), "seed": seed, "dataset_seed": PRETRAIN_SEED_OFFSET + seed,
               "train_pairs": int(train_idx.size), "held_out_pairs": int(held_idx.size),
-              "epe_px": {"untrained": untrained, "pretrained": pretrained, "dis": dis_epe(data, held_idx),
-                         "zero_flow": float(np.mean([np.linalg.norm(f, axis=-1)[v].mean() if v.any() else 0.0
-                                                     for f, v in zip(data["flow"][held_idx],
-                                                                     data["valid"][held_idx])]))},
+              "held_out_fast_pairs": int(fast.sum()), "fast_px": FAST_PX,
+              "epe_px": {"untrained": float(untrained.mean()), "pretrained": float(pretrained.mean()),
+                         "dis": float(dis.mean()), "zero_flow": float(zero.mean())},
+              "epe_px_by_speed": {name: _summary(values, fast) for name, values in
+                                  (("untrained", untrained), ("pretrained", pretrained),
+                                   ("dis", dis), ("zero_flow", zero))},
               "render_s": render_s, "train_s": train_s, "history": history}
     return net.eval().state_dict(), report
 
@@ -193,7 +286,7 @@ def pretrained_flownets(profile: Profile, seed: int = 0, log: Any = None, force:
     """The cached pretrained FlowNetS of ``profile`` and ``seed`` (pretrained on first use).
 
     Returns:
-        (state dict of ``FlowNetS(settings.width)``, report; ``report["cache"]`` is hit or miss).
+        (state dict of ``new_flownets(settings)``, report; ``report["cache"]`` is hit or miss).
     """
     settings = settings_for(profile)
     directory = cache_directory(settings, seed)
@@ -202,7 +295,7 @@ def pretrained_flownets(profile: Profile, seed: int = 0, log: Any = None, force:
     if not force and (directory / FILE).is_file():
         try:
             state, _ = checkpoint.load_checkpoint(directory / FILE, expected)
-            FlowNetS(settings.width).load_state_dict(state)
+            new_flownets(settings).load_state_dict(state)
             report = json.loads((directory / REPORT).read_text())
             return state, {**report, "cache": "hit", "path": str(directory / FILE)}
         except Exception as exc:  # an unreadable entry is pretrained again

@@ -187,7 +187,7 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
         for epoch in range(start, profile.epochs):
             t0 = time.perf_counter()
             order = train_idx[balanced_epoch(train_bins, profile.samples_per_bin, np.random.default_rng([seed, epoch]))]
-            model.train()
+            train_mode(model)
             loss_sum, seen = 0.0, 0
             for step in range(steps):
                 batch = np.sort(order[step * profile.batch_size:(step + 1) * profile.batch_size])
@@ -226,6 +226,17 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
     best_val = next((h["val_wme_deg"] for h in history if h["epoch"] == best_epoch), None)
     return TrainResult(best_epoch=best_epoch, best_val_wme_deg=best_val, history=history, resumed_after_epoch=start,
                        train_pairs=int(train_idx.size), val_pairs=int(val_idx.size))
+
+
+def train_mode(model: nn.Module) -> None:
+    """``model.train()``, except that modules whose parameters are all frozen stay in
+    evaluation mode: a frozen part with batch normalisation must keep its running
+    statistics and normalise as it will at inference, or "frozen" would still change it."""
+    model.train()
+    for module in model.modules():
+        params = list(module.parameters())
+        if params and not any(p.requires_grad for p in params):
+            module.eval()
 
 
 def _save_resume(path: Path, model: nn.Module, optimizer: torch.optim.Optimizer, history: list[dict[str, Any]],
