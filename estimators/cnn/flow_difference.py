@@ -47,7 +47,7 @@ def flow_difference(only: torch.nn.Module, last: torch.nn.Module, pairs: Iterabl
         total = diff.sum(0, dtype=np.float64) if total is None else total + diff.sum(0, dtype=np.float64)
         n += len(chunk)
         for d, p in zip(diff, chunk):
-            mask = (p.truth_extra or {}).get("hand_mask") if p.truth_extra else None
+            mask = (p.truth_extra or {}).get("hand_mask")
             if mask is None:
                 continue
             hand = cv2.resize(np.asarray(mask, np.uint8), d.shape[::-1], interpolation=cv2.INTER_NEAREST) > 0
