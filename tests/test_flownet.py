@@ -245,3 +245,13 @@ def test_dihedral_augmentation_keeps_the_pair_exact(k):
     ndx, ndy = (int(v) for v in new_flow[0, :, 0, 0])
     assert torch.equal(torch.roll(frames[:, :3], shifts=(ndy, ndx), dims=(-2, -1)), frames[:, 3:])
     assert bool(valid.all()) and {abs(ndx), abs(ndy)} == {3, 2}
+
+
+def test_pretraining_cache_follows_the_generator_version(monkeypatch):
+    """Other renders are other pretraining data: a new generator version must not reuse old weights."""
+    from hmbench_datasets.synthetic.dataset import SyntheticDataset
+
+    settings = pretrain.SETTINGS["tiny"]
+    before = pretrain.cache_directory(settings, 0)
+    monkeypatch.setattr(SyntheticDataset, "version", SyntheticDataset.version + "-next")
+    assert pretrain.cache_directory(settings, 0) != before

@@ -16,7 +16,8 @@ mean is dominated by the few fast pairs, where DIS fails.
 
 The result is cached under ``<cache>/flownet-pretrain/<key>/`` (``flownets.pt``, an
 ``hmbench-checkpoint/1`` with architecture ``flownets``; ``report.json``), keyed by the
-settings below, the profile and the seed, and shared by every estimator that needs it.
+settings below, the seed and the synthetic generator's version, and shared by every
+estimator that needs it.
 """
 
 from __future__ import annotations
@@ -32,7 +33,6 @@ import numpy as np
 import torch
 
 from hmbench import cache, flow
-from hmbench.errors import HmbenchError
 from hmbench.protocol import from_command_line
 
 from hmbench_estimators.cnn import checkpoint
@@ -137,12 +137,23 @@ def synthetic_flow_pairs(settings: PretrainSettings, seed: int) -> dict[str, np.
     return data
 
 
+def _world_seed(seed: int, index: int) -> int:
+    return PRETRAIN_SEED_OFFSET + 1000 * seed + index
+
+
 def _world(seed: int, index: int, train_pairs: int, test_pairs: int) -> Any:
     """The ``index``-th pretraining world: a lab of its own seed, unrelated to any benchmark seed."""
     from hmbench_datasets.synthetic.dataset import SyntheticDataset
 
-    world_seed = PRETRAIN_SEED_OFFSET + 1000 * seed + index
-    return SyntheticDataset(f"lab:seed={world_seed}:train_pairs={train_pairs}:test_pairs={test_pairs}")
+    return SyntheticDataset(f"lab:seed={_world_seed(seed, index)}:train_pairs={train_pairs}"
+                            f":test_pairs={test_pairs}")
+
+
+def _generator_version() -> str:
+    """The synthetic generator's version: other renders are other pretraining data."""
+    from hmbench_datasets.synthetic.dataset import SyntheticDataset
+
+    return SyntheticDataset.version
 
 
 def _render_pairs(dataset: Any, split: str, protocol: Any, size_px: int, keep: int | None) -> dict[str, np.ndarray]:
@@ -264,7 +275,9 @@ def pretrain(settings: PretrainSettings, seed: int = 0, log: Any = None) -> tupl
     pretrained = network_epe(net, data, held_idx)
     zero = data["mean_flow_px"][held_idx]
     dis = dis_epe(data, held_idx)
-    report = {"settings": settings.to_dict(), "seed": seed, "dataset_seed": PRETRAIN_SEED_OFFSET + seed,
+    report = {"settings": settings.to_dict(), "seed": seed, "generator_version": _generator_version(),
+              "world_seeds": {"train": [_world_seed(seed, k) for k in range(settings.worlds)],
+                              "held_out": _world_seed(seed, settings.worlds)},
               "train_pairs": int(train_idx.size), "held_out_pairs": int(held_idx.size),
               "held_out_fast_pairs": int(fast.sum()), "fast_px": FAST_PX,
               "epe_px": {"untrained": float(untrained.mean()), "pretrained": float(pretrained.mean()),
@@ -277,7 +290,8 @@ def pretrain(settings: PretrainSettings, seed: int = 0, log: Any = None) -> tupl
 
 
 def cache_directory(settings: PretrainSettings, seed: int) -> Path:
-    key = cache.cache_key({"flownets-pretrain": VERSION, "settings": settings.to_dict(), "seed": seed})
+    key = cache.cache_key({"flownets-pretrain": VERSION, "settings": settings.to_dict(), "seed": seed,
+                           "generator": _generator_version()})
     return cache.cache_dir() / "flownet-pretrain" / key
 
 
