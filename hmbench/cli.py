@@ -113,6 +113,14 @@ def _learned_options(fn: Any) -> Any:
                         help="training profile of learned estimators: paper, cpu, tiny  [default: cpu]")(fn)
 
 
+def _dataset_entries(datasets: str) -> list[tuple[Any, str | None]]:
+    """``--datasets NAME[:ARG],...`` -> (registry entry, ARG) per dataset; unknown names fail here."""
+    from hmbench import plugins, runner
+
+    registry = plugins.dataset_registry()
+    return [(registry.get(name), arg) for name, arg in runner.parse_dataset_specs(datasets)]
+
+
 def _check_device(device: str) -> None:
     if device == "cuda":
         import torch
@@ -211,8 +219,7 @@ def run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: P
     options = _estimator_options(profile, weights, seed, estimator_entries, estimator_option)
     if flownet_weights is not None:  # to every selected estimator whose signature takes it
         options["*"]["flownet_weights"] = flownet_weights
-    dataset_registry = plugins.dataset_registry()
-    dataset_entries = [(dataset_registry.get(name), arg) for name, arg in runner.parse_dataset_specs(datasets)]
+    dataset_entries = _dataset_entries(datasets)
     out_dir = out_dir or Path("results") / datetime.now().strftime("%Y%m%d-%H%M%S")
     plan = runner.RunPlan(estimators=estimator_entries, datasets=dataset_entries, protocol=protocol,
                           out_dir=out_dir, limit=limit, seed=seed, device=device, batch_size=batch_size,
@@ -265,8 +272,7 @@ def train(names: str, datasets: str, profile: str | None, device: str, limit: in
     protocol = from_command_line(frame_step, resolution)
     _check_device(device)
     entries = plugins.estimator_registry().select(names)
-    dataset_registry = plugins.dataset_registry()
-    dataset_entries = [(dataset_registry.get(name), arg) for name, arg in runner.parse_dataset_specs(datasets)]
+    dataset_entries = _dataset_entries(datasets)
     plan = runner.RunPlan(estimators=entries, datasets=dataset_entries, protocol=protocol, out_dir=Path("."),
                           limit=limit, seed=seed, device=device, command=["hmbench", *sys.argv[1:]],
                           estimator_options=_estimator_options(profile, (), seed, entries))
