@@ -189,3 +189,18 @@ def test_a_layer_clipped_to_one_pixel_renders():
 
     pair = SyntheticDataset().pair("test", Protocol(), 1206)
     assert pair.first.shape == (128, 128, 3)
+
+
+def test_the_fast_jpeg_decoder_gives_opencvs_pixels():
+    """The compression effect decodes with simplejpeg; a decoder that rounded differently would
+    change every frame while the dataset's fingerprint stayed the same."""
+    import cv2
+
+    from hmbench_datasets.synthetic.effects import decode_jpeg_rgb
+
+    frames = [p.first for p in SyntheticDataset("lab:compression=0:test_pairs=40").pairs("test", PAPER,
+                                                                                          with_flow=False)]
+    for i, rgb in enumerate(frames):
+        quality = 20 + 2 * i  # the effect's range of qualities
+        ok, data = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+        assert ok and np.array_equal(decode_jpeg_rgb(data), cv2.imdecode(data, cv2.IMREAD_COLOR_RGB)), quality

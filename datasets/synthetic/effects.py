@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import simplejpeg
 
 from hmbench_datasets.synthetic.motion import smooth_noise
 
@@ -104,8 +105,16 @@ def apply_effects(image: np.ndarray, frame: int, params: EffectParams, focal_px:
     if params.jpeg_quality is not None:
         bgr = cv2.cvtColor(out, cv2.COLOR_RGB2BGR)
         ok, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(params.jpeg_quality[frame])])
-        out = cv2.imdecode(data, cv2.IMREAD_COLOR_RGB)  # straight back to RGB
+        out = decode_jpeg_rgb(data)
     return out
+
+
+def decode_jpeg_rgb(data: np.ndarray) -> np.ndarray:
+    """(K,) uint8 JPEG bytes -> (H, W, 3) uint8 RGB: the pixels ``cv2.imdecode`` gives, in half
+    its time (both are libjpeg-turbo with accurate DCT and smooth chroma upsampling; the
+    synthetic tests check that they agree, since a decoder that differed would change the
+    dataset under an unchanged fingerprint)."""
+    return simplejpeg.decode_jpeg(data.tobytes(), colorspace="RGB", fastdct=False, fastupsample=False)
 
 
 def _exposure_luts(gain: np.ndarray) -> np.ndarray:

@@ -5,7 +5,9 @@ OpenCV is limited to one thread while these run, and the timer is the process's 
 the CPUs slow them down less; the fastest round's wall-clock rate is recorded next to it.
 Each round streams ``N_PAIRS`` pairs of the test split at the paper's protocol (frame step
 5, stride 1: one new frame per pair) from a dataset whose textures and motion are already
-built. ``pairs_per_s`` (CPU time) and ``wall_pairs_per_s`` (fastest round) land in the
+built: a long stream, as ``hmbench run`` reads the split in one pass, so that a stream's
+set-up (a few ms: exposure tables, the first batch) is spread as it is there; over 200
+pairs it costs about 10%. ``pairs_per_s`` (CPU time) and ``wall_pairs_per_s`` (fastest round) land in the
 benchmark's ``extra_info``.
 
 ``default`` is what ``hmbench run`` streams: the lab preset at its defaults (anti-aliased,
@@ -14,10 +16,11 @@ itself not read. ``default+flow`` also reads the flow (pretraining, export). ``f
 draws textures at the output resolution, turns the imaging effects off and asks for no
 flow.
 
-The target, 2,000 pairs/s, is checked for the fast configuration only (about 3,000 on the
-2-core reference machine). The default one comes close but does not reach it there:
-about 1,500-1,900 pairs/s of CPU time, depending on what else runs, of which the JPEG
-round trip alone takes 0.15-0.2 ms per frame.
+The target, 2,000 pairs/s, is checked for ``default`` and ``fast``. On the 2-core reference
+machine with nothing else running they measured 2,050-2,200 (default; the whole test split
+streams at 2,066) and 3,500-3,600 (fast): the default meets it with little margin, and a
+busy machine makes it fail. The JPEG round trip is the largest single cost of the default,
+about 0.1 ms per frame (OpenCV encodes, simplejpeg decodes).
 """
 
 import time
@@ -28,11 +31,12 @@ import pytest
 from hmbench.protocol import PAPER
 from hmbench_datasets.synthetic.dataset import SyntheticDataset
 
-N_PAIRS = 200
+N_PAIRS = 2000
+QUICK_PAIRS = 20  # with --benchmark-disable: one round, as a check
 TARGET_PAIRS_S = 2000.0
 # name -> (dataset arg, with_flow, read the flow, pairs/s to reach)
 CASES = {
-    "default": ("lab", True, False, None),
+    "default": ("lab", True, False, TARGET_PAIRS_S),
     "default+flow": ("lab", True, True, None),
     "fast": ("lab:supersample=1:effects=0", False, False, TARGET_PAIRS_S),
 }
@@ -53,11 +57,12 @@ def test_bench_synthetic_generation(benchmark, one_thread, case):
     dataset = SyntheticDataset(arg)
     next(iter(dataset.pairs("test", PAPER, limit=1, with_flow=with_flow)))  # build textures and motion
     wall_s = []
+    n_pairs = N_PAIRS if benchmark.enabled else QUICK_PAIRS
 
     def generate():
         start = time.perf_counter()
         n = 0
-        for pair in dataset.pairs("test", PAPER, limit=N_PAIRS, with_flow=with_flow):
+        for pair in dataset.pairs("test", PAPER, limit=n_pairs, with_flow=with_flow):
             if read_flow:
                 pair.truth_extra["flow"]  # computed on first access
             n += 1
@@ -65,7 +70,7 @@ def test_bench_synthetic_generation(benchmark, one_thread, case):
         return n, pair
 
     n, last = benchmark(generate)
-    assert n == N_PAIRS and last.first.shape == (128, 128, 3)
+    assert n == n_pairs and last.first.shape == (128, 128, 3)
     assert ("flow" in last.truth_extra) == with_flow
     if not benchmark.enabled:
         return
