@@ -99,14 +99,19 @@ def _progress() -> Progress:
                     TimeRemainingColumn(), console=err, transient=True, disable=not err.is_terminal)
 
 
-def _learned_options(fn: Any) -> Any:
-    """``--profile``, ``--weights`` and ``--option``, shared by ``run`` and ``train``."""
+def _estimator_flags(fn: Any) -> Any:
+    """``--option`` and ``--flownet-weights``, shared by ``run`` and ``train``."""
     fn = click.option("--option", "estimator_option", multiple=True, metavar="NAME.KEY=VALUE",
                       help="an option for one estimator, e.g. kornia-rotation.assume_hfov_deg=70 (repeatable; "
                            "VALUE is read as JSON when it parses, else as text)")(fn)
-    fn = click.option("--flownet-weights", type=click.Path(exists=True, dir_okay=False), default=None,
-                      metavar="PATH", help="FlowNetS weights (a state dict, see hmbench_estimators.cnn.flownet) "
-                                           "for the flownet-* estimators instead of hmbench's own pretraining")(fn)
+    return click.option("--flownet-weights", type=click.Path(exists=True, dir_okay=False), default=None,
+                        metavar="PATH", help="FlowNetS weights (a state dict, see hmbench_estimators.cnn.flownet) "
+                                             "for the flownet-* estimators instead of hmbench's own pretraining")(fn)
+
+
+def _learned_options(fn: Any) -> Any:
+    """``--profile``, ``--weights``, ``--option`` and ``--flownet-weights`` of ``run``."""
+    fn = _estimator_flags(fn)
     fn = click.option("--weights", multiple=True, metavar="[NAME=]PATH",
                       help="use this checkpoint instead of training; NAME=PATH for one estimator (repeatable)")(fn)
     return click.option("--profile", default=None, metavar="NAME",
@@ -130,16 +135,20 @@ def _check_device(device: str) -> None:
                                hint="install a CUDA build of torch, or use --device cpu")
 
 
-def _estimator_options(profile: str | None, weights: tuple[str, ...], seed: int,
-                       entries: list[Any], named_options: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:
+def _estimator_options(profile: str | None, weights: tuple[str, ...], seed: int, entries: list[Any],
+                       named_options: tuple[str, ...] = (), flownet_weights: str | None = None,
+                       ) -> dict[str, dict[str, Any]]:
     """``RunPlan.estimator_options`` from the command line (see ``runner.construct_estimator``).
 
     ``--weights PATH`` goes to the one selected estimator that takes weights;
-    ``--weights NAME=PATH`` to the estimator NAME; ``--option NAME.KEY=VALUE`` to NAME.
+    ``--weights NAME=PATH`` to the estimator NAME; ``--option NAME.KEY=VALUE`` to NAME;
+    ``--flownet-weights`` to every selected estimator whose signature takes it.
     """
     from hmbench import runner
 
     options: dict[str, dict[str, Any]] = {"*": {"seed": seed} if profile is None else {"seed": seed, "profile": profile}}
+    if flownet_weights is not None:
+        options["*"]["flownet_weights"] = flownet_weights
     selected = [e.name for e in entries]
     for spec in named_options:
         target, eq, raw = spec.partition("=")
@@ -216,9 +225,7 @@ def run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: P
     protocol = from_command_line(frame_step, resolution)
     _check_device(device)
     estimator_entries = plugins.estimator_registry().select(estimators)
-    options = _estimator_options(profile, weights, seed, estimator_entries, estimator_option)
-    if flownet_weights is not None:  # to every selected estimator whose signature takes it
-        options["*"]["flownet_weights"] = flownet_weights
+    options = _estimator_options(profile, weights, seed, estimator_entries, estimator_option, flownet_weights)
     dataset_entries = _dataset_entries(datasets)
     out_dir = out_dir or Path("results") / datetime.now().strftime("%Y%m%d-%H%M%S")
     plan = runner.RunPlan(estimators=estimator_entries, datasets=dataset_entries, protocol=protocol,
@@ -259,8 +266,9 @@ def run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: P
 @click.option("--seed", type=int, default=0, show_default=True, help="seed of the estimators")
 @click.option("--frame-step", type=click.IntRange(min=1), default=5, show_default=True, help="Δt in frames")
 @click.option("--resolution", default="128x128", show_default=True, help="WIDTHxHEIGHT frames are resized to")
+@_estimator_flags
 def train(names: str, datasets: str, profile: str | None, device: str, limit: int | None, seed: int,
-          frame_step: int, resolution: str) -> None:
+          frame_step: int, resolution: str, estimator_option: tuple[str, ...], flownet_weights: str | None) -> None:
     """Train learned estimators NAME[,NAME...] and cache their fitted state.
 
     ``hmbench run`` with the same datasets, protocol, --profile, --seed and --limit then
@@ -275,7 +283,8 @@ def train(names: str, datasets: str, profile: str | None, device: str, limit: in
     dataset_entries = _dataset_entries(datasets)
     plan = runner.RunPlan(estimators=entries, datasets=dataset_entries, protocol=protocol, out_dir=Path("."),
                           limit=limit, seed=seed, device=device, command=["hmbench", *sys.argv[1:]],
-                          estimator_options=_estimator_options(profile, (), seed, entries))
+                          estimator_options=_estimator_options(profile, (), seed, entries, estimator_option,
+                                                               flownet_weights))
     with _progress() as progress:
         rows = runner.train(plan, RichReporter(progress))
     table = Table(title="hmbench train")

@@ -105,3 +105,24 @@ def test_unknown_profile_fails_the_job_with_the_valid_ones(cli, tmp_path):
     result = cli.invoke(main, ["train", "vgg-flow", "--datasets", "tiny:8", "--profile", "huge"])
     assert result.exit_code == 1
     assert "unknown training profile 'huge'" in result.output and "paper" in result.output
+
+
+def test_train_with_flownet_weights_fills_the_cache_run_uses(cli, tmp_path):
+    """``hmbench train`` takes --flownet-weights and --option like ``run``, and keys the cache the same way."""
+    import torch
+
+    from hmbench_estimators.cnn import pretrain
+
+    path = tmp_path / "flownets.pth"
+    torch.save(pretrain.new_flownets(pretrain.SETTINGS["tiny"]).state_dict(), path)
+    result = cli.invoke(main, ["train", "flownet-last", *TINY_RUN, "--flownet-weights", str(path)])
+    assert result.exit_code == 0, result.output
+    out = tmp_path / "run"
+    result = cli.invoke(main, ["run", "-e", "flownet-last", *TINY_RUN, "--out", str(out),
+                               "--option", f"flownet-last.flownet_weights={path}"])
+    assert result.exit_code == 0, result.output
+    job = _jobs(out)["flownet-last"]
+    assert job["timing"]["fit_cache"] == "hit"
+    assert job["estimator_info"]["training"]["flownets"]["file_sha256"]
+    result = cli.invoke(main, ["train", "flownet-last", *TINY_RUN, "--option", "nope.key=1"])
+    assert result.exit_code == 2 and "not among the selected estimators" in result.output
