@@ -152,15 +152,15 @@ class VggEstimator(Estimator):
         return model, result.to_dict()
 
     def _train_model(self, model: torch.nn.Module, kept: store.PairStore, device: torch.device,
-                     progress: TrainingProgress, stage: str = "", **train_options: Any) -> training.TrainResult:
-        """``training.train`` on the kept pairs, resumable under a key of this estimator, the
-        data and ``stage``; ``train_options`` go to ``training.train`` (``trainable``,
-        ``learning_rate_factor``). Trains ``model`` in place."""
+                     progress: TrainingProgress, **train_options: Any) -> training.TrainResult:
+        """``training.train`` on the kept pairs, resumable under a key of this estimator and the
+        data; ``train_options`` go to ``training.train`` (``trainable``, ``learning_rate_factor``).
+        Trains ``model`` in place."""
         data = training.TrainingData(deg_per_dt=kept.deg_per_dt, is_val=kept.is_val,
                                      inputs=lambda idx: inputs.to_tensor(kept.raw(idx, self.layout.parts),
                                                                          self.layout))
         key = cache.cache_key({"estimator": self.describe(), "data": kept.digest(),
-                               "scale": self.scale_deg_per_dt, **({"stage": stage} if stage else {})})
+                               "scale": self.scale_deg_per_dt})
         resume = cache.cache_dir() / "cnn-training" / self.name / key / "resume.pt"
         result = training.train(model, data, self.profile, self.scale_deg_per_dt, device=str(device),
                                 seed=self.seed, progress=progress, resume_path=resume, **train_options)

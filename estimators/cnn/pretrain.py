@@ -181,16 +181,19 @@ def _mean_valid(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.where(count > 0, total / np.maximum(count, 1), 0.0)
 
 
+def _batch(data: dict[str, np.ndarray], idx: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The pairs at ``idx`` as (B, 6, S, S) frames, (B, 2, S, S) flow px and (B, S, S) valid."""
+    return (frames_tensor(data["first"][idx], data["second"][idx]),
+            torch.from_numpy(data["flow"][idx].transpose(0, 3, 1, 2).copy()), torch.from_numpy(data["valid"][idx]))
+
+
 def network_epe(net: FlowNetS, data: dict[str, np.ndarray], indices: np.ndarray) -> np.ndarray:
     """Per-pair endpoint error (input px) of ``net`` over the pairs at ``indices``, (len(indices),)."""
     net.eval()
     errs = []
     with torch.inference_mode():
         for lo in range(0, len(indices), _EVAL_BATCH):
-            idx = indices[lo:lo + _EVAL_BATCH]
-            x = frames_tensor(data["first"][idx], data["second"][idx])
-            target = torch.from_numpy(data["flow"][idx].transpose(0, 3, 1, 2).copy())
-            valid = torch.from_numpy(data["valid"][idx])
+            x, target, valid = _batch(data, indices[lo:lo + _EVAL_BATCH])
             errs.append(endpoint_error_px(net(x), target, valid).double().numpy())
     return np.concatenate(errs)
 
@@ -258,9 +261,7 @@ def pretrain(settings: PretrainSettings, seed: int = 0, log: Any = None) -> tupl
     net.train()
     for step in range(1, settings.steps + 1):
         idx = np.sort(rng.choice(train_idx, settings.batch_size, replace=True, p=p))
-        x, target, valid = dihedral(frames_tensor(data["first"][idx], data["second"][idx]),
-                                    torch.from_numpy(data["flow"][idx].transpose(0, 3, 1, 2).copy()),
-                                    torch.from_numpy(data["valid"][idx]), int(rng.integers(8)))
+        x, target, valid = dihedral(*_batch(data, idx), int(rng.integers(8)))
         loss = multiscale_epe(net(x), target, valid, settings.loss_weights)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
