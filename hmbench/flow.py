@@ -22,12 +22,15 @@ coarsest pyramid level stops.
 
 Threads: OpenCV's own parallelism does not speed DIS up at this size (it keeps both cores
 busy for the same wall time), so the batch functions instead spread pairs over a small
-thread pool (OpenCV releases the GIL): about 1.6x the pairs per second on two cores. The
-process-wide ``cv2.setNumThreads`` is left as it is.
+thread pool (OpenCV releases the GIL). While the pool works, OpenCV's own threads are
+turned off (``cv2.setNumThreads(1)``, restored afterwards): its workers would spin on the
+cores the pool threads need. On two cores, 400 DIS flows at 128x128 ran at 780 flows/s in
+one thread, 1,010 in two threads with OpenCV's threads on, and 1,540 with them off.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 from collections.abc import Callable, Sequence
@@ -159,8 +162,33 @@ def thread_map(fn: Callable[[T], R], items: Sequence[T], workers: int | None = N
         return [fn(x) for x in items]
     bounds = np.linspace(0, len(items), n + 1).astype(int)
     chunks = [items[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:])]
-    futures = [_executor().submit(lambda c: [fn(x) for x in c], c) for c in chunks]
-    return [r for f in futures for r in f.result()]
+    with _opencv_single_threaded():
+        futures = [_executor().submit(lambda c: [fn(x) for x in c], c) for c in chunks]
+        return [r for f in futures for r in f.result()]
+
+
+_opencv_lock = threading.Lock()
+_opencv_users = 0
+_opencv_threads_before = 1
+
+
+@contextlib.contextmanager
+def _opencv_single_threaded():
+    """OpenCV's own threads off while a pool works; the setting is process-wide, so the
+    first caller in saves it and the last one out restores it."""
+    global _opencv_users, _opencv_threads_before
+    with _opencv_lock:
+        if _opencv_users == 0:
+            _opencv_threads_before = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+        _opencv_users += 1
+    try:
+        yield
+    finally:
+        with _opencv_lock:
+            _opencv_users -= 1
+            if _opencv_users == 0:
+                cv2.setNumThreads(_opencv_threads_before)
 
 
 def _executor() -> ThreadPoolExecutor:
