@@ -24,11 +24,14 @@ Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
    template matches (normalised cross-correlation at 32 x 32, any length) are made for
    every pair, and a pair is tried again when the fit explains less than ``retry_below`` =
    60 % of its trusted flow or fewer than 60 % of the matched templates agree with it
-   within 8 px. The retry computes DIS again after pre-aligning the second frame by each
+   within 8 px (``check_templates``; off, only the first test is made, and templates only
+   for the pairs it sends back: ~1.4x the pairs per second, but a pair whose flow DIS lost
+   with a wrong rotation that explains it well is no longer caught; 1 of 380 textured
+   dev pairs). The retry computes DIS again after pre-aligning the second frame by each
    candidate: the global shifts of the two largest clusters of template displacements, and
    the rotations fitted to the template and to ORB matches (rotation invariant, for fast
    roll). Each candidate is then refined ``retry_iterations`` = 2 times (warp by it,
-   DIS again, refit): DIS recovers only part of a residual over ~10 px, and the lab's
+   DIS again with ``retry_flow_method``, refit): DIS recovers only part of a residual over ~10 px, and the lab's
    periodic drapes hold it ~25 % short. The candidate whose rotation best aligns the
    frames (texture-weighted share of pixels whose 7 x 7 normalised cross-correlation
    exceeds 0.8) wins, except that a larger rotation within ``prefer_motion_margin`` = 0.1
@@ -98,10 +101,12 @@ DEFAULTS: dict[str, Any] = {
     "block_cap": 0.3,
     "prealign": True,
     "retry_below": 0.6,
+    "check_templates": True,
     "retry_iterations": 2,
     "prefer_motion_margin": 0.1,
     "refine_roll_deg": 1.5,
     "refine_flow_method": "dis-fast",
+    "retry_flow_method": "dis",
     "min_support": 0.05,
     "pivot_m": (0.0, 0.10, -0.09),
     "max_inverse_depth_m": 0.0,
@@ -117,11 +122,12 @@ class KorniaRotationEstimator(Estimator):
     docstring): ``flow_method``, ``grid_step_px``, ``min_texture``, ``n_hypotheses``,
     ``ransac_threshold_px``, ``irls_iterations``, ``tukey_c_px``, ``blocks``,
     ``block_cap``, ``prealign`` (False: no large-motion retry), ``retry_below``,
-    ``retry_iterations``, ``prefer_motion_margin``, ``pivot_m`` and ``max_inverse_depth_m``,
-    ``refine_roll_deg``, ``refine_flow_method``, ``min_support``, ``assume_hfov_deg`` (horizontal field of view,
-    degrees, of the centred camera assumed for pairs without intrinsics) and ``seed``
-    (RANSAC samples; the same for every pair, so a pair's answer does not depend on its
-    batch).
+    ``check_templates``, ``retry_iterations``, ``retry_flow_method``,
+    ``prefer_motion_margin``, ``pivot_m`` and ``max_inverse_depth_m``, ``refine_roll_deg``,
+    ``refine_flow_method``, ``min_support``, ``assume_hfov_deg`` (horizontal field of
+    view, degrees, of the centred camera assumed for pairs without intrinsics) and
+    ``seed`` (RANSAC samples; the same for every pair, so a pair's answer does not depend
+    on its batch).
 
     Convention: ``estimate_angular_velocity_batch`` returns ``rotvec(R_rel) / dt`` in the
     first camera's frame, x right, y down, z forward (``hmbench.pair.Pair``).
@@ -140,7 +146,7 @@ class KorniaRotationEstimator(Estimator):
             )
         super().__init__(**config)
         self.opts = {**DEFAULTS, **config}
-        for key in ("flow_method", "refine_flow_method"):
+        for key in ("flow_method", "refine_flow_method", "retry_flow_method"):
             if self.opts[key] not in hflow.METHODS:
                 raise HmbenchError(
                     f"unknown {key} {self.opts[key]!r} for {self.name}",
@@ -177,13 +183,16 @@ class KorniaRotationEstimator(Estimator):
         dev = torch.device(self.device)
         with _torch_threads(dev):
             for idx in by_shape.values():
-                # One contiguous chunk per flow thread, each estimated on its own (flow and
-                # solver), so that the solver too runs on both cores.
-                group = [pairs[i] for i in idx]
-                n = 1 if dev.type != "cpu" else min(len(group), hflow.default_workers())
-                bounds = np.linspace(0, len(group), n + 1).astype(int)
-                chunks = [group[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:])]
-                out[idx] = np.concatenate(hflow.thread_map(self._estimate_group, chunks, workers=n))
+                # One share of the pairs per flow thread, each estimated on its own (flow and
+                # solver), so that the solver too runs on both cores. Shares interleave
+                # (every n-th pair): fast head turns, which take extra flows, come in runs of
+                # consecutive pairs, and contiguous halves would leave one thread idle.
+                n = 1 if dev.type != "cpu" else min(len(idx), hflow.default_workers())
+                shares = [idx[k::n] for k in range(n)]
+                results = hflow.thread_map(lambda share: self._estimate_group([pairs[i] for i in share]),
+                                           shares, workers=n)
+                for share, omega in zip(shares, results):
+                    out[share] = omega
         return out
 
     def angular_velocity_from_flow(
@@ -256,14 +265,16 @@ class KorniaRotationEstimator(Estimator):
         K = np.stack([self._camera(p).K for p in group])
         dt = np.array([p.dt for p in group])
         prep = hflow.thread_map(lambda p: self._prepare(p.first, p.second), group)
-        tex = [t for _, _, t, _ in prep]
-        omega, _, explained = self._fit(np.stack([f for _, f, _, _ in prep]), np.stack(tex), K, dt)
+        tex = [t for _, _, t in prep]
+        omega, _, explained = self._fit(np.stack([f for _, f, _ in prep]), np.stack(tex), K, dt)
         if o["prealign"]:
-            retry = [j for j in range(len(group))
-                     if not explained[j] >= float(o["retry_below"])
-                     or not templates_agree(prep[j][3], K[j], omega[j] * dt[j], float(o["retry_below"]))]
+            low = [not explained[j] >= float(o["retry_below"]) for j in range(len(group))]
+            need = [j for j in range(len(group)) if o["check_templates"] or low[j]]
+            tmpl = dict(zip(need, hflow.thread_map(lambda j: template_matches(*prep[j][0]), need)))
+            retry = [j for j in need if low[j] or not templates_agree(
+                tmpl[j], K[j], omega[j] * dt[j], float(o["retry_below"]))]
             if retry:
-                self._retry(retry, omega, prep, K, dt)
+                self._retry(retry, omega, prep, K, dt, tmpl)
         # DIS's smoothness term shrinks flow gradients: a roll of 4 degrees per pair comes
         # out ~3 % short. Pairs with more roll than ``refine_roll_deg`` are fitted again on
         # the residual flow after warping the second frame by the first estimate.
@@ -280,8 +291,11 @@ class KorniaRotationEstimator(Estimator):
                     omega[j] = om2[r]
         return omega
 
-    def _retry(self, retry: list[int], omega: np.ndarray, prep: list, K: np.ndarray, dt: np.ndarray) -> None:
+    def _retry(self, retry: list[int], omega: np.ndarray, prep: list, K: np.ndarray, dt: np.ndarray,
+               templates: dict[int, tuple]) -> None:
         """Try pre-aligned flows for the pairs ``retry``; update ``omega`` (B, 3) in place.
+
+        ``templates``: each retried pair's ``template_matches``, by its index.
 
         Candidates: global shifts of template-match clusters, and the rotations fitted to
         the template and the ORB matches. The first fit and each candidate's are compared
@@ -290,7 +304,7 @@ class KorniaRotationEstimator(Estimator):
         """
         greys = {j: prep[j][0] for j in retry}
         tex = {j: prep[j][2] for j in retry}
-        tmpl = [prep[j][3] for j in retry]
+        tmpl = [templates[j] for j in retry]
         orbs = hflow.thread_map(lambda j: orb_matches(*greys[j]), retry)
         rot_t = self._fit_matches(tmpl, K[retry])
         rot_o = self._fit_matches(orbs, K[retry], min_inliers=8)
@@ -312,7 +326,7 @@ class KorniaRotationEstimator(Estimator):
                 break
             flows = hflow.thread_map(lambda r: prealigned_flow(
                 *greys[owner[r]], geometry.rotation_homography(K[owner[r]], geometry.rotvec_to_matrix(om2[r] * dt[owner[r]])),
-                self.opts["flow_method"]), live)
+                self.opts["retry_flow_method"]), live)
             js = [owner[r] for r in live]
             om3, _, _ = self._fit(np.stack(flows), np.stack([tex[j] for j in js]), K[js], dt[js])
             for q, r in enumerate(live):
@@ -348,11 +362,10 @@ class KorniaRotationEstimator(Estimator):
         return tuple(t.double().cpu().numpy() for t in out)
 
     def _prepare(self, first: np.ndarray, second: np.ndarray):
-        """Grey frames, flow without pre-alignment, texture weights and template matches of one pair."""
+        """Grey frames, flow without pre-alignment and texture weights of one pair."""
         a, b = _grey(first), _grey(second)
         flow = hflow.dense_flow(a, b, self.opts["flow_method"])
-        matches = template_matches(a, b) if self.opts["prealign"] else None
-        return (a, b), flow, texture_weight(a, self.opts["min_texture"]), matches
+        return (a, b), flow, texture_weight(a, self.opts["min_texture"])
 
     def _prealigned_flows(self, a: np.ndarray, b: np.ndarray, K: np.ndarray, disp: np.ndarray,
                           rotvecs: list[np.ndarray], first: np.ndarray) -> list[np.ndarray]:

@@ -10,6 +10,8 @@ import torch
 from hmbench import geometry
 from hmbench.errors import HmbenchError
 from hmbench.pair import Camera, Pair
+from hmbench.protocol import Protocol
+from hmbench_datasets.synthetic.dataset import SyntheticDataset
 from hmbench_estimators.kornia_rotation import KorniaRotationEstimator
 from tests.helpers_images import DT_S, RotatingScene, camera, random_pairs, textured_image
 
@@ -162,6 +164,18 @@ def test_large_rotation_needs_and_gets_prealignment():
     assert not np.degrees(np.abs(without - truth)).max() * DT_S < 0.2
 
 
+def test_template_check_catches_a_turn_that_dis_lost_with_a_well_fitting_wrong_rotation():
+    """A 45 degree turn in the textured synthetic room: DIS loses it and settles on a small
+    rotation that explains its flow well, so only the templates show it is wrong."""
+    pair = SyntheticDataset("textured:hands=0:effects=0:seed=1").pair("test", Protocol(), 5475)
+    truth_deg = np.degrees(pair.angular_velocity * pair.dt)
+    assert np.linalg.norm(truth_deg) > 45.0
+    checked = KorniaRotationEstimator().estimate_angular_velocity_batch([pair.blind()])[0]
+    assert np.abs(np.degrees(checked * pair.dt) - truth_deg).max() < 2.0  # parallax: ~3 % high
+    unchecked = KorniaRotationEstimator(check_templates=False).estimate_angular_velocity_batch([pair.blind()])[0]
+    assert np.abs(np.degrees(unchecked * pair.dt) - truth_deg).max() > 20.0
+
+
 def test_robust_to_a_moving_patch_covering_a_third_of_the_frame():
     scene = RotatingScene(seed=4)
     for r_deg in ((0.0, 3.0, 0.0), (2.0, -1.0, 0.5)):
@@ -219,7 +233,8 @@ def test_assume_hfov_deg_builds_a_centred_camera():
     assert wider > np.degrees(np.linalg.norm(with_camera)) * 1.2  # a shorter focal length: more rotation
 
 
-@pytest.mark.parametrize("config", [{"no_such_option": 1}, {"flow_method": "raft"}, {"assume_hfov_deg": 200}])
+@pytest.mark.parametrize("config", [{"no_such_option": 1}, {"flow_method": "raft"}, {"retry_flow_method": "raft"},
+                                    {"assume_hfov_deg": 200}])
 def test_bad_options_raise(config):
     with pytest.raises(HmbenchError) as info:
         KorniaRotationEstimator(**config)
