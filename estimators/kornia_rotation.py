@@ -152,6 +152,10 @@ class KorniaRotationEstimator(Estimator):
                     f"unknown {key} {self.opts[key]!r} for {self.name}",
                     hint=f"choose one of {', '.join(hflow.METHODS)}",
                 )
+        for key in ("prealign", "check_templates"):
+            if not isinstance(self.opts[key], bool):
+                raise HmbenchError(f"{key} must be true or false for {self.name}, got {self.opts[key]!r}",
+                                   hint=f"e.g. --option {self.name}.{key}=false")
         hfov = self.opts["assume_hfov_deg"]
         if hfov is not None and not 0.0 < float(hfov) < 180.0:
             raise HmbenchError(

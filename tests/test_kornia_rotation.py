@@ -234,7 +234,7 @@ def test_assume_hfov_deg_builds_a_centred_camera():
 
 
 @pytest.mark.parametrize("config", [{"no_such_option": 1}, {"flow_method": "raft"}, {"retry_flow_method": "raft"},
-                                    {"assume_hfov_deg": 200}])
+                                    {"check_templates": "no"}, {"assume_hfov_deg": 200}])
 def test_bad_options_raise(config):
     with pytest.raises(HmbenchError) as info:
         KorniaRotationEstimator(**config)
