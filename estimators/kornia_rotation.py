@@ -31,8 +31,8 @@ Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
    candidate: the global shifts of the two largest clusters of template displacements, and
    the rotations fitted to the template and to ORB matches (rotation invariant, for fast
    roll). Each candidate is then refined ``retry_iterations`` = 2 times (warp by it,
-   DIS again with ``retry_flow_method``, refit): DIS recovers only part of a residual over ~10 px, and the lab's
-   periodic drapes hold it ~25 % short. The candidate whose rotation best aligns the
+   DIS again with ``retry_flow_method``, refit): DIS recovers only part of a residual
+   over ~10 px, and the lab's periodic drapes hold it ~25 % short. The candidate whose rotation best aligns the
    frames (texture-weighted share of pixels whose 7 x 7 normalised cross-correlation
    exceeds 0.8) wins, except that a larger rotation within ``prefer_motion_margin`` = 0.1
    of that score is preferred: a region that stays put while the view streams by is more
