@@ -10,9 +10,10 @@ Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
    vectors that leave the frame.
    A forward-backward check was tried and left out: it doubles the flow cost and did not
    help on the test scenes.
-3. **Rotation** (torch, batched, ``hmbench_estimators.rotation_fit``): the rotation-only
-   model ``x_second ~ K R_rel^T K^-1 x_first``, 3 parameters, exact at any angle (linear
-   in ``omega`` for small rotations). RANSAC over 2-vector minimal samples (64
+3. **Rotation** (torch, batched, ``hmbench_estimators.rotation_fit``): 3 parameters, the
+   rotation of a head camera turning about the neck (step 6; with ``scene_distance_m``
+   unset, the rotation-only model ``x_second ~ K R_rel^T K^-1 x_first``, exact at any
+   angle and linear in ``omega`` for small rotations). RANSAC over 2-vector minimal samples (64
    hypotheses) scores MSAC credit, residuals truncated at ``ransac_threshold_px`` = 1 px,
    summed per image block (4 x 4 blocks, each full once ``block_cap`` = 30 % of its
    vectors agree), so the winner explains many parts of the image rather than one large
@@ -42,12 +43,22 @@ Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
    degrees of roll are fitted again (IRLS from the first estimate) on the flow computed
    after warping the second frame by the first estimate, where only a small residual is
    left for DIS (``refine_flow_method``, the fast preset, suffices).
-6. **Pivot model** (opt-in, ``max_inverse_depth_m`` > 0): the camera turns about
-   ``pivot_m`` (default 10 cm below and 9 cm behind it, the neck), so it also translates;
-   each vector gets the inverse depth in ``[0, max_inverse_depth_m]`` that explains its
-   parallax. It halves the speed bias on the textured synthetic scene, but off by default
-   because a yaw about a pivot behind the camera is nearly a sideways translation: on pure
-   rotation it takes ~10 % of the yaw as parallax.
+6. **Pivot model.** A head camera turns about ``pivot_m`` (default 10 cm below and 9 cm
+   behind it, the neck), so it also translates, by ``t = (I - R_rel^T) pivot``, and the
+   scene's parallax adds to the rotation's flow: read as rotation, it makes speeds ~2-3 %
+   too high in a room. The fit therefore assumes the scene at ``scene_distance_m`` = 3 m
+   (a fronto-parallel plane, so the motion is the homography ``K (R_rel^T + t e_z^T / d)
+   K^-1``; RANSAC's minimal solutions take the parallax out in two fixed-point steps).
+   The distance cannot be read from the flow itself: fitted as a fourth parameter, even
+   on exact flow of the textured synthetic room it removed only half of the bias. On the
+   synthetic textured room (hands and effects off, a dev seed) WME fell from 0.49 to
+   0.13 degrees per ``Δt``, and stayed at 0.13-0.30 for an assumed 2-4 m; a camera that
+   turns about its own centre (a gimbal) should set ``scene_distance_m`` to None (JSON
+   ``null``): with 3 m its speeds come out ~2 % low. Opt-in instead,
+   ``max_inverse_depth_m`` > 0 gives each vector the inverse depth in
+   ``[0, max_inverse_depth_m]`` that explains its parallax, but a yaw about a pivot
+   behind the camera is nearly a sideways translation, so on pure rotation it takes ~10 %
+   of the yaw as parallax.
 7. ``omega = rotvec(R_rel) / dt`` (rad/s, first camera frame, as ``Pair.angular_velocity``);
    the speed is its norm in deg/s. **NaN** where the inliers' block coverage is below
    ``min_support`` = 5 %: too little trustworthy flow (a textureless view, a hand
@@ -59,10 +70,10 @@ CPU each flow thread fits its own share of the batch, with one torch thread each
 
 Fails when: the view is textureless (white walls: NaN, or the few textured things decide);
 a hand or another object moving on its own covers as much of the view as the static
-background does (it may be followed instead); the camera translates (parallax: near
-objects move more than the rotation explains; the synthetic dataset's head translation,
-a camera ~13 cm from the neck's pivot, makes speeds ~2-3 % too high); and very fast
-rotations leave too little overlap between the frames.
+background does (it may be followed instead); the camera translates more than a turn
+about the neck explains, or the scene is much nearer than ``scene_distance_m`` (a toy
+held 40 cm away moves more than the model expects); and very fast rotations leave too
+little overlap between the frames.
 """
 
 from __future__ import annotations
@@ -110,6 +121,7 @@ DEFAULTS: dict[str, Any] = {
     "min_support": 0.05,
     "pivot_m": (0.0, 0.10, -0.09),
     "max_inverse_depth_m": 0.0,
+    "scene_distance_m": 3.0,
     "assume_hfov_deg": None,
     "seed": 0,
 }
@@ -123,7 +135,8 @@ class KorniaRotationEstimator(Estimator):
     ``ransac_threshold_px``, ``irls_iterations``, ``tukey_c_px``, ``blocks``,
     ``block_cap``, ``prealign`` (False: no large-motion retry), ``retry_below``,
     ``check_templates``, ``retry_iterations``, ``retry_flow_method``,
-    ``prefer_motion_margin``, ``pivot_m`` and ``max_inverse_depth_m``, ``refine_roll_deg``,
+    ``prefer_motion_margin``, ``pivot_m``, ``scene_distance_m`` (metres, or None for the
+    rotation-only model) and ``max_inverse_depth_m``, ``refine_roll_deg``,
     ``refine_flow_method``, ``min_support``, ``assume_hfov_deg`` (horizontal field of
     view, degrees, of the centred camera assumed for pairs without intrinsics) and
     ``seed`` (RANSAC samples; the same for every pair, so a pair's answer does not depend
@@ -134,7 +147,7 @@ class KorniaRotationEstimator(Estimator):
     """
 
     name = "kornia-rotation"
-    version = "1"
+    version = "2"
     needs = frozenset({"camera"})
 
     def __init__(self, **config: Any) -> None:
@@ -156,6 +169,10 @@ class KorniaRotationEstimator(Estimator):
             if not isinstance(self.opts[key], bool):
                 raise HmbenchError(f"{key} must be true or false for {self.name}, got {self.opts[key]!r}",
                                    hint=f"e.g. --option {self.name}.{key}=false")
+        dist = self.opts["scene_distance_m"]
+        if dist is not None and not (isinstance(dist, (int, float)) and not isinstance(dist, bool) and dist > 0):
+            raise HmbenchError(f"scene_distance_m must be a positive distance in metres, got {dist}",
+                               hint="e.g. 3 for a room; leave it unset for a pure rotation")
         hfov = self.opts["assume_hfov_deg"]
         if hfov is not None and not 0.0 < float(hfov) < 180.0:
             raise HmbenchError(
@@ -255,6 +272,7 @@ class KorniaRotationEstimator(Estimator):
             init_rotvec=None if init_omega is None else init_omega.to(dev, dtype) * dt_s.to(dev, dtype).unsqueeze(1),
             pivot_m=None if o["pivot_m"] is None else torch.tensor(o["pivot_m"], dtype=dtype, device=dev),
             max_inverse_depth_m=float(o["max_inverse_depth_m"]),
+            scene_inverse_depth_m=self._scene_inverse_depth_m,
         )
         omega = fit.rotvec / dt_s.to(dev, dtype).unsqueeze(1)
         ok = (fit.coverage >= float(o["min_support"])).unsqueeze(1)
@@ -276,7 +294,7 @@ class KorniaRotationEstimator(Estimator):
             need = [j for j in range(len(group)) if o["check_templates"] or low[j]]
             tmpl = dict(zip(need, hflow.thread_map(lambda j: template_matches(*prep[j][0]), need)))
             retry = [j for j in need if low[j] or not templates_agree(
-                tmpl[j], K[j], omega[j] * dt[j], float(o["retry_below"]))]
+                tmpl[j], self._homography(K[j], omega[j] * dt[j]), float(o["retry_below"]))]
             if retry:
                 self._retry(retry, omega, prep, K, dt, tmpl)
         # DIS's smoothness term shrinks flow gradients: a roll of 4 degrees per pair comes
@@ -286,8 +304,7 @@ class KorniaRotationEstimator(Estimator):
         refine = [j for j in range(len(group)) if roll_deg[j] > float(o["refine_roll_deg"])]
         if refine:
             flows = hflow.thread_map(lambda j: prealigned_flow(
-                *prep[j][0], geometry.rotation_homography(K[j], geometry.rotvec_to_matrix(omega[j] * dt[j])),
-                o["refine_flow_method"]), refine)
+                *prep[j][0], self._homography(K[j], omega[j] * dt[j]), o["refine_flow_method"]), refine)
             om2, _, _ = self._fit(np.stack(flows), np.stack([tex[j] for j in refine]), K[refine], dt[refine],
                                   init=omega[refine])
             for r, j in enumerate(refine):
@@ -329,7 +346,7 @@ class KorniaRotationEstimator(Estimator):
             if not live:
                 break
             flows = hflow.thread_map(lambda r: prealigned_flow(
-                *greys[owner[r]], geometry.rotation_homography(K[owner[r]], geometry.rotvec_to_matrix(om2[r] * dt[owner[r]])),
+                *greys[owner[r]], self._homography(K[owner[r]], om2[r] * dt[owner[r]]),
                 self.opts["retry_flow_method"]), live)
             js = [owner[r] for r in live]
             om3, _, _ = self._fit(np.stack(flows), np.stack([tex[j] for j in js]), K[js], dt[js])
@@ -340,7 +357,8 @@ class KorniaRotationEstimator(Estimator):
         for r, j in enumerate(owner):
             cands[j].append(om2[r])
         scores = hflow.thread_map(
-            lambda j: [photometric_agreement(*greys[j], tex[j], K[j], w * dt[j]) for w in cands[j]], retry)
+            lambda j: [photometric_agreement(*greys[j], tex[j], self._homography(K[j], w * dt[j])) for w in cands[j]],
+            retry)
         margin = float(self.opts["prefer_motion_margin"])
         for j, sc in zip(retry, scores):
             best = int(np.argmax(sc))
@@ -383,7 +401,7 @@ class KorniaRotationEstimator(Estimator):
         warps = [np.array([[1.0, 0.0, sx], [0.0, 1.0, sy], [0.0, 0.0, 1.0]]) for sx, sy in shift_clusters_px(disp)]
         for r in rotvecs:
             if np.all(np.isfinite(r)) and np.linalg.norm(r) > np.radians(2.0):
-                warps.append(geometry.rotation_homography(K, geometry.rotvec_to_matrix(r)))
+                warps.append(self._homography(K, r))
         height, width = a.shape
         probe = np.array([[0.0, 0.0, 1.0], [width - 1, 0.0, 1.0], [0.0, height - 1, 1.0], [width - 1, height - 1, 1.0],
                           [(width - 1) / 2, (height - 1) / 2, 1.0]])
@@ -394,7 +412,7 @@ class KorniaRotationEstimator(Estimator):
 
         seen = []
         if np.all(np.isfinite(first)):
-            seen.append(where(geometry.rotation_homography(K, geometry.rotvec_to_matrix(first))))
+            seen.append(where(self._homography(K, first)))
         out = []
         for Hm in warps:
             w = where(Hm)
@@ -423,6 +441,27 @@ class KorniaRotationEstimator(Estimator):
         rotvec[fit.inliers.sum(dim=1).cpu().numpy() < min_inliers] = np.nan
         return rotvec
 
+    @property
+    def _scene_inverse_depth_m(self) -> float:
+        dist = self.opts["scene_distance_m"]
+        if dist is None or self.opts["pivot_m"] is None or float(self.opts["max_inverse_depth_m"]) > 0:
+            return 0.0  # no pivot, or a depth per vector instead
+        return 1.0 / float(dist)
+
+    def _homography(self, K: np.ndarray, rotvec: np.ndarray) -> np.ndarray | None:
+        """(3, 3) first-frame pixels -> second-frame pixels for the rotation ``rotvec`` (3,) rad
+        under the fit's model: ``K R_rel^T K^-1`` for a pure rotation, and with
+        ``scene_distance_m`` the plane at that distance seen from a camera turning about
+        ``pivot_m``, ``K (M + rho t e_z^T) K^-1``; None for a NaN rotation."""
+        if not np.all(np.isfinite(rotvec)):
+            return None
+        M = geometry.rotvec_to_matrix(rotvec).T
+        rho = self._scene_inverse_depth_m
+        if rho > 0:
+            pivot = np.asarray(self.opts["pivot_m"], dtype=float)
+            M = M + rho * np.outer(pivot - M @ pivot, [0.0, 0.0, 1.0])
+        return K @ M @ np.linalg.inv(K)
+
     def _uniforms(self, n_hypotheses: int, dev: torch.device, dtype: torch.dtype) -> torch.Tensor:
         """(2 * n_hypotheses,) seeded numbers that pick RANSAC samples: the same for every pair."""
         gen = torch.Generator(device=dev).manual_seed(int(self.opts["seed"]))
@@ -431,6 +470,10 @@ class KorniaRotationEstimator(Estimator):
     def _camera(self, pair: Pair) -> Camera:
         if pair.camera is not None:
             return pair.camera
+        dist = self.opts["scene_distance_m"]
+        if dist is not None and not (isinstance(dist, (int, float)) and not isinstance(dist, bool) and dist > 0):
+            raise HmbenchError(f"scene_distance_m must be a positive distance in metres, got {dist}",
+                               hint="e.g. 3 for a room; leave it unset for a pure rotation")
         hfov = self.opts["assume_hfov_deg"]
         if hfov is None:
             where = pair.pair_id or pair.meta.get("sequence") or "a pair"
@@ -439,21 +482,21 @@ class KorniaRotationEstimator(Estimator):
         return Camera.from_fov(width, height, float(hfov))
 
 
-def templates_agree(matches, K: np.ndarray, rotvec: np.ndarray, share: float, radius_px: float = 8.0) -> bool:
-    """True unless the template matches contradict the rotation ``rotvec`` (3,) rad.
+def templates_agree(matches, H: np.ndarray | None, share: float, radius_px: float = 8.0) -> bool:
+    """True unless the template matches contradict the motion ``H`` (3, 3), a homography.
 
     Contradict: at least 3 templates matched, and fewer than ``share`` of them lie within
-    ``radius_px`` of where the rotation takes them (a NaN rotation always contradicts).
+    ``radius_px`` of where ``H`` takes them (None, an unknown motion, always contradicts).
     DIS loses motion beyond ~25 px and then often settles on a small wrong rotation that
     explains its flow well; the templates see the large motion.
     """
     pts, disp, ok = matches
-    if not np.all(np.isfinite(rotvec)):
+    if H is None:
         return False
     if ok.sum() < 3:
         return True
     p = np.concatenate([pts[ok], np.ones((int(ok.sum()), 1), np.float32)], axis=1)
-    q = p @ geometry.rotation_homography(K, geometry.rotvec_to_matrix(rotvec)).T
+    q = p @ H.T
     predicted = q[:, :2] / q[:, 2:3] - p[:, :2]
     return bool(np.mean(np.linalg.norm(predicted - disp[ok], axis=1) < radius_px) >= share)
 
@@ -500,11 +543,11 @@ def prealigned_flow(a: np.ndarray, b: np.ndarray, H: np.ndarray, method: str) ->
     return out
 
 
-def photometric_agreement(a: np.ndarray, b: np.ndarray, tex: np.ndarray, K: np.ndarray, rotvec: np.ndarray,
+def photometric_agreement(a: np.ndarray, b: np.ndarray, tex: np.ndarray, H: np.ndarray | None,
                           window: int = 7, min_ncc: float = 0.8) -> float:
-    """How well a rotation aligns the frames: the texture-weighted share of matching pixels.
+    """How well a motion aligns the frames: the texture-weighted share of matching pixels.
 
-    ``b`` is warped onto ``a`` by the rotation's homography; a pixel matches when the
+    ``b`` is warped onto ``a`` by the motion's homography ``H``; a pixel matches when the
     normalised cross-correlation of its ``window`` x ``window`` neighbourhoods exceeds
     ``min_ncc`` (insensitive to exposure changes, and smooth regions that a misalignment
     leaves similar do not pass for aligned).
@@ -512,17 +555,16 @@ def photometric_agreement(a: np.ndarray, b: np.ndarray, tex: np.ndarray, K: np.n
     Args:
         a, b: (H, W) uint8 grey frames.
         tex: (H, W) float32 texture weights of ``a`` (``texture_weight``).
-        K: (3, 3) intrinsics.
-        rotvec: (3,) rad, ``R_rel``'s rotation vector (first camera frame); NaN scores -1.
+        H: (3, 3) first-frame pixels -> second-frame pixels (``_homography``); None (an
+            unknown motion) scores -1.
 
     Returns:
         The weighted share of ``a``'s pixels inside the warped ``b`` that match; 0 when
         less than a tenth of ``a``'s texture stays in view.
     """
-    if not np.all(np.isfinite(rotvec)):
+    if H is None:
         return -1.0
     height, width = a.shape
-    H = geometry.rotation_homography(K, geometry.rotvec_to_matrix(rotvec))
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
     warped = cv2.warpPerspective(b.astype(np.float32), H, (width, height), flags=flags, borderMode=cv2.BORDER_REPLICATE)
     inside = cv2.warpPerspective(np.ones_like(b, np.float32), H, (width, height), flags=flags,

@@ -101,27 +101,32 @@ def triad(a1: torch.Tensor, c1: torch.Tensor, a2: torch.Tensor, c2: torch.Tensor
 
 
 def reprojection_error_px(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torch.Tensor,
-                          pivot_m: torch.Tensor | None = None, max_inverse_depth_m: float = 0.0) -> torch.Tensor:
+                          pivot_m: torch.Tensor | None = None, max_inverse_depth_m: float = 0.0,
+                          scene_inverse_depth_m: float = 0.0) -> torch.Tensor:
     """(B, N) pixel distance between ``K M b1`` projected and ``target_px`` (B, N, 2).
 
-    With ``pivot_m``, each point's parallax is explained by its best inverse depth (see
-    ``_project``). Rays that land behind the second camera get a large error (1e6 px).
+    With ``pivot_m``, the camera also translates and each point's parallax is that of the
+    scene at ``scene_inverse_depth_m``, or of its best inverse depth up to
+    ``max_inverse_depth_m`` (see ``_project``). Rays that land behind the second camera
+    get a large error (1e6 px).
     """
-    ru, rv, front, _ = _project(M, b1, target_px, K, pivot_m, max_inverse_depth_m)
+    ru, rv, front, _ = _project(M, b1, target_px, K, pivot_m, max_inverse_depth_m, scene_inverse_depth_m)
     e = torch.sqrt(ru * ru + rv * rv)
     return torch.where(front, e, torch.full_like(e, 1e6))
 
 
 def _project(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torch.Tensor,
-             pivot_m: torch.Tensor | None, max_inverse_depth_m: float):
+             pivot_m: torch.Tensor | None, max_inverse_depth_m: float, scene_inverse_depth_m: float = 0.0):
     """Residuals of the rotation ``M`` (B, 3, 3), optionally about a pivot, for B x N rays.
 
     Pivot model: the camera turns about a point ``pivot_m`` (B, 3) metres, in the first
     camera's frame (a head camera turns about the neck), so it also translates by
     ``t = (I - M) pivot``: a point at range ``1 / rho`` moves ``rho * t`` further, along its
-    epipolar line. Each point gets the ``rho`` in ``[0, max_inverse_depth_m]`` (1/m) that
-    best explains its flow (one linearised step), so depth-dependent parallax is not an
-    error.
+    epipolar line. Either the whole scene sits at one assumed inverse depth
+    ``scene_inverse_depth_m`` (1/m; a fronto-parallel plane, so the model stays a
+    homography: ``rho = scene_inverse_depth_m * z`` for a unit ray with forward component
+    ``z``), or each point gets the ``rho`` in ``[0, max_inverse_depth_m]`` (1/m) that best
+    explains its flow (one linearised step), so depth-dependent parallax is not an error.
 
     Returns:
         ru, rv: (B, N) residual px (model minus target); front: (B, N) bool, the ray lands
@@ -133,7 +138,10 @@ def _project(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torc
     cx, cy = K[:, 0, 2].unsqueeze(1), K[:, 1, 2].unsqueeze(1)
     X = b1 @ M.transpose(-1, -2)  # rays in the second camera frame
     free = None
-    if pivot_m is not None and max_inverse_depth_m > 0:
+    if pivot_m is not None and scene_inverse_depth_m > 0:
+        t = pivot_m - (M @ pivot_m.unsqueeze(-1)).squeeze(-1)  # (B, 3) metres
+        X = X + scene_inverse_depth_m * b1[..., 2:3] * t.unsqueeze(1)
+    elif pivot_m is not None and max_inverse_depth_m > 0:
         t = pivot_m - (M @ pivot_m.unsqueeze(-1)).squeeze(-1)  # (B, 3) metres
         z = X[..., 2]
         zs = torch.where(z > 1e-6, z, torch.ones_like(z))
@@ -156,7 +164,7 @@ def _project(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torc
 
 def gauss_newton_step(
     M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, w: torch.Tensor, K: torch.Tensor, tukey_c_px: float,
-    pivot_m: torch.Tensor | None = None, max_inverse_depth_m: float = 0.0,
+    pivot_m: torch.Tensor | None = None, max_inverse_depth_m: float = 0.0, scene_inverse_depth_m: float = 0.0,
 ) -> torch.Tensor:
     """One Tukey-reweighted Gauss-Newton step on SO(3) for the reprojection error.
 
@@ -167,12 +175,13 @@ def gauss_newton_step(
         w: (B, N) trust weights.
         K: (B, 3, 3) intrinsics.
         tukey_c_px: Tukey biweight cut-off, pixels.
-        pivot_m, max_inverse_depth_m: the pivot model of ``_project`` (None: pure rotation).
+        pivot_m, max_inverse_depth_m, scene_inverse_depth_m: the pivot model of ``_project``
+            (None: pure rotation).
 
     Returns:
         (B, 3, 3) updated ``exp([delta]x) M``; unchanged where no vector has weight.
     """
-    ru, rv, front, free = _project(M, b1, target_px, K, pivot_m, max_inverse_depth_m)
+    ru, rv, front, free = _project(M, b1, target_px, K, pivot_m, max_inverse_depth_m, scene_inverse_depth_m)
     X = b1 @ M.transpose(-1, -2)
     zs = torch.where(front, X[..., 2], torch.ones_like(X[..., 2]))
     a, b = X[..., 0] / zs, X[..., 1] / zs
@@ -219,6 +228,7 @@ def fit_rotation(
     init_rotvec: torch.Tensor | None = None,
     pivot_m: torch.Tensor | None = None,
     max_inverse_depth_m: float = 0.0,
+    scene_inverse_depth_m: float = 0.0,
 ) -> RotationFit:
     """Robustly fit the relative camera rotation to flow vectors, for B pairs at once.
 
@@ -246,7 +256,9 @@ def fit_rotation(
         pivot_m: (3,) or (B, 3) metres, the point the camera turns about, in its own frame
             (see ``_project``); None: a pure rotation about the camera centre.
         max_inverse_depth_m: with ``pivot_m``, the largest inverse depth (1/m) a point may
-            take to explain its parallax; 0 turns the pivot model off.
+            take to explain its parallax; 0 turns the per-point depths off.
+        scene_inverse_depth_m: with ``pivot_m``, one inverse depth (1/m) for the whole
+            scene instead (0: none; use one of the two).
 
     Returns:
         A ``RotationFit``; rows whose weights are all zero come back as identity with no
@@ -262,6 +274,9 @@ def fit_rotation(
         blocks = torch.zeros(N, dtype=torch.int64, device=w.device)
     onehot = F.one_hot(blocks.to(w.device), int(blocks.max()) + 1).T.to(w.dtype)  # (nb, N)
 
+    if pivot_m is not None:
+        pivot_m = pivot_m.to(b1.dtype).expand(B, 3)
+    rho = scene_inverse_depth_m if pivot_m is not None else 0.0
     if init_rotvec is not None:
         M = axis_angle_to_rotation_matrix(init_rotvec.to(b1.dtype)).transpose(-1, -2)
     elif n_hypotheses > 0:
@@ -273,15 +288,18 @@ def fit_rotation(
         pick = idx.unsqueeze(-1).expand(-1, -1, 3)
         s1, s2 = torch.gather(b1, 1, pick), torch.gather(b2, 1, pick)
         hyp, valid = triad(s1[:, 0::2], s1[:, 1::2], s2[:, 0::2], s2[:, 1::2])  # (B, H, 3, 3)
-        # |b2 - M b1|^2 = 2 - 2 <M, b2 b1^T>: one matrix product gives every hypothesis's
-        # residuals; the MSAC credit w * max(0, 1 - (1 - dot) / lim) is affine in dot.
         sub = torch.arange(N, device=w.device) if score_points is None else score_points.to(w.device)
         lim = (0.5 * (ransac_threshold_px / f_px) ** 2).view(B, 1)
         ws = w[:, sub]
-        alpha = ws / lim
-        outer = (b2[:, sub].unsqueeze(-1) * (b1[:, sub] * alpha.unsqueeze(-1)).unsqueeze(-2)).reshape(B, len(sub), 9)
-        beta = (ws - alpha).unsqueeze(-1).expand(B, len(sub), n_hypotheses)
-        credit = torch.baddbmm(beta, outer, hyp.reshape(B, n_hypotheses, 9).transpose(-1, -2)).clamp_(min=0.0)
+        if rho > 0:
+            hyp, valid, credit = _hypotheses_with_parallax(s1, s2, b1[:, sub], b2[:, sub], ws, lim, pivot_m, rho)
+        else:
+            # |b2 - M b1|^2 = 2 - 2 <M, b2 b1^T>: one matrix product gives every hypothesis's
+            # residuals; the MSAC credit w * max(0, 1 - (1 - dot) / lim) is affine in dot.
+            alpha = ws / lim
+            outer = (b2[:, sub].unsqueeze(-1) * (b1[:, sub] * alpha.unsqueeze(-1)).unsqueeze(-2)).reshape(B, len(sub), 9)
+            beta = (ws - alpha).unsqueeze(-1).expand(B, len(sub), n_hypotheses)
+            credit = torch.baddbmm(beta, outer, hyp.reshape(B, n_hypotheses, 9).transpose(-1, -2)).clamp_(min=0.0)
         score = _coverage(credit, onehot[:, sub], block_cap)  # (B, H)
         best = torch.where(valid, score, torch.full_like(score, -1.0)).argmax(dim=1)
         M = hyp[torch.arange(B, device=hyp.device), best]
@@ -290,12 +308,10 @@ def fit_rotation(
     else:
         M = torch.eye(3, dtype=b1.dtype, device=b1.device).expand(B, 3, 3)
 
-    if pivot_m is not None:
-        pivot_m = pivot_m.to(b1.dtype).expand(B, 3)
     for _ in range(irls_iterations):
-        M = gauss_newton_step(M, b1, target, w, K, tukey_c_px, pivot_m, max_inverse_depth_m)
+        M = gauss_newton_step(M, b1, target, w, K, tukey_c_px, pivot_m, max_inverse_depth_m, scene_inverse_depth_m)
 
-    e = reprojection_error_px(M, b1, target, K, pivot_m, max_inverse_depth_m)
+    e = reprojection_error_px(M, b1, target, K, pivot_m, max_inverse_depth_m, scene_inverse_depth_m)
     inliers = (e < tukey_c_px) & (w > 0)
     coverage = _coverage((w * inliers).unsqueeze(-1), onehot, block_cap).squeeze(-1)
     evidence = _coverage(w.unsqueeze(-1), onehot, block_cap).squeeze(-1)
@@ -312,6 +328,49 @@ def fit_rotation(
         evidence=evidence,
         residual_px=e,
     )
+
+
+def _hypotheses_with_parallax(s1: torch.Tensor, s2: torch.Tensor, b1: torch.Tensor, b2: torch.Tensor,
+                              w: torch.Tensor, lim: torch.Tensor, pivot_m: torch.Tensor, rho: float):
+    """RANSAC hypotheses and their MSAC credit under the pivot model with one scene depth.
+
+    Each minimal sample's rotation is solved by TRIAD after taking the parallax of the
+    previous solution out of its second-frame rays (two fixed-point steps from the pure
+    rotation; the camera's translation depends only weakly on the rotation), and scored
+    against rays predicted with the parallax, so that a rotation several pixels of
+    parallax away from the pure-rotation answer can win.
+
+    Args:
+        s1, s2: (B, 2H, 3) sampled bearings, first and second frame, pairs interleaved.
+        b1, b2: (B, S, 3) bearings scored; w: (B, S) their weights; lim: (B, 1) the MSAC
+            limit on ``1 - dot``.
+        pivot_m: (B, 3) metres; rho: inverse depth (1/m) of the scene.
+
+    Returns:
+        hyp: (B, H, 3, 3); valid: (B, H) bool; credit: (B, S, H).
+    """
+    a1, c1 = s1[:, 0::2], s1[:, 1::2]
+    hyp, valid = triad(a1, c1, s2[:, 0::2], s2[:, 1::2])
+    p = pivot_m.unsqueeze(1)  # (B, 1, 3)
+    for _ in range(2):
+        t = p - (hyp @ p.unsqueeze(-1)).squeeze(-1)  # (B, H, 3)
+        a2 = F.normalize(s2[:, 0::2] - rho * a1[..., 2:3] * t, dim=-1)
+        c2 = F.normalize(s2[:, 1::2] - rho * c1[..., 2:3] * t, dim=-1)
+        hyp, valid = triad(a1, c1, a2, c2)
+    t = p - (hyp @ p.unsqueeze(-1)).squeeze(-1)  # (B, H, 3)
+    # The predicted ray is q = M b1 + rho z1 t (z1: b1's forward component); its cosine with
+    # b2 from matrix products alone: q.b2 = <M, b2 b1^T> + rho z1 (t.b2) and
+    # |q|^2 = 1 + 2 rho z1 (b1.M^T t) + (rho z1)^2 |t|^2, each (B, S, H).
+    B, S = b1.shape[:2]
+    H = hyp.shape[1]
+    rz = rho * b1[..., 2:3]  # (B, S, 1)
+    rot = torch.bmm((b2.unsqueeze(-1) * b1.unsqueeze(-2)).reshape(B, S, 9), hyp.reshape(B, H, 9).transpose(1, 2))
+    q_dot_b2 = rot + rz * torch.bmm(b2, t.transpose(1, 2))
+    mt = (hyp.transpose(-1, -2) @ t.unsqueeze(-1)).squeeze(-1)  # (B, H, 3): M^T t
+    q2 = 1.0 + 2.0 * rz * torch.bmm(b1, mt.transpose(1, 2)) + rz * rz * (t * t).sum(-1).unsqueeze(1)
+    dot = q_dot_b2 / q2.clamp_min(1e-12).sqrt()
+    credit = w.unsqueeze(-1) * (1.0 - (1.0 - dot) / lim.unsqueeze(-1)).clamp(min=0.0)
+    return hyp, valid, credit
 
 
 def _coverage(credit: torch.Tensor, onehot: torch.Tensor, cap: float) -> torch.Tensor:

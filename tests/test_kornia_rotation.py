@@ -30,6 +30,12 @@ ROTVECS_DEG = {
 }
 
 
+def rotation_only(**config) -> KorniaRotationEstimator:
+    """The estimator with the pure-rotation model: these test scenes turn about the camera
+    centre, while the default assumes a head camera turning about the neck."""
+    return KorniaRotationEstimator(scene_distance_m=None, **config)
+
+
 def _fit_flow(est: KorniaRotationEstimator, flows: np.ndarray, weight=None, dtype=torch.float64, device="cpu"):
     """omega * dt (B, 3) rad and coverage from (B, H, W, 2) flows, through the torch solver."""
     B = len(flows)
@@ -73,7 +79,7 @@ def _paste_moving_patch(pair: Pair, shift_px=(8, 5), seed=5) -> Pair:
 
 
 def test_exact_recovery_from_rotation_flow():
-    est = KorniaRotationEstimator()
+    est = rotation_only()
     rotvecs, flows = _rotation_flows(list(ROTVECS_DEG.values()))
     got, coverage = _fit_flow(est, flows)
     for name, r, g in zip(ROTVECS_DEG, rotvecs, got):
@@ -85,7 +91,7 @@ def test_exact_recovery_without_ransac_is_the_linear_start():
     """With no RANSAC the first Gauss-Newton step from the identity is the linear solution;
     later steps converge to the exact rotation, also at 40 degrees."""
     rotvecs, flows = _rotation_flows([ROTVECS_DEG["combined-small"], ROTVECS_DEG["combined-40"]])
-    got, _ = _fit_flow(KorniaRotationEstimator(n_hypotheses=0, irls_iterations=10, tukey_c_px=1e4), flows)
+    got, _ = _fit_flow(rotation_only(n_hypotheses=0, irls_iterations=10, tukey_c_px=1e4), flows)
     np.testing.assert_allclose(got, rotvecs, atol=1e-9)
 
 
@@ -94,10 +100,10 @@ def test_solver_rejects_a_third_of_the_flow_moving_on_its_own(rotvec_deg):
     rotvecs, flows = _rotation_flows([rotvec_deg])
     flow, mask = _with_patch(flows[0])
     assert mask.mean() == pytest.approx(1 / 3, abs=0.01)
-    got, _ = _fit_flow(KorniaRotationEstimator(), flow[None])
+    got, _ = _fit_flow(rotation_only(), flow[None])
     np.testing.assert_allclose(got[0], rotvecs[0], atol=1e-6)
     # Plain least squares would be pulled towards the patch.
-    ls, _ = _fit_flow(KorniaRotationEstimator(n_hypotheses=0, irls_iterations=10, tukey_c_px=1e4), flow[None])
+    ls, _ = _fit_flow(rotation_only(n_hypotheses=0, irls_iterations=10, tukey_c_px=1e4), flow[None])
     assert np.linalg.norm(ls[0] - rotvecs[0]) > 100 * np.linalg.norm(got[0] - rotvecs[0])
 
 
@@ -107,14 +113,14 @@ def test_solver_uses_weights():
     noisy[0, :, :64] += np.random.default_rng(0).normal(0, 5, noisy[0, :, :64].shape)
     weight = np.ones((1, CAM.height, CAM.width))
     weight[0, :, :64] = 0.0  # distrust the noisy half
-    got, _ = _fit_flow(KorniaRotationEstimator(), noisy, weight=weight)
+    got, _ = _fit_flow(rotation_only(), noisy, weight=weight)
     np.testing.assert_allclose(got[0], rotvecs[0], atol=1e-9)
 
 
 def test_solver_is_differentiable_in_the_flow():
     _, flows = _rotation_flows([(1.0, 2.0, 0.5)])
     flow = torch.tensor(flows, dtype=torch.float64, requires_grad=True)
-    est = KorniaRotationEstimator()
+    est = rotation_only()
     K = torch.tensor(CAM.K[None])
     omega, _, _ = est.angular_velocity_from_flow(flow, K, torch.tensor([DT_S], dtype=torch.float64))
     omega.norm().backward()
@@ -123,7 +129,7 @@ def test_solver_is_differentiable_in_the_flow():
 
 def test_no_trusted_flow_gives_nan():
     _, flows = _rotation_flows([(1.0, 2.0, 0.0)])
-    got, coverage = _fit_flow(KorniaRotationEstimator(), flows, weight=np.zeros((1, CAM.height, CAM.width)))
+    got, coverage = _fit_flow(rotation_only(), flows, weight=np.zeros((1, CAM.height, CAM.width)))
     assert np.all(np.isnan(got)) and coverage[0] == 0.0
 
 
@@ -133,17 +139,17 @@ def test_no_trusted_flow_gives_nan():
 def test_recovers_rotations_of_rendered_pairs_and_the_pair_convention():
     """Per-axis angular velocity, sign included, matches ``Pair.angular_velocity``."""
     pairs = random_pairs(12, max_deg_per_dt=12.0, seed=3)
-    omega = KorniaRotationEstimator().estimate_angular_velocity_batch([p.blind() for p in pairs])
+    omega = rotation_only().estimate_angular_velocity_batch([p.blind() for p in pairs])
     truth = np.stack([p.angular_velocity for p in pairs])
     err_deg_per_dt = np.degrees(np.abs(omega - truth)) * DT_S
     assert np.max(err_deg_per_dt) < 0.25, err_deg_per_dt
-    speed = KorniaRotationEstimator().estimate_batch([p.blind() for p in pairs])
+    speed = rotation_only().estimate_batch([p.blind() for p in pairs])
     np.testing.assert_allclose(speed, np.degrees(np.linalg.norm(omega, axis=1)), rtol=1e-9)
 
 
 def test_signs_of_yaw_pitch_roll():
     scene = RotatingScene(seed=1)
-    est = KorniaRotationEstimator()
+    est = rotation_only()
     for axis in range(3):
         for sign in (1.0, -1.0):
             r = np.zeros(3)
@@ -158,9 +164,9 @@ def test_large_rotation_needs_and_gets_prealignment():
     """22 degrees of yaw per Δt moves the image ~37 px, beyond what DIS finds from zero."""
     pair = RotatingScene(seed=2).pair(np.array([0.0, 22.0, 0.0]) * DEG)
     truth = np.array([0.0, 22.0, 0.0]) * DEG / DT_S
-    got = KorniaRotationEstimator().estimate_angular_velocity_batch([pair])[0]
+    got = rotation_only().estimate_angular_velocity_batch([pair])[0]
     assert np.degrees(np.abs(got - truth)).max() * DT_S < 0.2
-    without = KorniaRotationEstimator(prealign=False).estimate_angular_velocity_batch([pair])[0]
+    without = rotation_only(prealign=False).estimate_angular_velocity_batch([pair])[0]
     assert not np.degrees(np.abs(without - truth)).max() * DT_S < 0.2
 
 
@@ -181,18 +187,19 @@ def test_robust_to_a_moving_patch_covering_a_third_of_the_frame():
     for r_deg in ((0.0, 3.0, 0.0), (2.0, -1.0, 0.5)):
         r = np.array(r_deg) * DEG
         pair = _paste_moving_patch(scene.pair(r))
-        got = KorniaRotationEstimator().estimate_angular_velocity_batch([pair])[0]
+        got = rotation_only().estimate_angular_velocity_batch([pair])[0]
         assert np.degrees(np.abs(got * DT_S - r)).max() < 0.3, (r_deg, np.degrees(got * DT_S))
 
 
 def test_textureless_pair_gives_nan():
     flat = np.full((CAM.height, CAM.width, 3), 128, np.uint8)
-    assert np.isnan(KorniaRotationEstimator().estimate(Pair(flat, flat.copy(), DT_S, CAM)))
+    assert np.isnan(rotation_only().estimate(Pair(flat, flat.copy(), DT_S, CAM)))
 
 
-def test_batch_and_single_pairs_agree():
+@pytest.mark.parametrize("config", [{}, {"scene_distance_m": None}], ids=["default", "rotation-only"])
+def test_batch_and_single_pairs_agree(config):
     pairs = [p.blind() for p in random_pairs(4, max_deg_per_dt=20.0, seed=8)]
-    est = KorniaRotationEstimator()
+    est = KorniaRotationEstimator(**config)
     batch = est.estimate_angular_velocity_batch(pairs)
     single = np.stack([est.estimate_angular_velocity_batch([p])[0] for p in pairs])
     np.testing.assert_allclose(batch, single, atol=1e-5)
@@ -203,12 +210,12 @@ def test_mixed_frame_sizes_in_one_batch():
     small = Camera.from_fov(96, 96, 70.0)
     a = RotatingScene(seed=1).pair(np.array([0.0, 3.0, 0.0]) * DEG)
     b = RotatingScene(seed=1, cam=small).pair(np.array([0.0, 3.0, 0.0]) * DEG)
-    out = KorniaRotationEstimator().estimate_angular_velocity_batch([a, b])
+    out = rotation_only().estimate_angular_velocity_batch([a, b])
     np.testing.assert_allclose(out * DT_S, [[0.0, 3.0 * DEG, 0.0]] * 2, atol=0.15 * DEG)
 
 
 def test_empty_batch():
-    assert KorniaRotationEstimator().estimate_angular_velocity_batch([]).shape == (0, 3)
+    assert rotation_only().estimate_angular_velocity_batch([]).shape == (0, 3)
 
 
 # ----------------------------------------------------------------- camera and options
@@ -218,23 +225,24 @@ def test_missing_camera_says_how_to_supply_one():
     pair = RotatingScene().pair(np.array([0.0, 2.0, 0.0]) * DEG)
     pair.camera = None
     with pytest.raises(HmbenchError) as info:
-        KorniaRotationEstimator().estimate_batch([pair])
+        rotation_only().estimate_batch([pair])
     assert "intrinsics" in str(info.value)
     assert "camera.json" in info.value.hint and "assume_hfov_deg" in info.value.hint
 
 
 def test_assume_hfov_deg_builds_a_centred_camera():
     pair = RotatingScene().pair(np.array([1.0, 2.0, 0.0]) * DEG)
-    with_camera = KorniaRotationEstimator().estimate_angular_velocity_batch([pair])
+    with_camera = rotation_only().estimate_angular_velocity_batch([pair])
     pair.camera = None
-    assumed = KorniaRotationEstimator(assume_hfov_deg=70.0).estimate_angular_velocity_batch([pair])
+    assumed = rotation_only(assume_hfov_deg=70.0).estimate_angular_velocity_batch([pair])
     np.testing.assert_allclose(assumed, with_camera, atol=1e-6)  # the helper's camera is centred, 70 degrees
-    wider = KorniaRotationEstimator(assume_hfov_deg=100.0).estimate_batch([pair])[0]
+    wider = rotation_only(assume_hfov_deg=100.0).estimate_batch([pair])[0]
     assert wider > np.degrees(np.linalg.norm(with_camera)) * 1.2  # a shorter focal length: more rotation
 
 
 @pytest.mark.parametrize("config", [{"no_such_option": 1}, {"flow_method": "raft"}, {"retry_flow_method": "raft"},
-                                    {"check_templates": "no"}, {"assume_hfov_deg": 200}])
+                                    {"check_templates": "no"}, {"scene_distance_m": 0}, {"scene_distance_m": "far"},
+                                    {"assume_hfov_deg": 200}])
 def test_bad_options_raise(config):
     with pytest.raises(HmbenchError) as info:
         KorniaRotationEstimator(**config)
@@ -252,7 +260,7 @@ def test_identity():
 
 def test_cpu_device_and_dtypes_share_the_code_path():
     rotvecs, flows = _rotation_flows([(1.0, -2.0, 0.5)])
-    est = KorniaRotationEstimator()
+    est = rotation_only()
     est.device = "cpu"
     got32, _ = _fit_flow(est, flows, dtype=torch.float32)
     got64, _ = _fit_flow(est, flows, dtype=torch.float64)
@@ -263,7 +271,7 @@ def test_cpu_device_and_dtypes_share_the_code_path():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 def test_cuda_matches_cpu():
     rotvecs, flows = _rotation_flows([(1.0, -2.0, 0.5), (0.0, 30.0, 0.0)])
-    est = KorniaRotationEstimator()
+    est = rotation_only()
     cpu, _ = _fit_flow(est, flows, dtype=torch.float32, device="cpu")
     cuda, _ = _fit_flow(est, flows, dtype=torch.float32, device="cuda")
     np.testing.assert_allclose(cuda, cpu, atol=1e-5)
@@ -276,25 +284,49 @@ def test_cuda_matches_cpu():
 def test_pivot_model_explains_the_parallax_of_a_camera_turning_about_the_neck():
     """A camera 13 cm from its pivot translates as it turns; near points then move more than
     the rotation explains. The pivot model gives each point its own inverse depth."""
-    pivot_m = np.array([0.0, 0.10, -0.09])
     r = np.array([-6.0, 12.0, 1.0]) * DEG
-    R = geometry.rotvec_to_matrix(r)
     v, u = np.mgrid[0:CAM.height, 0:CAM.width].astype(np.float64)
     depth_m = 0.4 + 2.5 * (v / CAM.height) ** 2 + 0.3 * np.sin(u / 9.0) ** 2  # a near table, a far wall
-    X1 = np.stack([(u - CAM.cx) / CAM.fx, (v - CAM.cy) / CAM.fy, np.ones_like(u)], -1) * depth_m[..., None]
-    X2 = (X1 - pivot_m) @ R + pivot_m  # X2 = R^T (X1 - pivot) + pivot
-    flow = np.stack([CAM.fx * X2[..., 0] / X2[..., 2] + CAM.cx - u, CAM.fy * X2[..., 1] / X2[..., 2] + CAM.cy - v], -1)
-    plain, _ = _fit_flow(KorniaRotationEstimator(tukey_c_px=5.0, irls_iterations=10), flow[None])
+    flow = _pivot_flow(r, depth_m)
+    plain, _ = _fit_flow(rotation_only(tukey_c_px=5.0, irls_iterations=10), flow[None])
     pivot, _ = _fit_flow(KorniaRotationEstimator(tukey_c_px=5.0, irls_iterations=10, max_inverse_depth_m=4.0), flow[None])
     err = lambda g: np.degrees(np.linalg.norm(g[0] - r))
     assert err(pivot) < 0.05 and err(pivot) < err(plain) / 4, (err(pivot), err(plain))
+
+
+def _pivot_flow(r: np.ndarray, depth_m: np.ndarray, pivot_m=(0.0, 0.10, -0.09)) -> np.ndarray:
+    """(H, W, 2) exact flow of a camera turning by ``r`` (rad) about ``pivot_m`` (metres, its
+    own frame) in front of a scene at ``depth_m`` (H, W) metres."""
+    R = geometry.rotvec_to_matrix(r)
+    pivot_m = np.asarray(pivot_m)
+    v, u = np.mgrid[0:CAM.height, 0:CAM.width].astype(np.float64)
+    X1 = np.stack([(u - CAM.cx) / CAM.fx, (v - CAM.cy) / CAM.fy, np.ones_like(u)], -1) * depth_m[..., None]
+    X2 = (X1 - pivot_m) @ R + pivot_m  # X2 = R^T (X1 - pivot) + pivot
+    return np.stack([CAM.fx * X2[..., 0] / X2[..., 2] + CAM.cx - u, CAM.fy * X2[..., 1] / X2[..., 2] + CAM.cy - v], -1)
+
+
+@pytest.mark.parametrize("rotvec_deg", [(-6.0, 12.0, 1.0), (20.0, -35.0, 4.0)])
+def test_the_default_scene_distance_removes_the_parallax_of_a_camera_turning_about_the_neck(rotvec_deg):
+    """A wall 3 m away, seen from a camera 13 cm from the neck's pivot: the rotation-only fit
+    reads the camera's translation as ~3 % more rotation; the default model (the scene at
+    ``scene_distance_m`` = 3 m) recovers the rotation exactly, and stays closer than the
+    rotation-only fit for a wall at 2 or 6 m."""
+    r = np.array(rotvec_deg) * DEG
+    err = lambda est, flow: np.degrees(np.linalg.norm(_fit_flow(est, flow[None])[0][0] - r))
+    wall_3m = _pivot_flow(r, np.full((CAM.height, CAM.width), 3.0))
+    assert KorniaRotationEstimator().opts["scene_distance_m"] == 3.0
+    assert err(KorniaRotationEstimator(), wall_3m) < 1e-3
+    assert err(rotation_only(), wall_3m) > 0.01 * np.degrees(np.linalg.norm(r))
+    for distance_m in (2.0, 6.0):
+        wall = _pivot_flow(r, np.full((CAM.height, CAM.width), distance_m))
+        assert err(KorniaRotationEstimator(), wall) < err(rotation_only(), wall)
 
 
 @pytest.mark.parametrize("rotvec_deg", [(0.0, 30.0, 0.0), (0.0, 36.0, 5.0)])
 def test_rotation_far_beyond_dis_range_is_recovered(rotvec_deg):
     """30-36 degrees per Δt moves the image 50-65 px, twice what DIS finds from zero."""
     r = np.array(rotvec_deg) * DEG
-    got = KorniaRotationEstimator().estimate_angular_velocity_batch([RotatingScene(seed=2).pair(r)])[0]
+    got = rotation_only().estimate_angular_velocity_batch([RotatingScene(seed=2).pair(r)])[0]
     assert np.degrees(np.abs(got * DT_S - r)).max() < 0.1
 
 
@@ -304,7 +336,7 @@ def test_a_patch_that_stays_put_during_a_fast_turn_is_not_followed():
     rotation wins (``prefer_motion_margin``)."""
     r = np.array([0.0, 25.0, 0.0]) * DEG
     pair = _paste_moving_patch(RotatingScene(seed=4).pair(r), shift_px=(0, 0))
-    got = KorniaRotationEstimator().estimate_angular_velocity_batch([pair])[0]
+    got = rotation_only().estimate_angular_velocity_batch([pair])[0]
     assert np.degrees(np.abs(got * DT_S - r)).max() < 0.2
-    plain = KorniaRotationEstimator(prefer_motion_margin=0.0).estimate_angular_velocity_batch([pair])[0]
+    plain = rotation_only(prefer_motion_margin=0.0).estimate_angular_velocity_batch([pair])[0]
     assert np.degrees(np.linalg.norm(plain * DT_S)) < 1.0

@@ -9,7 +9,10 @@ Two sets of 64 generated rotating pairs (``tests.helpers_images``):
   benchmark; recorded, not checked. It is the harder case for speed: random axes roll as
   much as they turn, and pairs rolling over ``refine_roll_deg`` take a second flow.
 
-With ``--benchmark-disable`` each runs once, as a correctness check (median error).
+With ``--benchmark-disable`` each runs once, as a correctness check: the median relative
+speed error. The estimator runs with its defaults, whose model is a head camera turning
+about the neck (``scene_distance_m`` = 3 m); these scenes turn about the camera centre,
+so its speeds come out ~2 % low (the rotation-only model gets 0.2 %).
 """
 
 import numpy as np
@@ -56,7 +59,8 @@ def test_bench_kornia_rotation(benchmark, estimator, pair_set):
     out = benchmark.pedantic(estimator.estimate_batch, args=(pairs,), rounds=5, warmup_rounds=1, iterations=1)
     assert out.shape == (N_PAIRS,)
     err = np.abs(out * DT_S - truth_deg_per_dt)
-    assert np.median(err) < 0.1, f"median error {np.median(err):.3f} degrees per Δt"
+    relative = np.median(np.abs(out * DT_S / truth_deg_per_dt - 1.0))
+    assert relative < 0.04, f"median relative error {relative:.3f}"
     if not benchmark.enabled:
         return
     pairs_s = N_PAIRS / benchmark.stats.stats.min
