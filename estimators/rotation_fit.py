@@ -4,7 +4,9 @@ Model: a pure rotation maps first-frame pixels to second-frame pixels by the hom
 ``x_second ~ K R_rel^T K^-1 x_first`` (``hmbench.geometry.rotation_homography``): three
 parameters, exact at any angle, whatever the depth. For small rotations the flow it
 predicts is linear in the rotation vector (the classical instantaneous rotational flow
-field); the fit below uses the exact model throughout.
+field); the fit below uses the exact model throughout. With ``pivot_m`` the camera turns
+about a point off its centre (a head camera about the neck) and so also translates; the
+scene's parallax is then modelled too (``_project``), still with three parameters.
 
 Robust estimation, for B pairs at once:
 
@@ -15,7 +17,10 @@ Robust estimation, for B pairs at once:
    ``t = ransac_threshold_px``; ``e`` from the ray angle times the focal length), summed
    per image block and capped at ``block_cap`` of the block's vectors, then averaged over
    blocks (``coverage``). The cap makes a hypothesis win by explaining many parts of the
-   image rather than one large compact region (a hand close to the camera).
+   image rather than one large compact region (a hand close to the camera). Under the
+   pivot model with one scene depth (``scene_inverse_depth_m``), each TRIAD solution first
+   has the parallax taken out of its matches and residuals include it
+   (``_hypotheses_with_parallax``).
 2. **IRLS + Gauss-Newton on SO(3)** from the best hypothesis: ``irls_iterations`` steps
    minimising the reprojection error in pixels with weights ``w * tukey(e)``, the Tukey
    biweight ``(1 - (e / c)^2)^2`` for ``e < c = tukey_c_px`` and 0 beyond, so vectors of
@@ -138,11 +143,11 @@ def _project(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torc
     cx, cy = K[:, 0, 2].unsqueeze(1), K[:, 1, 2].unsqueeze(1)
     X = b1 @ M.transpose(-1, -2)  # rays in the second camera frame
     free = None
-    if pivot_m is not None and scene_inverse_depth_m > 0:
+    if pivot_m is not None and (scene_inverse_depth_m > 0 or max_inverse_depth_m > 0):
         t = pivot_m - (M @ pivot_m.unsqueeze(-1)).squeeze(-1)  # (B, 3) metres
+    if pivot_m is not None and scene_inverse_depth_m > 0:
         X = X + scene_inverse_depth_m * b1[..., 2:3] * t.unsqueeze(1)
     elif pivot_m is not None and max_inverse_depth_m > 0:
-        t = pivot_m - (M @ pivot_m.unsqueeze(-1)).squeeze(-1)  # (B, 3) metres
         z = X[..., 2]
         zs = torch.where(z > 1e-6, z, torch.ones_like(z))
         ru0 = fx * X[..., 0] / zs + cx - target_px[..., 0]
