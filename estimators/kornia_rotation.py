@@ -53,9 +53,9 @@ Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
    on exact flow of the textured synthetic room it removed only half of the bias. On the
    synthetic textured room (hands and effects off) WME fell from 0.57 to 0.13 degrees per
    ``Δt`` on the test split (0.49 to 0.13 on a dev seed, 0.13-0.30 there for an assumed
-   2-4 m); a camera that
-   turns about its own centre (a gimbal) should set ``scene_distance_m`` to None (JSON
-   ``null``): with 3 m its speeds come out ~2 % low. Opt-in instead,
+   2-4 m); a camera that turns about its own centre (a gimbal) should set
+   ``scene_distance_m`` to None (JSON ``null``): with 3 m its speeds come out ~2 % low.
+   Opt-in instead,
    ``max_inverse_depth_m`` > 0 gives each vector the inverse depth in
    ``[0, max_inverse_depth_m]`` that explains its parallax, but a yaw about a pivot
    behind the camera is nearly a sideways translation, so on pure rotation it takes ~10 %
