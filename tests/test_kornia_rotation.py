@@ -177,7 +177,7 @@ def test_template_check_catches_a_turn_that_dis_lost_with_a_well_fitting_wrong_r
     truth_deg = np.degrees(pair.angular_velocity * pair.dt)
     assert np.linalg.norm(truth_deg) > 45.0
     checked = KorniaRotationEstimator().estimate_angular_velocity_batch([pair.blind()])[0]
-    assert np.abs(np.degrees(checked * pair.dt) - truth_deg).max() < 2.0  # parallax: ~3 % high
+    assert np.abs(np.degrees(checked * pair.dt) - truth_deg).max() < 2.0  # 0.7 degrees now; 1.5 rotation-only
     unchecked = KorniaRotationEstimator(check_templates=False).estimate_angular_velocity_batch([pair.blind()])[0]
     assert np.abs(np.degrees(unchecked * pair.dt) - truth_deg).max() > 20.0
 
