@@ -63,7 +63,9 @@ Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
 7. ``omega = rotvec(R_rel) / dt`` (rad/s, first camera frame, as ``Pair.angular_velocity``);
    the speed is its norm in deg/s. **NaN** where the inliers' block coverage is below
    ``min_support`` = 5 %: too little trustworthy flow (a textureless view, a hand
-   filling the frame).
+   filling the frame), and where the data cannot fix the rotation (fewer than 3 inliers,
+   singular or ill-conditioned normal equations, non-finite flow; ``RotationFit.determined``).
+   No input makes the estimator raise: degenerate pairs get NaN.
 
 The solver (steps 3 and 6, ``angular_velocity_from_flow``) runs on ``self.device``
 ("cpu" or "cuda", one code path) and is differentiable with respect to the flow. On the
@@ -276,7 +278,7 @@ class KorniaRotationEstimator(Estimator):
             scene_inverse_depth_m=self._scene_inverse_depth_m,
         )
         omega = fit.rotvec / dt_s.to(dev, dtype).unsqueeze(1)
-        ok = (fit.coverage >= float(o["min_support"])).unsqueeze(1)
+        ok = ((fit.coverage >= float(o["min_support"])) & fit.determined).unsqueeze(1)
         explained = fit.coverage / fit.evidence.clamp_min(1e-6)
         return torch.where(ok, omega, torch.full_like(omega, float("nan"))), fit.coverage, explained
 
@@ -437,9 +439,9 @@ class KorniaRotationEstimator(Estimator):
         with torch.no_grad():
             fit = fit_rotation(pts, disp, ok, torch.from_numpy(K).to(dev, torch.float32), n_hypotheses=64,
                                ransac_threshold_px=6.0, irls_iterations=3, tukey_c_px=8.0,
-                               uniforms=self._uniforms(64, dev, torch.float32))
+                               uniforms=self._uniforms(64, dev, torch.float32), min_inliers=min_inliers)
         rotvec = fit.rotvec.double().cpu().numpy()
-        rotvec[fit.inliers.sum(dim=1).cpu().numpy() < min_inliers] = np.nan
+        rotvec[~fit.determined.cpu().numpy()] = np.nan
         return rotvec
 
     @property

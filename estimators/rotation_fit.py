@@ -41,6 +41,13 @@ import torch
 import torch.nn.functional as F
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix, rotation_matrix_to_axis_angle
 
+#: Ridge of the Gauss-Newton normal equations, relative to their mean diagonal: large
+#: enough for float32 (eps 1.2e-7) to resolve, small enough not to slow convergence.
+RIDGE = 1e-5
+#: A step whose normal equations have a smallest eigenvalue below this share of the
+#: largest leaves (part of) the rotation undetermined: the pair gets no answer.
+MIN_CONDITION = 1e-5
+
 
 @dataclass
 class RotationFit:
@@ -57,6 +64,9 @@ class RotationFit:
         evidence: (B,) the coverage all weighted vectors would give: the most any
             rotation could explain.
         residual_px: (B, N) reprojection error of every vector under the fit, pixels.
+        determined: (B,) bool, False where the data cannot fix the rotation: fewer than
+            ``min_inliers`` inliers, or normal equations that are singular, ill-conditioned
+            or not finite (one textured spot, non-finite input). Callers answer NaN there.
     """
 
     R_rel: torch.Tensor
@@ -66,6 +76,7 @@ class RotationFit:
     coverage: torch.Tensor
     evidence: torch.Tensor
     residual_px: torch.Tensor
+    determined: torch.Tensor
 
 
 def bearings(points_px: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
@@ -184,7 +195,8 @@ def gauss_newton_step(
             (None: pure rotation).
 
     Returns:
-        (B, 3, 3) updated ``exp([delta]x) M``; unchanged where no vector has weight.
+        (B, 3, 3) updated ``exp([delta]x) M``, unchanged where the step is not determined;
+        (B,) bool, the step was determined (see ``_damped_solve``).
     """
     ru, rv, front, free = _project(M, b1, target_px, K, pivot_m, max_inverse_depth_m, scene_inverse_depth_m)
     X = b1 @ M.transpose(-1, -2)
@@ -209,11 +221,44 @@ def gauss_newton_step(
     wu, wv = ju * wi.unsqueeze(-1), jv * wi.unsqueeze(-1)
     A = wu.transpose(-1, -2) @ ju + wv.transpose(-1, -2) @ jv  # (B, 3, 3)
     g = (wu * ru.unsqueeze(-1) + wv * rv.unsqueeze(-1)).sum(dim=1)  # (B, 3)
-    ok = wi.sum(dim=1) > 0
-    eye = torch.eye(3, dtype=M.dtype, device=M.device)
-    A = torch.where(ok.view(-1, 1, 1), A + 1e-9 * A.diagonal(dim1=-2, dim2=-1).sum(-1).view(-1, 1, 1) * eye, eye)
-    delta = -torch.linalg.solve(A, torch.where(ok.view(-1, 1), g, torch.zeros_like(g)))
-    return axis_angle_to_rotation_matrix(delta) @ M
+    delta, determined = _damped_solve(A, g)
+    delta = torch.where(determined.view(-1, 1), delta, torch.zeros_like(delta))  # no step along a null direction
+    return axis_angle_to_rotation_matrix(-delta) @ M, determined
+
+
+def _damped_solve(A: torch.Tensor, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Solve the (B, 3, 3) normal equations ``A x = g`` (B, 3) without ever raising.
+
+    A relative ridge (``RIDGE`` times the mean diagonal) keeps every system solvable in
+    float32: one inlier or a single textured spot leave ``A`` rank deficient, and an
+    absolute ridge of 1e-9 is below float32's resolution, so one such pair raised a
+    singular-matrix error that lost its whole batch (and which pair did so depended on
+    the CPU's rounding).
+
+    Returns:
+        x: (B, 3), zero where the system is unusable (no weight, not finite, not solved);
+        determined: (B,) bool, False there and where ``A`` is ill-conditioned (its
+        estimated smallest eigenvalue below ``MIN_CONDITION`` times the largest).
+    """
+    eye = torch.eye(3, dtype=A.dtype, device=A.device)
+    scale = A.diagonal(dim1=-2, dim2=-1).mean(-1)
+    usable = torch.isfinite(A).all(dim=(-2, -1)) & torch.isfinite(g).all(dim=-1) & (scale > 0)
+    A = torch.where(usable.view(-1, 1, 1), A / scale.clamp_min(1e-30).view(-1, 1, 1), eye)  # mean diagonal 1
+    g = torch.where(usable.view(-1, 1), g / scale.clamp_min(1e-30).view(-1, 1), torch.zeros_like(g))
+    x, info = torch.linalg.solve_ex(A + RIDGE * eye, g)
+    solved = (info == 0) & torch.isfinite(x).all(dim=-1)
+    return torch.where(solved.view(-1, 1), x, torch.zeros_like(x)), usable & solved & (_conditioning(A) > MIN_CONDITION)
+
+
+def _conditioning(A: torch.Tensor) -> torch.Tensor:
+    """(B,) about ``lambda_min / lambda_max`` of symmetric positive semi-definite (B, 3, 3)
+    ``A``, within a factor of 3, from arithmetic alone (an eigen-solver may fail to
+    converge and raise): ``lambda_min ~ det / |adj A|_F`` and ``lambda_max ~ |A|_F``."""
+    c0, c1, c2 = A[..., 0], A[..., 1], A[..., 2]
+    adj = torch.stack([torch.linalg.cross(c1, c2), torch.linalg.cross(c2, c0), torch.linalg.cross(c0, c1)], dim=-2)
+    det = (c0 * adj[..., 0, :]).sum(-1)
+    norms = adj.flatten(-2).norm(dim=-1) * A.flatten(-2).norm(dim=-1)
+    return det / norms.clamp_min(torch.finfo(A.dtype).tiny)
 
 
 def fit_rotation(
@@ -234,6 +279,7 @@ def fit_rotation(
     pivot_m: torch.Tensor | None = None,
     max_inverse_depth_m: float = 0.0,
     scene_inverse_depth_m: float = 0.0,
+    min_inliers: int = 3,
 ) -> RotationFit:
     """Robustly fit the relative camera rotation to flow vectors, for B pairs at once.
 
@@ -264,16 +310,23 @@ def fit_rotation(
             take to explain its parallax; 0 turns the per-point depths off.
         scene_inverse_depth_m: with ``pivot_m``, one inverse depth (1/m) for the whole
             scene instead (0: none; use one of the two).
+        min_inliers: fewer inliers than this leave the fit undetermined (two vectors fix a
+            rotation; a third makes it checkable).
 
     Returns:
         A ``RotationFit``; rows whose weights are all zero come back as identity with no
-        inliers.
+        inliers. Never raises on degenerate data: such rows have ``determined`` False.
+        Vectors with a non-finite point, flow or weight get weight 0 (a zero weight alone
+        would not mask them: 0 * NaN is NaN).
     """
     B, N, _ = points_px.shape
+    finite = torch.isfinite(points_px).all(-1) & torch.isfinite(flow_px).all(-1) & torch.isfinite(weights)
+    points_px = torch.where(finite.unsqueeze(-1), points_px, torch.zeros_like(points_px))
+    flow_px = torch.where(finite.unsqueeze(-1), flow_px, torch.zeros_like(flow_px))
     target = points_px + flow_px
     b1 = bearings(points_px, K)
     b2 = bearings(target, K)
-    w = weights.clamp_min(0.0)
+    w = torch.where(finite, weights, torch.zeros_like(weights)).clamp_min(0.0)
     f_px = 0.5 * (K[:, 0, 0] + K[:, 1, 1])
     if blocks is None:
         blocks = torch.zeros(N, dtype=torch.int64, device=w.device)
@@ -313,11 +366,14 @@ def fit_rotation(
     else:
         M = torch.eye(3, dtype=b1.dtype, device=b1.device).expand(B, 3, 3)
 
+    determined = torch.ones(B, dtype=torch.bool, device=w.device)
     for _ in range(irls_iterations):
-        M = gauss_newton_step(M, b1, target, w, K, tukey_c_px, pivot_m, max_inverse_depth_m, scene_inverse_depth_m)
+        M, determined = gauss_newton_step(M, b1, target, w, K, tukey_c_px, pivot_m, max_inverse_depth_m,
+                                          scene_inverse_depth_m)
 
     e = reprojection_error_px(M, b1, target, K, pivot_m, max_inverse_depth_m, scene_inverse_depth_m)
     inliers = (e < tukey_c_px) & (w > 0)
+    determined = determined & (inliers.sum(dim=1) >= min_inliers) & torch.isfinite(M).all(dim=(-2, -1))
     coverage = _coverage((w * inliers).unsqueeze(-1), onehot, block_cap).squeeze(-1)
     evidence = _coverage(w.unsqueeze(-1), onehot, block_cap).squeeze(-1)
     empty = w.sum(dim=1) <= 0
@@ -332,6 +388,7 @@ def fit_rotation(
         coverage=coverage,
         evidence=evidence,
         residual_px=e,
+        determined=determined,
     )
 
 
