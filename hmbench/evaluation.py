@@ -1,5 +1,10 @@
 """Running one estimator over a stream of pairs: batches, blind pairs, checks, timing.
 
+A batch whose estimator call raises is estimated again pair by pair, and a pair that still
+raises is recorded as NaN (``RaisedPairs`` counts them and keeps the first error), so one
+pair that an estimator cannot handle costs that pair, not the job. Predictions of the
+wrong shape or sign are a broken estimator, not a hard pair: they fail the job.
+
 ``evaluate`` is what every executor runs, in-process or on a worker: the runner calls it on
 a whole test split or on one shard of it (``Evaluation.concat`` joins shards back in order),
 so predictions do not depend on where they were computed.
@@ -9,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import time
+import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,6 +27,39 @@ from hmbench.pair import Pair
 
 class InvalidPredictions(Exception):
     """An estimator returned something that is not one speed per pair."""
+
+
+@dataclass
+class RaisedPairs:
+    """Pairs whose estimate raised even on their own (recorded as NaN predictions).
+
+    Attributes:
+        count: how many pairs raised.
+        first_error: ``"TypeName: message"`` of the first, or None.
+        first_pair_id: its ``pair_id``, or None.
+        first_traceback: its traceback, or None.
+    """
+
+    count: int = 0
+    first_error: str | None = None
+    first_pair_id: str | None = None
+    first_traceback: str | None = None
+
+    def add(self, pair_id: str, exc: BaseException) -> None:
+        """Count one pair that raised ``exc`` (call from its ``except`` block, for the traceback)."""
+        if self.count == 0:
+            self.first_error, self.first_pair_id = f"{type(exc).__name__}: {exc}", pair_id
+            self.first_traceback = traceback.format_exc()
+        self.count += 1
+
+    @classmethod
+    def merge(cls, parts: Sequence["RaisedPairs"]) -> "RaisedPairs":
+        """The raised pairs of consecutive shards: counts added, the earliest first error kept."""
+        first = next((p for p in parts if p.count), cls())
+        return cls(sum(p.count for p in parts), first.first_error, first.first_pair_id, first.first_traceback)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"count": self.count, "first_error": self.first_error, "first_pair_id": self.first_pair_id}
 
 
 @dataclass
@@ -39,6 +78,7 @@ class Evaluation:
     batch_wall_s: list[float] = field(default_factory=list)
     batch_cpu_s: list[float] = field(default_factory=list)
     batch_sizes: list[int] = field(default_factory=list)
+    raised: RaisedPairs = field(default_factory=RaisedPairs)
 
     @property
     def n(self) -> int:
@@ -62,6 +102,7 @@ class Evaluation:
             batch_wall_s=[s for p in parts for s in p.batch_wall_s],
             batch_cpu_s=[s for p in parts for s in p.batch_cpu_s],
             batch_sizes=[s for p in parts for s in p.batch_sizes],
+            raised=RaisedPairs.merge([p.raised for p in parts]),
         )
 
     def timing(self) -> dict[str, Any]:
@@ -115,7 +156,11 @@ def evaluate(estimator: Estimator, pairs: Iterable[Pair], batch_size: int = 64,
     """Run ``estimator`` over ``pairs`` in batches, handing it pairs without ground truth.
 
     Pairs whose ``truth`` is None are passed over (they cannot be scored). Only the
-    estimator's own call is timed.
+    estimator's own call is timed; for a batch that raised, its pair-by-pair pass.
+
+    Raises:
+        InvalidPredictions: the estimator returned the wrong number or kind of values.
+        KeyboardInterrupt: passed on at once, never recorded as a raised pair.
     """
     ids: list[str] = []
     dts: list[float] = []
@@ -127,18 +172,23 @@ def evaluate(estimator: Estimator, pairs: Iterable[Pair], batch_size: int = 64,
     cpu_s: list[float] = []
     sizes: list[int] = []
     with_direction = estimator.gives_direction
+    raised = RaisedPairs()
     for batch in _batches((p for p in pairs if p.truth is not None), batch_size):
         blind = [p.blind() for p in batch]
         wall0, cpu0 = time.perf_counter(), time.process_time()
-        raw = (estimator.estimate_angular_velocity_batch(blind) if with_direction
-               else estimator.estimate_batch(blind))
+        try:
+            values = _estimate(estimator, blind, with_direction)
+        except (KeyboardInterrupt, InvalidPredictions):
+            raise
+        except Exception:  # one pair the estimator cannot handle must not cost the batch
+            wall0, cpu0 = time.perf_counter(), time.process_time()
+            values = _estimate_one_by_one(estimator, blind, with_direction, raised)
         wall1, cpu1 = time.perf_counter(), time.process_time()
         if with_direction:
-            omega = _check_omegas(raw, len(batch), estimator.name)
-            pred_omegas.append(omega)
-            preds.append(np.degrees(np.linalg.norm(omega, axis=1)))
+            pred_omegas.append(values)
+            preds.append(np.degrees(np.linalg.norm(values, axis=1)))
         else:
-            preds.append(_check_speeds(raw, len(batch), estimator.name))
+            preds.append(values)
         wall_s.append(wall1 - wall0)
         cpu_s.append(cpu1 - cpu0)
         sizes.append(len(batch))
@@ -160,4 +210,27 @@ def evaluate(estimator: Estimator, pairs: Iterable[Pair], batch_size: int = 64,
         batch_wall_s=wall_s,
         batch_cpu_s=cpu_s,
         batch_sizes=sizes,
+        raised=raised,
     )
+
+
+def _estimate(estimator: Estimator, blind: list[Pair], with_direction: bool) -> np.ndarray:
+    """The estimator's checked answer for a batch: (B, 3) rad/s with direction, else (B,) deg/s."""
+    if with_direction:
+        return _check_omegas(estimator.estimate_angular_velocity_batch(blind), len(blind), estimator.name)
+    return _check_speeds(estimator.estimate_batch(blind), len(blind), estimator.name)
+
+
+def _estimate_one_by_one(estimator: Estimator, blind: list[Pair], with_direction: bool,
+                         raised: RaisedPairs) -> np.ndarray:
+    """``_estimate`` pair by pair; a pair that raises gets NaN and is added to ``raised``."""
+    rows = []
+    for pair in blind:
+        try:
+            rows.append(_estimate(estimator, [pair], with_direction)[0])
+        except (KeyboardInterrupt, InvalidPredictions):
+            raise
+        except Exception as exc:
+            raised.add(pair.pair_id, exc)
+            rows.append(np.full(3, np.nan) if with_direction else np.nan)
+    return np.array(rows, dtype=np.float64)

@@ -286,7 +286,7 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
         bin_headers = list(labels)
     bin_headers[-1] += " †"
     headers = ["Estimator", *bin_headers, "WME [95% CI]", "Bins used", "Coverage (%)", "ms/pair", "pairs/s"]
-    rows = [_row(_name(tag, job), job, scores) for tag, job, scores in ranked]
+    rows = [_row(_name(tag, job) + (" ‡" if _raised(job) else ""), job, scores) for tag, job, scores in ranked]
 
     dt_s = next((d for _, meta in sources if (d := _dataset_info(meta, dataset).get("dt_s"))), None)
     unit = f"degrees per Δt = {protocol.frame_step} frames" + (f" ({dt_s:.3g} s)" if dt_s else "")
@@ -294,9 +294,18 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
              "WME: mean of the per-bin mean errors over the non-empty bins (Bins used); 95% CI from a bootstrap "
              "stratified by bin. Coverage: share of pairs with an answer; the others are scored as 0. "
              "ms/pair: median over batches of wall time per pair; pairs/s: over the whole test split."]
+    notes += [f"‡ {_name(tag, job)}: {_raised(job)['count']} pair(s) raised an error and count as unanswered "
+              f"(the first, {_raised(job)['first_pair_id']}: {_first_line(_raised(job)['first_error'])})."
+              for tag, job, _ in ranked if _raised(job)]
     unranked = [(_name(tag, job), str(job.get("status")), _first_line(job.get("error")))
                 for tag, job in jobs if job.get("status") != "ok"]
     return _Board(unit=unit, headers=headers, rows=rows, notes=notes, unranked=unranked)
+
+
+def _raised(job: dict[str, Any]) -> dict[str, Any] | None:
+    """The job's ``raised_pairs`` record when some of its pairs raised, else None."""
+    raised = job.get("raised_pairs")
+    return raised if raised and raised.get("count") else None
 
 
 def _name(tag: str | None, job: dict[str, Any]) -> str:

@@ -293,7 +293,15 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         ev, result["tasks"] = job.estimate(total, reporter)
         if ev.n == 0:
             raise HmbenchError(f"{dataset.label} has no scorable pairs in its {TEST_SPLIT} split")
+        if ev.raised.count == ev.n:  # not a hard pair: a broken estimator
+            result.update(status="failed", error=ev.raised.first_error, traceback=ev.raised.first_traceback,
+                          raised_pairs=ev.raised.to_dict())
+            return result, None
         scores = score_evaluation(ev, plan.protocol, plan.seed)
+        if ev.raised.count:  # scored as unanswered; the leaderboard notes them
+            result["raised_pairs"] = ev.raised.to_dict()
+            reporter.message(f"{entry.name} on {dataset.label}: {ev.raised.count} pair(s) raised and count as NaN; "
+                             f"the first, {ev.raised.first_pair_id}: {ev.raised.first_error}")
         result.update(metrics=scores, wme_deg=scores["wme_deg"], per_bin=scores["per_bin"], split=TEST_SPLIT,
                       dt_s=float(np.median(ev.dt_s)),
                       timing={"setup_s": setup_s, **fit_info, **ev.timing(), **_thread_counts()})

@@ -34,7 +34,7 @@ import numpy as np
 from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
-from hmbench.evaluation import Evaluation, InvalidPredictions, evaluate
+from hmbench.evaluation import Evaluation, InvalidPredictions, RaisedPairs, evaluate
 from hmbench.executors import TaskError, TaskInterrupted
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
@@ -206,7 +206,10 @@ class ShardStore:
         arrays: dict[str, np.ndarray] = {
             "pair_ids": np.asarray(ev.pair_ids, dtype=str), "dt_s": ev.dt_s, "truth_deg_s": ev.truth_deg_s,
             "prediction_deg_s": ev.prediction_deg_s, "batch_wall_s": np.asarray(ev.batch_wall_s, dtype=float),
-            "batch_cpu_s": np.asarray(ev.batch_cpu_s, dtype=float), "batch_sizes": np.asarray(ev.batch_sizes, dtype=int)}
+            "batch_cpu_s": np.asarray(ev.batch_cpu_s, dtype=float), "batch_sizes": np.asarray(ev.batch_sizes, dtype=int),
+            "raised_count": np.asarray(ev.raised.count),
+            "raised_first": np.asarray([ev.raised.first_pair_id or "", ev.raised.first_error or "",
+                                        ev.raised.first_traceback or ""], dtype=str)}
         for name in ("truth_omega_rad_s", "prediction_omega_rad_s"):
             if getattr(ev, name) is not None:
                 arrays[name] = getattr(ev, name)
@@ -221,11 +224,13 @@ class ShardStore:
         """A shard file back as an ``Evaluation``."""
         with np.load(path) as z:
             get = lambda name: z[name] if name in z.files else None  # noqa: E731
+            first = [str(v) or None for v in z["raised_first"]] if "raised_first" in z.files else [None] * 3
+            raised = RaisedPairs(int(z["raised_count"]) if "raised_count" in z.files else 0, first[1], first[0], first[2])
             return Evaluation(pair_ids=[str(i) for i in z["pair_ids"]], dt_s=z["dt_s"], truth_deg_s=z["truth_deg_s"],
                               prediction_deg_s=z["prediction_deg_s"], truth_omega_rad_s=get("truth_omega_rad_s"),
                               prediction_omega_rad_s=get("prediction_omega_rad_s"),
                               batch_wall_s=z["batch_wall_s"].tolist(), batch_cpu_s=z["batch_cpu_s"].tolist(),
-                              batch_sizes=z["batch_sizes"].tolist())
+                              batch_sizes=z["batch_sizes"].tolist(), raised=raised)
 
     def discard(self, job_dir: Path) -> None:
         """Remove a job's shards (its rows are in predictions.csv now), and ``shards/`` once empty."""

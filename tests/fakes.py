@@ -124,18 +124,22 @@ class _ShardMarked(hmbench.Estimator):
 
 
 class Flaky(_ShardMarked):
-    """Fails the first time it sees each batch, then answers 2 deg/s."""
+    """Answers garbage (one speed too many) the first time it sees each batch, then 2 deg/s.
+
+    Wrong output is a fault the evaluation does not isolate pair by pair (a raising pair
+    would just be NaN), so it fails the task, which the executor then retries.
+    """
 
     name = "flaky"
 
     def estimate_batch(self, pairs):
         if self.first_time(pairs):
-            raise RuntimeError("flaky: first try")
+            return np.full(len(pairs) + 1, 2.0)
         return np.full(len(pairs), 2.0)
 
 
 class FailsOnPair(hmbench.Estimator):
-    """Always fails on a batch holding ``pair_id``; 3 deg/s elsewhere."""
+    """Always answers garbage (one speed too many) for a batch holding ``pair_id``; 3 deg/s elsewhere."""
 
     name = "fails-on-pair"
 
@@ -145,8 +149,23 @@ class FailsOnPair(hmbench.Estimator):
 
     def estimate_batch(self, pairs):
         if any(p.pair_id == self.pair_id for p in pairs):
-            raise RuntimeError(f"cannot do {self.pair_id}")
+            return np.full(len(pairs) + 1, 3.0)
         return np.full(len(pairs), 3.0)
+
+
+class RaisesOnSome(hmbench.Estimator):
+    """Raises on every pair whose ``pair_id`` ends in ``digit`` (alone or in a batch); 1 deg/s elsewhere."""
+
+    name = "raises-on-some"
+
+    def __init__(self, digit="3", **config):
+        super().__init__(digit=digit, **config)
+        self.digit = digit
+
+    def estimate_batch(self, pairs):
+        if any(p.pair_id.endswith(self.digit) for p in pairs):
+            raise FloatingPointError("singular system")
+        return np.ones(len(pairs))
 
 
 class DiesOnce(_ShardMarked):

@@ -117,9 +117,9 @@ def test_a_task_failing_every_try_fails_its_job_only_and_keeps_finished_shards(t
     status, results = runner.run(_plan(tmp_path, "run", "fails-on-pair,zero", shard_size=20, retries=1))
     assert status == "failed"
     failed, ok = results
-    assert failed["status"] == "failed" and failed["error"] == "RuntimeError: cannot do test/0040"
+    assert failed["status"] == "failed" and failed["error"] == "InvalidPredictions: fails-on-pair returned 21 speeds " \
+                                                              "for a batch of 20 pairs"
     assert failed["tasks"]["failed_shard"] == [40, 60] and failed["tasks"]["attempts"] == 2
-    assert "Traceback" in failed["traceback"]
     kept = sorted(p.name for p in (tmp_path / "run" / "shards").rglob("*.npz"))
     assert kept == ["000000000-000000020.npz", "000000020-000000040.npz",  # the retry ran after the others
                     "000000060-000000080.npz", "000000080-000000100.npz"]

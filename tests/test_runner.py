@@ -14,7 +14,7 @@ from hmbench.protocol import Protocol
 from tests import fakes
 
 FAKE_ESTIMATORS = (fakes.Oracle, fakes.Broken, fakes.Garbage, fakes.Abstains, fakes.Interrupts,
-                   fakes.CountingMean, fakes.NeedsDepth)
+                   fakes.CountingMean, fakes.NeedsDepth, fakes.RaisesOnSome)
 
 
 @pytest.fixture(autouse=True)
@@ -76,6 +76,35 @@ def test_one_broken_estimator_does_not_stop_the_others(tmp_path):
     saved = _run_json(tmp_path)
     assert saved["status"] == "failed"
     assert [r["status"] for r in saved["results"]] == ["failed", "failed", "ok"]
+
+
+@pytest.mark.parametrize("executor", ["local", "process"])
+def test_pairs_that_raise_become_nan_and_are_counted_without_failing_the_job(tmp_path, executor):
+    """A batch that raises is estimated pair by pair: only the pairs that raise alone are lost."""
+    plan = _plan(tmp_path, "raises-on-some", "tiny:100", executor=executor, batch_size=20,
+                 **({} if executor == "local" else {"workers": 2, "shard_size": 40}))
+    status, (result,) = runner.run(plan)
+    assert status == "complete" and result["status"] == "ok"
+    assert result["raised_pairs"] == {"count": 10, "first_error": "FloatingPointError: singular system",
+                                      "first_pair_id": "test/0003"}
+    predictions = pd.read_csv(tmp_path / "run" / "predictions.csv", dtype={"pair_id": str})
+    raised = predictions.pair_id.str.endswith("3")
+    assert predictions[raised].prediction_deg_s.isna().all()
+    assert (predictions[~raised].prediction_deg_s == 1.0).all()  # the rest of each batch kept its answers
+    assert result["metrics"]["coverage"] == pytest.approx(0.9)
+    assert _run_json(tmp_path)["results"][0]["raised_pairs"]["count"] == 10
+    from hmbench import leaderboard
+
+    board = leaderboard.markdown_report(_run_json(tmp_path))
+    assert "raises-on-some ‡" in board and "10 pair(s) raised" in board and "test/0003" in board
+
+
+def test_a_job_fails_when_every_pair_raises(tmp_path):
+    status, (result,) = runner.run(_plan(tmp_path, "raises-on-some", "tiny:100", estimator_options={
+        "raises-on-some": {"digit": ""}}))  # every id ends in ""
+    assert status == "failed" and result["status"] == "failed"
+    assert result["error"] == "FloatingPointError: singular system" and "Traceback" in result["traceback"]
+    assert result["raised_pairs"]["count"] == 100
 
 
 def test_nan_is_scored_as_zero_and_counted_in_coverage(tmp_path):
@@ -195,8 +224,8 @@ def test_the_test_split_is_streamed_once_when_it_fits_the_pair_cache(tmp_path):
 def test_a_pass_that_failed_halfway_is_not_replayed(tmp_path):
     _CountingTiny.test_passes = 0
     with _dataset_plugin(_CountingTiny):
-        # 200 pairs: broken raises in its first batch of 64, before the stream has ended.
-        _, results = runner.run(_plan(tmp_path, "broken,zero,oracle", datasets="counting-tiny:200"))
-    assert _CountingTiny.test_passes == 2  # broken stopped the first pass; zero's pass is replayed to oracle
+        # 200 pairs: garbage fails its job in the first batch of 64, before the stream has ended.
+        _, results = runner.run(_plan(tmp_path, "garbage,zero,oracle", datasets="counting-tiny:200"))
+    assert _CountingTiny.test_passes == 2  # garbage stopped the first pass; zero's pass is replayed to oracle
     assert [r["status"] for r in results] == ["failed", "ok", "ok"]
     assert results[1]["metrics"]["n"] == results[2]["metrics"]["n"] == 200
