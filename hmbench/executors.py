@@ -21,7 +21,6 @@ import concurrent.futures
 import logging
 import multiprocessing
 import os
-import sys
 from collections.abc import Callable, Collection, Iterator, Sequence
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -154,11 +153,9 @@ def _first_done(pending: Collection[Any], done: Collection[Any]) -> Any:
 def _limit_threads() -> None:
     """Pool worker initializer: one compute thread per worker process (torch reads the env on import)."""
     os.environ.update(_ONE_THREAD_ENV)
-    import cv2
+    from hmbench import threads
 
-    cv2.setNumThreads(1)
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(1)
+    threads.configure(1)  # torch, OpenCV and hmbench's own pool alike
 
 
 class ProcessExecutor(Executor):

@@ -31,7 +31,6 @@ one thread, 1,010 in two threads with OpenCV's threads on, and 1,540 with them o
 from __future__ import annotations
 
 import contextlib
-import os
 import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -40,13 +39,15 @@ from typing import TypeVar
 import cv2
 import numpy as np
 
+from hmbench import threads
+
 _DIS_PRESETS = {
     "dis": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
     "dis-fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
     "dis-ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
 }
 METHODS = (*_DIS_PRESETS, "farneback")
-MAX_WORKERS = 4
+MAX_WORKERS = threads.MAX_POOL_THREADS
 
 _local = threading.local()  # per-thread DIS objects: they are not safe to share
 _pool: ThreadPoolExecutor | None = None
@@ -141,12 +142,9 @@ def flow_magnitude_modes(flows: np.ndarray) -> np.ndarray:
 
 
 def default_workers() -> int:
-    """Threads the batch helpers use by default: the CPUs this process may use, at most 4."""
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        n = os.cpu_count() or 1
-    return max(1, min(MAX_WORKERS, n))
+    """Threads the batch helpers use by default: the process's thread budget
+    (``hmbench.threads``, ``--threads``; the usable CPUs unless set), at most 4."""
+    return min(MAX_WORKERS, threads.pool_threads())
 
 
 def thread_map(fn: Callable[[T], R], items: Sequence[T], workers: int | None = None) -> list[R]:
