@@ -118,6 +118,19 @@ def _learned_options(fn: Any) -> Any:
                         help="training profile of learned estimators: paper, cpu, tiny  [default: cpu]")(fn)
 
 
+def _threads_option(fn: Any) -> Any:
+    """``--threads``, shared by ``run`` and ``train``."""
+    return click.option("--threads", type=click.IntRange(min=1), default=None, metavar="N",
+                        help="threads for torch, OpenCV and hmbench's own pool together  [default: the CPU cores]")(fn)
+
+
+def _thread_budget(threads: int | None) -> int:
+    """``--threads``, or by default the CPU cores this process may use."""
+    from hmbench import threads as budget
+
+    return budget.usable_cores() if threads is None else threads
+
+
 def _dataset_entries(datasets: str) -> list[tuple[Any, str | None]]:
     """``--datasets NAME[:ARG],...`` -> (registry entry, ARG) per dataset; unknown names fail here."""
     from hmbench import plugins, runner
@@ -207,19 +220,84 @@ def _estimator_options(profile: str | None, weights: tuple[str, ...], seed: int,
 @click.option("--shard-size", type=click.IntRange(min=1), default=None, metavar="PAIRS",
               help="pairs per task, a multiple of --batch-size  [default: whole split on local, "
                    "about 4 tasks per worker otherwise]")
+@_threads_option
+@click.option("--resume", "resume_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              metavar="RUN_DIR", help="finish an interrupted or partly failed run with its own command: finished "
+                                      "jobs are kept, the rest run (give no other option)")
 @_learned_options
 def run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: Path | None, device: str,
         frame_step: int, resolution: str, batch_size: int, profile: str | None, weights: tuple[str, ...],
         pair_cache_mb: int, estimator_option: tuple[str, ...], executor: str, workers: int | None,
-        scheduler: str | None, retries: int | None, shard_size: int | None,
-        flownet_weights: str | None = None) -> None:
+        scheduler: str | None, retries: int | None, shard_size: int | None, threads: int | None = None,
+        resume_dir: Path | None = None, flownet_weights: str | None = None) -> None:
     """Run estimators on datasets and score them the way the paper does.
 
     Learned estimators train on the train split first, unless their fitted state is in the
     cache (see ``hmbench train``) or ``--weights`` names a checkpoint. With ``--executor
     process`` or ``dask`` the test split is cut into shards that run in parallel; the
-    predictions are the same as with ``local``.
+    predictions are the same as with ``local``. ``--resume RUN_DIR`` continues a run that
+    was interrupted or had failed jobs.
     """
+    ctx = click.get_current_context()
+    if resume_dir is not None:
+        return _resume(ctx, resume_dir)
+    _run(estimators, datasets, limit, seed, out_dir, device, frame_step, resolution, batch_size, profile, weights,
+         pair_cache_mb, estimator_option, executor, workers, scheduler, retries, shard_size, threads,
+         flownet_weights, resume=False, command=["hmbench", "run", *_given_arguments(ctx)])
+
+
+def _given_arguments(ctx: click.Context) -> list[str]:
+    """The options the user gave this command, as arguments that reproduce it (what run.json
+    records, and ``--resume`` parses again; sys.argv is not the command when called from Python)."""
+    args: list[str] = []
+    for param in ctx.command.params:
+        if not isinstance(param, click.Option) or ctx.get_parameter_source(param.name) is \
+                click.core.ParameterSource.DEFAULT:
+            continue
+        value = ctx.params[param.name]
+        if param.is_flag:
+            args += [param.opts[0]] if value else list(param.secondary_opts[:1])
+        elif param.multiple:
+            args += [a for v in value for a in (param.opts[0], str(v))]
+        elif value is not None:
+            args += [param.opts[0], str(value)]
+    return args
+
+
+def _resume(ctx: click.Context, run_dir: Path) -> None:
+    """``run --resume RUN_DIR``: the recorded command again, in its own working directory."""
+    import os
+
+    from hmbench import results, resume
+
+    given = [p.opts[0] for p in ctx.command.params if p.name != "resume_dir"
+             and ctx.get_parameter_source(p.name) is not click.core.ParameterSource.DEFAULT]
+    if given:
+        raise HmbenchError(f"--resume runs the recorded command; {', '.join(given)} cannot change it",
+                           hint=f"hmbench run --resume {run_dir}")
+    run_dir = run_dir.resolve()
+    meta = results.read_meta(run_dir)
+    args = resume.recorded_arguments(meta, run_dir / results.RUN_FILE)
+    before = Path.cwd()
+    recorded_cwd = meta.get("cwd")
+    if recorded_cwd and Path(recorded_cwd).is_dir():  # relative paths in the command mean what they meant
+        os.chdir(recorded_cwd)
+    try:
+        params = run.make_context("run", list(args)).params
+        params.pop("resume_dir", None)
+        params["out_dir"] = run_dir
+        _run(**params, resume=True, command=meta["command"])
+    finally:
+        os.chdir(before)
+
+
+def _run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: Path | None, device: str,
+         frame_step: int, resolution: str, batch_size: int, profile: str | None, weights: tuple[str, ...],
+         pair_cache_mb: int, estimator_option: tuple[str, ...], executor: str, workers: int | None,
+         scheduler: str | None, retries: int | None, shard_size: int | None, threads: int | None,
+         flownet_weights: str | None, resume: bool, command: list[str] | None = None) -> None:
+    """The body of ``hmbench run`` (a new run, or a resumed one in ``out_dir``); ``command``
+    is what run.json records (a resumed run keeps its own)."""
     from hmbench import executors, leaderboard, plugins, results, runner
 
     protocol = from_command_line(frame_step, resolution)
@@ -230,14 +308,15 @@ def run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: P
     out_dir = out_dir or Path("results") / datetime.now().strftime("%Y%m%d-%H%M%S")
     plan = runner.RunPlan(estimators=estimator_entries, datasets=dataset_entries, protocol=protocol,
                           out_dir=out_dir, limit=limit, seed=seed, device=device, batch_size=batch_size,
-                          command=["hmbench", *sys.argv[1:]], estimator_options=options,
+                          command=command, estimator_options=options,
                           pair_cache_mb=pair_cache_mb, executor=executor, workers=workers, scheduler=scheduler,
-                          retries=retries, shard_size=shard_size)
+                          retries=retries, shard_size=shard_size, threads=_thread_budget(threads), resume=resume)
     runner.check_shard_size(plan)
     with executors.create(executor, workers, scheduler) as pool:
         where = "" if pool.in_process else f" on {executor} ({pool.workers} worker(s))"
+        verb = "resuming" if resume else "->"
         err.print(f"hmbench {hmbench.__version__}: {len(estimator_entries)} estimator(s) x "
-                  f"{len(dataset_entries)} dataset(s){where} -> {out_dir}", highlight=False)
+                  f"{len(dataset_entries)} dataset(s){where} {verb} {out_dir}", highlight=False)
         with _progress() as progress:
             status, job_results = runner.run(plan, RichReporter(progress), pool)
     meta = json.loads((out_dir / "run.json").read_text())
@@ -250,10 +329,12 @@ def run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: P
               highlight=False)
     failed = [f"{r['estimator']} on {r['dataset']}" for r in job_results if r["status"] in ("failed", "interrupted")]
     if status == "interrupted":
-        raise RunFailed("run interrupted; finished jobs are saved", hint=f"see {out_dir / 'run.json'}")
+        raise RunFailed("run interrupted; finished jobs are saved",
+                        hint=f"continue it with: hmbench run --resume {out_dir}")
     if failed:
         raise RunFailed(f"{len(failed)} job(s) failed: {', '.join(failed)}",
-                        hint=f"errors are recorded in {out_dir / 'run.json'}")
+                        hint=f"errors are recorded in {out_dir / 'run.json'}; after a fix, "
+                             f"hmbench run --resume {out_dir} runs only those")
 
 
 @main.command()
@@ -266,9 +347,11 @@ def run(estimators: str, datasets: str, limit: int | None, seed: int, out_dir: P
 @click.option("--seed", type=int, default=0, show_default=True, help="seed of the estimators")
 @click.option("--frame-step", type=click.IntRange(min=1), default=5, show_default=True, help="Δt in frames")
 @click.option("--resolution", default="128x128", show_default=True, help="WIDTHxHEIGHT frames are resized to")
+@_threads_option
 @_estimator_flags
 def train(names: str, datasets: str, profile: str | None, device: str, limit: int | None, seed: int,
-          frame_step: int, resolution: str, estimator_option: tuple[str, ...], flownet_weights: str | None) -> None:
+          frame_step: int, resolution: str, estimator_option: tuple[str, ...], flownet_weights: str | None,
+          threads: int | None = None) -> None:
     """Train learned estimators NAME[,NAME...] and cache their fitted state.
 
     ``hmbench run`` with the same datasets, protocol, --profile, --seed and --limit then
@@ -283,6 +366,7 @@ def train(names: str, datasets: str, profile: str | None, device: str, limit: in
     dataset_entries = _dataset_entries(datasets)
     plan = runner.RunPlan(estimators=entries, datasets=dataset_entries, protocol=protocol, out_dir=Path("."),
                           limit=limit, seed=seed, device=device, command=["hmbench", *sys.argv[1:]],
+                          threads=_thread_budget(threads),
                           estimator_options=_estimator_options(profile, (), seed, entries, estimator_option,
                                                                flownet_weights))
     with _progress() as progress:

@@ -5,16 +5,21 @@ A run directory holds
 - ``run.json``: schema version, hmbench version, times, status, command, seed, protocol,
   environment (``environment()``), datasets (fingerprints and whatever else the runner
   records) and one entry per estimator x dataset job (status, error, metrics, timing).
-- ``predictions.csv``: one row per scored pair, columns ``PREDICTION_COLUMNS`` first.
+- ``predictions.csv``: one row per scored pair, columns ``CSV_COLUMNS`` (``PREDICTION_COLUMNS``,
+  then the angular velocities, empty for estimators that give no direction).
 
-``RunWriter`` rewrites both files after every job, so an interrupted run keeps everything
-that finished; ``load`` reads them back as pandas DataFrames.
+``RunWriter`` appends each finished job's rows to predictions.csv and then rewrites
+run.json, which records how many bytes of predictions.csv its jobs own
+(``predictions_bytes``): a run killed halfway through an append leaves a tail that
+``load`` and ``RunWriter.reopen`` ignore. An interrupted run keeps everything that
+finished; ``load`` reads both files back as pandas DataFrames.
 """
 
 from __future__ import annotations
 
 import copy
 import importlib
+import io
 import json
 import math
 import os
@@ -39,10 +44,15 @@ SCHEMA_VERSION = 1
 RUN_FILE = "run.json"
 PREDICTIONS_FILE = "predictions.csv"
 PREDICTION_COLUMNS = ("estimator", "dataset", "split", "pair_id", "dt_s", "truth_deg_s", "prediction_deg_s")
+#: Angular velocities (rad/s, camera frame): truth where the dataset has it, predictions
+#: where the estimator gives direction; empty otherwise.
+OMEGA_COLUMNS = tuple(f"{who}_w{axis}_rad_s" for who in ("truth", "pred") for axis in "xyz")
+CSV_COLUMNS = (*PREDICTION_COLUMNS, *OMEGA_COLUMNS)
 FINAL_STATUSES = ("complete", "failed", "interrupted")
 _REQUIRED_RUN_KEYS = ("schema_version", "status", "protocol", "datasets", "results")
 _REQUIRED_JOB_KEYS = ("estimator", "dataset", "status")
-_WRITER_KEYS = ("schema_version", "hmbench_version", "created", "finished", "status", "results")
+_WRITER_KEYS = ("schema_version", "hmbench_version", "created", "finished", "status", "results", "predictions_bytes",
+                "resumed")
 
 #: Modules whose versions ``environment()`` records, by the name it records them under.
 _LIBRARIES = {"torch": "torch", "kornia": "kornia", "opencv": "cv2", "numpy": "numpy", "pandas": "pandas"}
@@ -60,7 +70,8 @@ def environment(cwd: Path | None = None) -> dict[str, Any]:
     modules = {label: _try_import(name) for label, name in _LIBRARIES.items()}
     versions = {"hmbench": hmbench.__version__, "python": platform.python_version(),
                 **{label: getattr(module, "__version__", None) for label, module in modules.items()}}
-    torch, cv2 = modules["torch"], modules["opencv"]
+    from hmbench import threads
+
     commit = _git(["rev-parse", "HEAD"], cwd)
     status = _git(["status", "--porcelain", "--untracked-files=no"], cwd) if commit else None
     return {
@@ -68,8 +79,7 @@ def environment(cwd: Path | None = None) -> dict[str, Any]:
         "platform": platform.platform(),
         "cpu_model": _cpu_model(),
         "logical_cpus": os.cpu_count(),
-        "torch_threads": torch.get_num_threads() if torch else None,
-        "opencv_threads": cv2.getNumThreads() if cv2 else None,
+        **threads.counts(),
         "hostname": socket.gethostname(),
         "git_commit": commit,
         "git_dirty": None if status is None else bool(status),
@@ -159,11 +169,11 @@ def _now() -> str:
 
 
 class RunWriter:
-    """Writes one run directory, rewriting run.json and predictions.csv after every job.
+    """Writes one run directory: appends each job's predictions, then rewrites run.json.
 
     Args:
         out_dir: the run directory; created if missing. Files of an earlier run there are
-            replaced.
+            replaced (``reopen`` continues one instead).
         meta: the run's description: at least ``protocol`` (dict or ``Protocol``); usually
             ``command``, ``seed``, ``environment`` (see ``environment()``) and ``datasets``
             (label -> dict with ``fingerprint`` and, for the leaderboard, ``dt_s``).
@@ -182,6 +192,8 @@ class RunWriter:
         self.path = Path(out_dir)
         self.path.mkdir(parents=True, exist_ok=True)
         protocol = meta["protocol"]
+        header = pd.DataFrame(columns=list(CSV_COLUMNS)).to_csv(index=False).encode("utf-8")
+        atomic_write_bytes(self.path / PREDICTIONS_FILE, header)
         self.meta: dict[str, Any] = {
             "schema_version": SCHEMA_VERSION,
             "hmbench_version": hmbench.__version__,
@@ -194,9 +206,46 @@ class RunWriter:
             **meta,
             "protocol": protocol.to_dict() if isinstance(protocol, Protocol) else protocol,
             "results": [],
+            "predictions_bytes": len(header),
         }
-        self._predictions: list[pd.DataFrame] = []
-        self._write()
+        atomic_write_json(self.path / RUN_FILE, self.meta)
+
+    @classmethod
+    def reopen(cls, run_dir: Path, keep_statuses: tuple[str, ...], environment: dict[str, Any] | None = None,
+               ) -> "RunWriter":
+        """Continue the run in ``run_dir``: its jobs with ``keep_statuses`` stay as they are,
+        the others are dropped (to be run again), and the run is marked running again, with
+        the time and ``environment`` of this resumption added to ``resumed``.
+
+        predictions.csv is cut back to the bytes run.json accounts for (dropped jobs never
+        have rows there: a job's rows are appended only once it finished).
+
+        Raises:
+            HmbenchError: run.json is missing or unreadable, or predictions.csv is shorter
+                than run.json says (the directory was altered).
+        """
+        writer = cls.__new__(cls)
+        writer.path = Path(run_dir)
+        path = writer.path / RUN_FILE
+        meta = _read_run_json(path)
+        csv = writer.path / PREDICTIONS_FILE
+        owned = meta.get("predictions_bytes")
+        if not isinstance(owned, int):
+            raise HmbenchError(f"{path} does not say how much of {PREDICTIONS_FILE} it owns (no 'predictions_bytes'): "
+                               f"it was written by an older hmbench", hint="start a new run with --out NEW_DIR")
+        size = csv.stat().st_size if csv.is_file() else -1
+        if size < owned:
+            raise HmbenchError(f"{csv} holds {max(size, 0)} bytes but {path} accounts for {owned}: the run directory "
+                               f"was changed since", hint="start a new run with --out NEW_DIR")
+        if size > owned:  # the tail of a job that was being appended when the run died
+            with open(csv, "r+b") as f:
+                f.truncate(owned)
+        meta["results"] = [job for job in meta["results"] if job.get("status") in keep_statuses]
+        meta.update(status="running", finished=None,
+                    resumed=[*meta.get("resumed", []), {"at": _now(), "environment": environment}])
+        writer.meta = meta
+        atomic_write_json(path, meta)
+        return writer
 
     @property
     def run_meta(self) -> dict[str, Any]:
@@ -209,7 +258,8 @@ class RunWriter:
         Args:
             result: at least ``estimator``, ``dataset``, ``status``; ``metrics`` is
                 ``Scores.to_dict()`` when the status is ``"ok"``.
-            predictions: rows for predictions.csv, with at least ``PREDICTION_COLUMNS``.
+            predictions: rows for predictions.csv, with at least ``PREDICTION_COLUMNS`` and
+                no columns outside ``CSV_COLUMNS``.
         """
         missing = [k for k in _REQUIRED_JOB_KEYS if k not in result]
         if missing:
@@ -218,9 +268,12 @@ class RunWriter:
             absent = [c for c in PREDICTION_COLUMNS if c not in predictions.columns]
             if absent:
                 raise ValueError(f"predictions lack column(s) {', '.join(absent)}")
-            self._predictions.append(predictions)
+            unknown = [c for c in predictions.columns if c not in CSV_COLUMNS]
+            if unknown:
+                raise ValueError(f"predictions have column(s) {', '.join(unknown)} outside {', '.join(CSV_COLUMNS)}")
+            self._append_predictions(predictions)
         self.meta["results"].append(copy.deepcopy(result))
-        self._write()
+        atomic_write_json(self.path / RUN_FILE, self.meta)
 
     def finish(self, status: str) -> None:
         """Record how the run ended (``"complete"``, ``"failed"`` or ``"interrupted"``) and write."""
@@ -228,15 +281,19 @@ class RunWriter:
             raise ValueError(f"status must be one of {', '.join(FINAL_STATUSES)}, got {status!r}")
         self.meta["status"] = status
         self.meta["finished"] = _now()
-        self._write()
-
-    def _write(self) -> None:
-        # Predictions first: run.json never names a job whose rows are not on disk.
-        frames = self._predictions or [pd.DataFrame(columns=list(PREDICTION_COLUMNS))]
-        table = pd.concat(frames, ignore_index=True)
-        extra = [c for c in table.columns if c not in PREDICTION_COLUMNS]
-        atomic_write_text(self.path / PREDICTIONS_FILE, table[[*PREDICTION_COLUMNS, *extra]].to_csv(index=False))
         atomic_write_json(self.path / RUN_FILE, self.meta)
+
+    def _append_predictions(self, predictions: pd.DataFrame) -> None:
+        # Rows first, on disk, then run.json: run.json never names a job whose rows are not
+        # there, and the bytes it owns end at a whole job.
+        rows = predictions.reindex(columns=list(CSV_COLUMNS)).to_csv(index=False, header=False).encode("utf-8")
+        with open(self.path / PREDICTIONS_FILE, "r+b") as f:
+            f.seek(self.meta["predictions_bytes"])
+            f.write(rows)
+            f.truncate()
+            f.flush()
+            os.fsync(f.fileno())
+        self.meta["predictions_bytes"] += len(rows)
 
 
 @dataclass
@@ -278,10 +335,7 @@ def load(run_dir: Path) -> Run:
             predictions.csv lacks required columns. The message names the file.
     """
     run_dir = Path(run_dir)
-    if not run_dir.is_dir():
-        raise HmbenchError(f"results directory {run_dir} does not exist",
-                           hint="pass a directory written by `hmbench run` (it holds run.json)")
-    meta = _read_run_json(run_dir / RUN_FILE)
+    meta = read_meta(run_dir)
     jobs = [_job_row(job, i, run_dir / RUN_FILE) for i, job in enumerate(meta["results"])]
     rows = [row for row, _ in jobs]
     bins = [b for _, job_bins in jobs for b in job_bins]
@@ -291,9 +345,22 @@ def load(run_dir: Path) -> Run:
         results=pd.DataFrame(rows, columns=_result_columns()),
         per_bin=pd.DataFrame(bins, columns=["estimator", "dataset", "lo_deg", "hi_deg", "count", "mae_deg",
                                             "std_deg", "overflow"]),
-        predictions=_read_predictions(run_dir / PREDICTIONS_FILE),
+        predictions=_read_predictions(run_dir / PREDICTIONS_FILE, meta.get("predictions_bytes")),
         protocol=_protocol(meta, run_dir / RUN_FILE),
     )
+
+
+def read_meta(run_dir: Path) -> dict[str, Any]:
+    """run.json of ``run_dir``, checked as ``load`` checks it (without reading predictions.csv).
+
+    Raises:
+        HmbenchError: as ``load``, for run.json.
+    """
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise HmbenchError(f"results directory {run_dir} does not exist",
+                           hint="pass a directory written by `hmbench run` (it holds run.json)")
+    return _read_run_json(run_dir / RUN_FILE)
 
 
 def _read_run_json(path: Path) -> dict[str, Any]:
@@ -367,11 +434,14 @@ def _protocol(meta: dict[str, Any], path: Path) -> Protocol:
                            hint="re-run `hmbench run` for this directory") from None
 
 
-def _read_predictions(path: Path) -> pd.DataFrame:
+def _read_predictions(path: Path, owned_bytes: Any = None) -> pd.DataFrame:
+    """predictions.csv, up to the ``owned_bytes`` run.json accounts for (all of it when None)."""
     if not path.is_file():
         raise HmbenchError(f"{path} is missing", hint="re-run `hmbench run` for this directory")
     try:
-        table = pd.read_csv(path, dtype={"pair_id": str})
+        with open(path, "rb") as f:
+            data = f.read(owned_bytes) if isinstance(owned_bytes, int) else f.read()
+        table = pd.read_csv(io.BytesIO(data), dtype={"pair_id": str})
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise HmbenchError(f"{path} is not a readable CSV ({type(exc).__name__}: {exc})",
                            hint="re-run `hmbench run` for this directory") from None

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from hmbench import cache, executors, metrics, results
+from hmbench import cache, executors, metrics, resume, results, threads
 from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
@@ -103,6 +103,12 @@ class RunPlan:
     #: Pairs per task, a multiple of ``batch_size`` (None: the whole split on local, about
     #: four tasks per worker elsewhere).
     shard_size: int | None = None
+    #: Threads for torch, OpenCV and hmbench's pool in this process (``hmbench.threads``;
+    #: None: leave this process's settings alone; the CLI's default is the CPU cores).
+    #: Pool workers of ``process``/``dask`` use one each.
+    threads: int | None = None
+    #: Continue the run already in ``out_dir`` (``hmbench.resume``) instead of replacing it.
+    resume: bool = False
 
 
 class Reporter:
@@ -186,6 +192,8 @@ def train(plan: RunPlan, reporter: Reporter | None = None) -> list[dict[str, Any
     ``error``, and for ok rows ``fit_s``, ``fit_cache`` (hit or miss), ``fit_key``, ``fitted_dir``.
     """
     reporter = reporter or Reporter()
+    if plan.threads is not None:
+        threads.configure(plan.threads)
     rows: list[dict[str, Any]] = []
     for dataset_entry, arg in plan.datasets:
         dataset = dataset_entry.load()(arg)
@@ -213,18 +221,6 @@ def _unmet_needs(estimator: Estimator, dataset: Dataset) -> str | None:
     """Why ``estimator`` cannot run on ``dataset`` (what it needs and the dataset lacks), or None."""
     missing = set(estimator.needs) - set(dataset.provides)
     return f"needs {', '.join(sorted(missing))}, which {dataset.label} does not provide" if missing else None
-
-
-def _thread_counts() -> dict[str, int | None]:
-    import cv2
-
-    try:
-        import torch
-
-        torch_threads: int | None = torch.get_num_threads()
-    except ImportError:
-        torch_threads = None
-    return {"torch_threads": torch_threads, "opencv_threads": cv2.getNumThreads()}
 
 
 class TestPairs:
@@ -304,7 +300,7 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
                              f"the first, {ev.raised.first_pair_id}: {ev.raised.first_error}")
         result.update(metrics=scores, wme_deg=scores["wme_deg"], per_bin=scores["per_bin"], split=TEST_SPLIT,
                       dt_s=float(np.median(ev.dt_s)),
-                      timing={"setup_s": setup_s, **fit_info, **ev.timing(), **_thread_counts()})
+                      timing={"setup_s": setup_s, **fit_info, **ev.timing(), **threads.counts()})
         return result, predictions_frame(ev, entry.name, dataset.label, TEST_SPLIT)
     except (KeyboardInterrupt, TaskInterrupted):
         result.update(status="interrupted", error="interrupted by the user")
@@ -384,12 +380,17 @@ class _Job:
         shards = plan_shards(total, size)
         store = ShardStore(self.plan.out_dir)
         job_dir = store.job_dir(self.entry.name, self.dataset.label)
-        info: dict[str, Any] = {"count": len(shards), "shard_size": size, "retried": 0, "workers": 0}
-        parts: dict[Shard, Evaluation] = {}
+        identity = {"estimator": self.estimator.describe(), "dataset": self.dataset.fingerprint(), "shard_size": size}
+        # A resumed job keeps the shards its interrupted run finished, if they are this job's.
+        parts: dict[Shard, Evaluation] = store.finished(job_dir, shards, identity) if self.plan.resume else {}
+        info: dict[str, Any] = {"count": len(shards), "shard_size": size, "retried": 0, "workers": 0,
+                                "reused": len(parts)}
+        if parts:
+            reporter.advance(sum(ev.n for ev in parts.values()))
         workers: set[str] = set()
         t0 = time.perf_counter()
-        for outcome in executors.run_tasks(self.executor, self.calls(shards, reporter),
-                                           effective_retries(self.plan, self.executor)):
+        calls = [call for call in self.calls(shards, reporter) if call[0] not in parts]
+        for outcome in executors.run_tasks(self.executor, calls, effective_retries(self.plan, self.executor)):
             info["retried"] += outcome.attempts - 1
             if not outcome.ok:
                 info.update(failed_shard=[outcome.key.start, outcome.key.stop], attempts=outcome.attempts,
@@ -402,7 +403,7 @@ class _Job:
                 reporter.advance(ev.n)
             parts[outcome.key] = ev
             if len(shards) > 1:  # a lost worker or an interrupt loses no finished shard
-                store.write(job_dir, outcome.key, ev)
+                store.write(job_dir, outcome.key, ev, identity)
                 reporter.tasks_done(len(parts), len(shards))
         info.update(estimate_wall_s=time.perf_counter() - t0, workers=len(workers) or 1)
         store.discard(job_dir)
@@ -456,27 +457,40 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
         with executors.create(plan.executor, plan.workers, plan.scheduler) as own:
             return run(plan, reporter, own)
     reporter = reporter or Reporter()
-    writer = results.RunWriter(plan.out_dir, {
-        "command": plan.command, "seed": plan.seed, "protocol": plan.protocol.to_dict(),
-        "limit": plan.limit, "device": plan.device, "batch_size": plan.batch_size,
-        "bootstrap_resamples": BOOTSTRAP_RESAMPLES, "pair_cache_mb": plan.pair_cache_mb,
-        "executor": {**executor.describe(), "retries": effective_retries(plan, executor),
-                     "shard_size": plan.shard_size},
-        "environment": results.environment(), "datasets": {},
-    })
-    done: list[dict[str, Any]] = []
+    if plan.threads is not None:
+        threads.configure(plan.threads)
+    opened: dict[str, Dataset] = {}
+    if plan.resume:
+        run_file = Path(plan.out_dir) / results.RUN_FILE
+        opened = resume.check_unchanged(plan, results.read_meta(plan.out_dir), run_file)
+        writer = results.RunWriter.reopen(plan.out_dir, resume.KEPT_STATUSES, results.environment())
+    else:
+        writer = results.RunWriter(plan.out_dir, {
+            "command": plan.command, "cwd": str(Path.cwd()), "seed": plan.seed, "protocol": plan.protocol.to_dict(),
+            "limit": plan.limit, "device": plan.device, "batch_size": plan.batch_size, "threads": plan.threads,
+            "bootstrap_resamples": BOOTSTRAP_RESAMPLES, "pair_cache_mb": plan.pair_cache_mb,
+            "executor": {**executor.describe(), "retries": effective_retries(plan, executor),
+                         "shard_size": plan.shard_size},
+            "environment": results.environment(), "datasets": {},
+        })
+    done: list[dict[str, Any]] = list(writer.meta["results"])  # a resumed run's kept jobs
+    finished = {(job["estimator"], job["dataset"]) for job in done}
     status = "complete"
     try:
         for dataset_entry, arg in plan.datasets:
             label = dataset_entry.name if arg is None else f"{dataset_entry.name}:{arg}"
+            todo = [entry for entry in plan.estimators if (entry.name, label) not in finished]
+            if not todo:
+                continue
             try:
-                dataset = dataset_entry.load()(arg)
-                writer.meta["datasets"][dataset.label] = _dataset_meta(dataset, plan)
+                dataset = opened.get(label) or dataset_entry.load()(arg)
+                recorded = writer.meta["datasets"].get(dataset.label, {})  # a resumed run's dt_s stays
+                writer.meta["datasets"][dataset.label] = {**recorded, **_dataset_meta(dataset, plan)}
             except Exception as exc:  # a broken dataset fails its jobs, not the run
                 hint = getattr(exc, "hint", None)
                 why = f"{exc} (hint: {hint})" if hint else str(exc)
                 reporter.message(f"dataset {label} failed: {why}")
-                for entry in plan.estimators:
+                for entry in todo:
                     failed = {"estimator": entry.name, "dataset": label, "plugin": entry.plugin,
                               "status": "failed", "error": f"dataset: {type(exc).__name__}: {why}"}
                     writer.add_result(failed, None)
@@ -484,7 +498,7 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
                     reporter.job_finished(failed)
                 continue
             test_pairs = TestPairs(dataset, plan)
-            for entry in plan.estimators:
+            for entry in todo:
                 result, predictions = run_job(entry, dataset, plan, reporter, test_pairs, executor,
                                               dataset_entry.load())
                 if "dt_s" in result:  # the leaderboard states Δt in seconds too

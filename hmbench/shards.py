@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import os
 import re
 import shutil
@@ -38,9 +39,11 @@ from hmbench.evaluation import Evaluation, InvalidPredictions, RaisedPairs, eval
 from hmbench.executors import TaskError, TaskInterrupted
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
-from hmbench.results import atomic_write_bytes
+from hmbench.results import atomic_write_bytes, atomic_write_json, json_safe
 
 SHARDS_DIR = "shards"
+#: In each job's shard folder: which job the shards belong to (see ``ShardStore.finished``).
+_IDENTITY_FILE = "job.json"
 #: Shards planned per worker when ``--shard-size`` is not given: room to even out slow shards.
 SHARDS_PER_WORKER = 4
 #: Jobs (estimator objects) and datasets a worker thread keeps for the shards that follow.
@@ -201,8 +204,13 @@ class ShardStore:
         safe = re.sub(r"[^A-Za-z0-9._@-]+", "_", raw)[:80]
         return self.root / f"{safe}-{hashlib.sha256(raw.encode()).hexdigest()[:8]}"
 
-    def write(self, job_dir: Path, shard: Shard, ev: Evaluation) -> Path:
+    def write(self, job_dir: Path, shard: Shard, ev: Evaluation, identity: dict[str, Any]) -> Path:
+        """Store a finished shard; ``identity`` (JSON: the estimator's ``describe()``, the
+        dataset's fingerprint, the shard size) says which job it belongs to."""
         job_dir.mkdir(parents=True, exist_ok=True)
+        identity_file = job_dir / _IDENTITY_FILE
+        if not identity_file.is_file():
+            atomic_write_json(identity_file, identity)
         arrays: dict[str, np.ndarray] = {
             "pair_ids": np.asarray(ev.pair_ids, dtype=str), "dt_s": ev.dt_s, "truth_deg_s": ev.truth_deg_s,
             "prediction_deg_s": ev.prediction_deg_s, "batch_wall_s": np.asarray(ev.batch_wall_s, dtype=float),
@@ -215,9 +223,35 @@ class ShardStore:
                 arrays[name] = getattr(ev, name)
         buf = io.BytesIO()
         np.savez(buf, **arrays)
-        path = job_dir / f"{shard.start:09d}-{'end' if shard.stop is None else f'{shard.stop:09d}'}.npz"
+        path = self._path(job_dir, shard)
         atomic_write_bytes(path, buf.getvalue())
         return path
+
+    @staticmethod
+    def _path(job_dir: Path, shard: Shard) -> Path:
+        return job_dir / f"{shard.start:09d}-{'end' if shard.stop is None else f'{shard.stop:09d}'}.npz"
+
+    def finished(self, job_dir: Path, shards: list[Shard], identity: dict[str, Any]) -> dict[Shard, Evaluation]:
+        """The shards of ``shards`` already stored for this job (what a resumed job keeps).
+
+        Nothing when the stored shards belong to another estimator version or
+        configuration, dataset or shard size (``identity`` differs), or cannot be read.
+        """
+        try:
+            stored = json.loads((job_dir / _IDENTITY_FILE).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return {}
+        if stored != json_safe(identity):
+            return {}
+        out: dict[Shard, Evaluation] = {}
+        for shard in shards:
+            path = self._path(job_dir, shard)
+            if path.is_file():
+                try:
+                    out[shard] = self.read(path)
+                except (OSError, ValueError, KeyError):  # half a file: compute the shard again
+                    continue
+        return out
 
     @staticmethod
     def read(path: Path) -> Evaluation:

@@ -183,3 +183,14 @@ class DiesOnce(_ShardMarked):
         if any(p.pair_id == self.pair_id for p in pairs) and self.first_time(pairs):
             os._exit(13)  # what a crash, the OOM killer or a lost node looks like to the runner
         return np.full(len(pairs), 4.0)
+
+
+class InterruptsOnce(_ShardMarked):
+    """Raises KeyboardInterrupt (Ctrl-C) the first time it sees a batch, then answers 5 deg/s."""
+
+    name = "interrupts-once"
+
+    def estimate_batch(self, pairs):
+        if self.first_time(pairs):
+            raise KeyboardInterrupt
+        return np.full(len(pairs), 5.0)

@@ -16,7 +16,7 @@ import hmbench
 from hmbench import executors, plugins, runner
 from hmbench.cli import main
 from hmbench.errors import HmbenchError
-from hmbench.evaluation import Evaluation
+from hmbench.evaluation import Evaluation, RaisedPairs
 from hmbench.protocol import Protocol
 from hmbench.shards import Shard, ShardStore, auto_shard_size, plan_shards
 from tests import fakes
@@ -193,11 +193,19 @@ def test_a_shard_file_reads_back_exactly(tmp_path):
     ev = Evaluation(pair_ids=["a/1", "a/2"], dt_s=np.array([0.1, 0.1]), truth_deg_s=np.array([1 / 3, 2.0]),
                     prediction_deg_s=np.array([np.nan, 1e-300]), truth_omega_rad_s=np.eye(3)[:2],
                     prediction_omega_rad_s=None, batch_wall_s=[0.5], batch_cpu_s=[0.25], batch_sizes=[2])
+    ev.raised = RaisedPairs(1, "FloatingPointError: singular", "a/1", "Traceback ...")
     store = ShardStore(tmp_path)
-    back = store.read(store.write(store.job_dir("x", "synthetic:lab"), Shard(0, 2), ev))
+    job_dir = store.job_dir("x", "synthetic:lab")
+    identity = {"estimator": {"name": "x", "version": "1", "config": {}}, "dataset": "f00d", "shard_size": 2}
+    back = store.read(store.write(job_dir, Shard(0, 2), ev, identity))
     assert back.pair_ids == ev.pair_ids and back.batch_sizes == [2] and back.prediction_omega_rad_s is None
+    assert back.raised == ev.raised
     for name in ("dt_s", "truth_deg_s", "prediction_deg_s", "truth_omega_rad_s"):
         np.testing.assert_array_equal(getattr(back, name), getattr(ev, name))
+    # What a resumed job keeps: its own finished shards, and none of another version's.
+    assert list(store.finished(job_dir, [Shard(0, 2), Shard(2, 4)], identity)) == [Shard(0, 2)]
+    changed = {**identity, "estimator": {**identity["estimator"], "version": "2"}}
+    assert store.finished(job_dir, [Shard(0, 2)], changed) == {}
 
 
 # -- errors a user can make ------------------------------------------------------------------

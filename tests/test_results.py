@@ -79,7 +79,7 @@ def test_run_json_is_rewritten_after_every_job(tmp_path):
     writer = results.RunWriter(out, {"seed": 1, "protocol": PROTOCOL.to_dict(), "environment": ENV})
     doc = json.loads((out / "run.json").read_text())
     assert doc["status"] == "running" and doc["results"] == [] and doc["finished"] is None
-    assert list(pd.read_csv(out / "predictions.csv").columns) == list(results.PREDICTION_COLUMNS)
+    assert list(pd.read_csv(out / "predictions.csv").columns) == list(results.CSV_COLUMNS)
 
     writer.add_result(ok_job("zero", [2.0], [0.0]), predictions("zero", [2.0], [0.0]))
     writer.meta["datasets"]["toy"] = {"fingerprint": "f00d"}
@@ -91,7 +91,8 @@ def test_run_json_is_rewritten_after_every_job(tmp_path):
     assert doc["datasets"] == {"toy": {"fingerprint": "f00d"}}
     table = pd.read_csv(out / "predictions.csv")
     assert list(table["estimator"]) == ["zero", "other"]
-    assert list(table.columns[:7]) == list(results.PREDICTION_COLUMNS) and "pred_wx_rad_s" in table
+    assert list(table.columns) == list(results.CSV_COLUMNS)
+    assert table["pred_wx_rad_s"].isna().tolist() == [True, False]  # empty for an estimator without direction
     assert math.isnan(table["prediction_deg_s"][1])
 
     writer.finish("complete")

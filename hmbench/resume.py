@@ -1,0 +1,92 @@
+"""``hmbench run --resume RUN_DIR``: what a resumed run may keep, and the checks before it starts.
+
+A run is resumed with its own command (read back from run.json), in its own directory.
+Jobs that finished (ok or skipped) are kept exactly as recorded, predictions and timing
+included; failed and interrupted jobs, and jobs that never started, run now. Keeping a
+job is only honest if nothing that made its numbers has changed, so ``check_unchanged``
+refuses, before anything runs, when hmbench's version, a kept estimator's version or
+configuration, or a dataset's fingerprint differ from what run.json recorded.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import hmbench
+from hmbench import results
+from hmbench.dataset import Dataset
+from hmbench.errors import HmbenchError
+
+#: Job statuses a resumed run keeps; the others run again.
+KEPT_STATUSES = ("ok", "skipped")
+
+_NEW_RUN = "start a new run with --out NEW_DIR (or rerun the same command without --resume to replace it)"
+
+
+def kept_jobs(meta: dict[str, Any]) -> list[dict[str, Any]]:
+    """The jobs of run.json ``meta`` that a resumed run keeps, in their recorded order."""
+    return [job for job in meta["results"] if job.get("status") in KEPT_STATUSES]
+
+
+def recorded_arguments(meta: dict[str, Any], run_file: Path) -> list[str]:
+    """The arguments of the ``hmbench run`` that wrote run.json (after ``hmbench run``).
+
+    Raises:
+        HmbenchError: run.json records no ``hmbench run`` command.
+    """
+    command = meta.get("command")
+    if not (isinstance(command, list) and len(command) >= 2 and command[1] == "run"
+            and all(isinstance(a, str) for a in command)):
+        raise HmbenchError(f"{run_file}: 'command' is {command!r}, not an `hmbench run` command to resume",
+                           hint="only directories written by `hmbench run` can be resumed")
+    return command[2:]
+
+
+def check_unchanged(plan: Any, meta: dict[str, Any], run_file: Path) -> dict[str, Dataset]:
+    """Refuse to resume when what made the kept jobs' numbers has changed.
+
+    Args:
+        plan: the resumed ``runner.RunPlan`` (its estimators, datasets and options).
+        meta: the run.json document being resumed; run_file: its path, for messages.
+
+    Returns:
+        The datasets opened for the check, by label, for the run to reuse.
+
+    Raises:
+        HmbenchError: hmbench's version, a kept job's estimator (gone, or another version or
+            configuration) or a kept job's dataset fingerprint differs; the message names
+            run.json and the field.
+    """
+    from hmbench import runner  # runner imports this module
+
+    recorded = meta.get("hmbench_version")
+    if recorded != hmbench.__version__:
+        raise HmbenchError(f"{run_file} was written by hmbench {recorded}, this is hmbench {hmbench.__version__} "
+                           f"('hmbench_version'): its finished jobs would mix two versions' numbers",
+                           hint=f"resume it with hmbench {recorded}, or {_NEW_RUN}")
+    kept = kept_jobs(meta)
+    entries = {entry.name: entry for entry in plan.estimators}
+    for name in sorted({job["estimator"] for job in kept if job.get("estimator_info") is not None}):
+        if name not in entries:
+            raise HmbenchError(f"{run_file}: estimator {name!r} of a finished job is no longer installed",
+                               hint=_NEW_RUN)
+        now = results.json_safe(runner.construct_estimator(entries[name], plan.estimator_options).describe())
+        then = next(job["estimator_info"] for job in kept if job["estimator"] == name and job.get("estimator_info"))
+        for field in ("version", "config"):
+            if now.get(field) != then.get(field):
+                raise HmbenchError(f"{run_file}: {name}'s {field} was {then.get(field)!r} ('estimator_info.{field}'), "
+                                   f"and is {now.get(field)!r} now", hint=_NEW_RUN)
+    opened: dict[str, Dataset] = {}
+    kept_labels = {job["dataset"] for job in kept}
+    for dataset_entry, arg in plan.datasets:
+        label = dataset_entry.name if arg is None else f"{dataset_entry.name}:{arg}"
+        before = meta.get("datasets", {}).get(label, {}).get("fingerprint")
+        if label not in kept_labels or before is None:
+            continue
+        dataset = dataset_entry.load()(arg)
+        if dataset.fingerprint() != before:
+            raise HmbenchError(f"{run_file}: dataset {label}'s fingerprint was {before} ('datasets.{label}.fingerprint') "
+                               f"and is {dataset.fingerprint()} now: its data or configuration changed", hint=_NEW_RUN)
+        opened[label] = dataset
+    return opened
