@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+import types
+
 import numpy as np
 
 import hmbench
+from hmbench import plugins
 
 
 class TinyDataset(hmbench.Dataset):
@@ -123,23 +127,24 @@ class _ShardMarked(hmbench.Estimator):
         return True
 
 
-class Flaky(_ShardMarked):
-    """Answers garbage (one speed too many) the first time it sees each batch, then 2 deg/s.
+def _speeds(pairs, speed_deg_s, garbage):
+    """``speed_deg_s`` for every pair, with one speed too many when ``garbage``: malformed
+    output, a fault the evaluation does not isolate pair by pair (a raising pair would just
+    be NaN), so it fails the task, which the executor may retry."""
+    return np.full(len(pairs) + int(garbage), speed_deg_s)
 
-    Wrong output is a fault the evaluation does not isolate pair by pair (a raising pair
-    would just be NaN), so it fails the task, which the executor then retries.
-    """
+
+class Flaky(_ShardMarked):
+    """Answers garbage the first time it sees each batch (see ``_speeds``), then 2 deg/s."""
 
     name = "flaky"
 
     def estimate_batch(self, pairs):
-        if self.first_time(pairs):
-            return np.full(len(pairs) + 1, 2.0)
-        return np.full(len(pairs), 2.0)
+        return _speeds(pairs, 2.0, garbage=self.first_time(pairs))
 
 
 class FailsOnPair(hmbench.Estimator):
-    """Always answers garbage (one speed too many) for a batch holding ``pair_id``; 3 deg/s elsewhere."""
+    """Always answers garbage for a batch holding ``pair_id`` (see ``_speeds``); 3 deg/s elsewhere."""
 
     name = "fails-on-pair"
 
@@ -148,9 +153,7 @@ class FailsOnPair(hmbench.Estimator):
         self.pair_id = pair_id
 
     def estimate_batch(self, pairs):
-        if any(p.pair_id == self.pair_id for p in pairs):
-            return np.full(len(pairs) + 1, 3.0)
-        return np.full(len(pairs), 3.0)
+        return _speeds(pairs, 3.0, garbage=any(p.pair_id == self.pair_id for p in pairs))
 
 
 class RaisesOnSome(hmbench.Estimator):
@@ -194,3 +197,16 @@ class InterruptsOnce(_ShardMarked):
         if self.first_time(pairs):
             raise KeyboardInterrupt
         return np.full(len(pairs), 5.0)
+
+
+@contextlib.contextmanager
+def registered(name, estimators=(), datasets=(TinyDataset,)):
+    """A throw-away plugin ``name`` registering these estimator and dataset classes, for a block."""
+    module = types.ModuleType(name)
+    module.register_estimators = hmbench.hookimpl(lambda register: [register(cls) for cls in estimators])
+    module.register_datasets = hmbench.hookimpl(lambda register: [register(cls) for cls in datasets])
+    plugins.register_plugin(module, name, f"{name}-dist")
+    try:
+        yield
+    finally:
+        plugins.unregister_plugin(name)

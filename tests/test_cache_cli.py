@@ -3,7 +3,6 @@
 import json
 import os
 import time
-import types
 
 import pytest
 from click.testing import CliRunner
@@ -214,12 +213,8 @@ def test_an_interrupted_removal_leaves_only_a_partial_entry(root, monkeypatch):
 
 @pytest.fixture
 def fake_plugin():
-    module = types.ModuleType("cache_cli_fakes")
-    module.register_estimators = hmbench.hookimpl(lambda register: register(fakes.CountingMean))
-    module.register_datasets = hmbench.hookimpl(lambda register: register(fakes.TinyDataset))
-    plugins.register_plugin(module, "cache_cli_fakes", "cache-cli-fakes-dist")
-    yield
-    plugins.unregister_plugin("cache_cli_fakes")
+    with fakes.registered("cache_cli_fakes", (fakes.CountingMean,)):
+        yield
 
 
 def _run_counting_mean(tmp_path):

@@ -1,6 +1,5 @@
 """Figures: valid PNGs, the flow-mode figure when the dataset reopens, notes when it cannot, run dirs."""
 
-import types
 from pathlib import Path
 
 import matplotlib.image
@@ -8,7 +7,6 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-import hmbench
 from hmbench import figures, plugins, results
 from hmbench.cli import main
 from hmbench.protocol import Protocol
@@ -84,12 +82,8 @@ def test_flow_mode_figure_is_skipped_when_the_plugin_is_gone(tmp_path):
 
 @pytest.fixture
 def tiny_plugin():
-    module = types.ModuleType("tiny_figures_plugin")
-    module.register_estimators = hmbench.hookimpl(lambda register: register(fakes.Oracle))
-    module.register_datasets = hmbench.hookimpl(lambda register: register(fakes.TinyDataset))
-    plugins.register_plugin(module, "tiny_figures_plugin", "tiny-figures-dist")
-    yield
-    plugins.unregister_plugin("tiny_figures_plugin")
+    with fakes.registered("tiny_figures_plugin", (fakes.Oracle,)):
+        yield
 
 
 def _run_cli(tmp_path):

@@ -2,27 +2,21 @@
 keeping what had finished, and refuses when what made those numbers has changed."""
 
 import json
-import types
 
 import pandas as pd
 import pytest
 from click.testing import CliRunner
 
 import hmbench
-from hmbench import plugins, results
+from hmbench import results
 from hmbench.cli import main
 from tests import fakes
 
 
 @pytest.fixture(autouse=True)
 def fake_plugin():
-    module = types.ModuleType("resume_fakes")
-    module.register_estimators = hmbench.hookimpl(
-        lambda register: [register(cls) for cls in (fakes.CountingMean, fakes.InterruptsOnce, fakes.Oracle)])
-    module.register_datasets = hmbench.hookimpl(lambda register: register(fakes.TinyDataset))
-    plugins.register_plugin(module, "resume_fakes", "resume-fakes-dist")
-    yield
-    plugins.unregister_plugin("resume_fakes")
+    with fakes.registered("resume_fakes", (fakes.CountingMean, fakes.InterruptsOnce, fakes.Oracle)):
+        yield
 
 
 @pytest.fixture(autouse=True)
