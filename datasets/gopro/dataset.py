@@ -35,17 +35,21 @@ VIDEO_SUFFIXES = (".mp4", ".MP4", ".mov", ".MOV")
 def load_gopro(path: Path, name: str, lens: str | None = None, truth: str | None = None) -> Recording:
     """One GoPro file as a recording (frames from the video track, truth from its telemetry).
 
+    A file cut inside its media data opens with the frames and gyro samples that are whole.
+
     Raises:
-        HmbenchError: unreadable file, no telemetry track, or a track without gyro.
+        HmbenchError: unreadable, damaged or truncated file, no telemetry track, a track
+            without gyro, or orientation streams of the wrong shape.
     """
     telemetry: Telemetry = read_telemetry(path)
     frames = VideoFrames(path)
     streams = telemetry.streams
     gyro = streams.get("GYRO")
     if gyro is None or gyro.t_s.size < 2:
-        raise fail(path, "its GPMF telemetry has no GYRO samples",
-                   "use a GoPro HERO5 or later recording straight from the camera (GPS-only or "
-                   "exported files carry no gyro)")
+        raise _no_gyro(path, telemetry)
+    if gyro.samples.shape[1] != 3:
+        raise fail(path, f"its GYRO samples have {gyro.samples.shape[1]} channels, not 3",
+                   "the telemetry is damaged; re-copy the file from the camera")
     order, order_from = axis_order(telemetry.model, gyro.name, gyro.orin)
     axes = IMU_TO_CAMERA @ channels_to_imu(order)
     info = {"model": telemetry.model or "unknown", "firmware": telemetry.firmware,
@@ -59,15 +63,37 @@ def load_gopro(path: Path, name: str, lens: str | None = None, truth: str | None
         raise HmbenchError(f"gopro: truth={truth!r}", hint="the only choice is truth=gyro (the default picks "
                                                             "CORI x IORI when present)")
     if cori is not None and iori is not None and truth != "gyro":
+        for q_stream in (cori, iori):
+            if q_stream.samples.shape[1] < 4:
+                raise fail(path, f"its {q_stream.key} samples have {q_stream.samples.shape[1]} channels, not a "
+                                 "quaternion's 4", "the telemetry is damaged; add ?truth=gyro to use the gyro")
         n = min(cori.t_s.size, iori.t_s.size)
         q = quat_multiply(cori.samples[:n, :4], iori.samples[:n, :4])
         # CORI/IORI are (w, x, y, z) in the same axis order as GYRO.
         track = track_from_quaternions(cori.t_s[:n], q, axes=axes, source="gopro-cori-iori")
     else:
         track = track_from_gyro(gyro.t_s, gyro.samples, axes=axes, source="gopro-gyro")
+    if min(frames.size) <= 0:  # FFmpeg opened the file but found no picture size: no intrinsics either
+        raise fail(path, f"its video track reports a {frames.size[0]}x{frames.size[1]} frame size",
+                   "the file is damaged; re-copy it from the camera's card, or re-encode it with ffmpeg")
     camera, camera_from = camera_for(path, frames.size[0], frames.size[1], lens)
     info["camera_from"] = camera_from
     return Recording(name=name, frames=frames, track=track, camera=camera, info=info)
+
+
+def _no_gyro(path: Path, telemetry: Telemetry) -> HmbenchError:
+    """The error for a file whose telemetry yields fewer than two GYRO samples: cut or damaged, or none recorded."""
+    lost = telemetry.payloads - telemetry.payloads_in_file
+    why = ([f"{lost} lie past the end of the file (it is truncated)"] if lost else []) + \
+          ([f"{telemetry.payloads_damaged} are damaged"] if telemetry.payloads_damaged else [])
+    if why:
+        return fail(path, f"fewer than two GYRO samples are readable: of its {telemetry.payloads} telemetry "
+                          f"payloads, {' and '.join(why)}",
+                    "re-copy the file from the camera's card (a copy cut short or damaged in transfer loses "
+                    "its telemetry)")
+    return fail(path, "its GPMF telemetry has no GYRO samples",
+                "use a GoPro HERO5 or later recording straight from the camera (GPS-only or "
+                "exported files carry no gyro)")
 
 
 class GoProDataset(RecordingDataset):

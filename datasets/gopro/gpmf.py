@@ -96,13 +96,21 @@ class GPMFError(ValueError):
     """The bytes are not well-formed GPMF."""
 
 
-def parse(buf: bytes, offset: int = 0, end: int | None = None) -> list[Entry]:
+# GoPro nests DEVC > STRM > data; deeper nesting is damage, and unbounded recursion would
+# end in RecursionError on a payload of nested headers.
+MAX_DEPTH = 8
+
+
+def parse(buf: bytes, offset: int = 0, end: int | None = None, depth: int = 0) -> list[Entry]:
     """Parse a GPMF payload (one MP4 sample of the ``gpmd`` track) into a tree of entries.
 
     Raises:
-        GPMFError: an entry's header is not a FourCC or its size runs past its parent.
+        GPMFError: an entry's header is not a FourCC, its size runs past its parent, or
+            entries nest more than ``MAX_DEPTH`` deep.
     """
     end = len(buf) if end is None else end
+    if depth > MAX_DEPTH:
+        raise GPMFError(f"entries nest more than {MAX_DEPTH} deep at byte {offset}")
     out: list[Entry] = []
     while offset + 8 <= end:
         key_raw = buf[offset:offset + 4]
@@ -118,7 +126,7 @@ def parse(buf: bytes, offset: int = 0, end: int | None = None) -> list[Entry]:
             raise GPMFError(f"{key_raw.decode()} at byte {offset} declares {size} bytes, only {end - start} left")
         entry = Entry(key_raw.decode("latin-1"), type_char.decode("latin-1"), struct_size, repeat)
         if entry.nested:
-            entry.children = parse(buf, start, start + size)
+            entry.children = parse(buf, start, start + size, depth + 1)
         else:
             entry.raw = buf[start:start + size]
         out.append(entry)
@@ -154,6 +162,21 @@ class Stream:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+def _numbers(entry: Entry) -> np.ndarray:
+    """A numeric sticky property's values (``SCAL``, ``TSMP``, ``STMP``, ``TMPC``), flattened: (n >= 1,) float64.
+
+    Raises:
+        GPMFError: the property is not numeric or holds no value (a damaged payload).
+    """
+    try:
+        values = entry.values().reshape(-1)
+    except ValueError as exc:
+        raise GPMFError(f"property {exc}") from None
+    if values.size == 0:
+        raise GPMFError(f"property {entry.key} holds no value")
+    return values.astype(np.float64)
+
+
 _STICKY = {"SCAL", "ORIN", "SIUN", "UNIT", "STNM", "TYPE", "TSMP", "STMP", "TMPC", "ORIO", "MTRX", "EMPT",
            "TIMO", "TICK", "TOCK", "RMRK"}
 
@@ -164,6 +187,9 @@ def streams(entries: list[Entry], wanted: set[str] | None = None) -> list[Stream
     Args:
         entries: the result of ``parse``.
         wanted: data keys to keep (e.g. ``{"GYRO", "CORI", "IORI"}``); all numeric ones if None.
+
+    Raises:
+        GPMFError: a sticky property of a kept stream is not numeric or empty.
     """
     out: list[Stream] = []
     for devc in entries:
@@ -188,15 +214,15 @@ def streams(entries: list[Entry], wanted: set[str] | None = None) -> list[Stream
                     continue
                 scale = np.ones(values.shape[1])
                 if "SCAL" in props:
-                    scal = props["SCAL"].values().reshape(-1).astype(np.float64)
+                    scal = _numbers(props["SCAL"])
                     if scal.size in (1, values.shape[1]) and np.all(scal != 0):
                         scale = np.broadcast_to(scal, scale.shape).copy()
                 units = props["SIUN"].text() if "SIUN" in props else (props["UNIT"].text() if "UNIT" in props else "")
-                tsmp = int(props["TSMP"].values()[0, 0]) if "TSMP" in props else None
-                stmp = int(props["STMP"].values()[0, 0]) if "STMP" in props else None
+                tsmp = int(_numbers(props["TSMP"])[0]) if "TSMP" in props else None
+                stmp = int(_numbers(props["STMP"])[0]) if "STMP" in props else None
                 extra = {}
                 if "TMPC" in props:
-                    extra["temperature_c"] = float(props["TMPC"].values()[0, 0])
+                    extra["temperature_c"] = float(_numbers(props["TMPC"])[0])
                 out.append(Stream(device=device, key=e.key, name=props["STNM"].text() if "STNM" in props else "",
                                   samples=values / scale, scale=scale, units=units,
                                   orin=props["ORIN"].text() if "ORIN" in props else None,

@@ -86,13 +86,21 @@ class SensorStream:
 
 @dataclass
 class Telemetry:
-    """What ``read_telemetry`` found in one file."""
+    """What ``read_telemetry`` found in one file.
+
+    ``payloads`` is the number of GPMF payloads the MP4 index lists, ``payloads_in_file``
+    how many of them lie whole inside the file (fewer when the file is truncated), and
+    ``payloads_damaged`` how many of those were left out as malformed GPMF.
+    """
 
     path: Path
     firmware: str
     model: str
     video_times_s: np.ndarray  # (N,) float64 presentation times of the video frames, seconds
     streams: dict[str, SensorStream] = field(default_factory=dict)
+    payloads: int = 0
+    payloads_in_file: int = 0
+    payloads_damaged: int = 0
 
     @property
     def duration_s(self) -> float:
@@ -150,8 +158,12 @@ def channels_to_imu(order: str) -> np.ndarray:
 def read_telemetry(path: str | Path, keys: tuple[str, ...] = ("GYRO", "CORI", "IORI")) -> Telemetry:
     """Read the GPMF streams ``keys`` of a GoPro MP4, with fitted sample times.
 
+    A file cut short keeps the payloads that lie whole inside it (with a warning); a damaged
+    payload is left out (with a warning).
+
     Raises:
-        HmbenchError: the file is unreadable, has no video track, or no GPMF track.
+        HmbenchError: the file is unreadable or damaged (see ``mp4.read_tracks``), has no
+            video track, no GPMF track, or telemetry payload times that do not increase.
     """
     path = Path(path)
     tracks = mp4.read_tracks(path)
@@ -172,12 +184,13 @@ def read_telemetry(path: str | Path, keys: tuple[str, ...] = ("GYRO", "CORI", "I
     per_key: dict[str, list[tuple[int, gpmf.Stream]]] = {k: [] for k in keys}
     counts = {k: np.zeros(meta.n, dtype=np.int64) for k in keys}
     starts, ends = meta.start_s(), meta.end_s()
-    n_read = 0
+    n_read = n_damaged = 0
     for i, payload in mp4.read_samples(path, meta):
         n_read += 1
         try:
             found = gpmf.streams(gpmf.parse(payload), set(keys))
         except gpmf.GPMFError as exc:
+            n_damaged += 1
             note(f"{path}: telemetry payload {i} (at {starts[i]:.3f} s) is damaged ({exc}); its samples are "
                  "left out and the pairs around it skipped")
             continue
@@ -194,12 +207,17 @@ def read_telemetry(path: str | Path, keys: tuple[str, ...] = ("GYRO", "CORI", "I
     for key, items in per_key.items():
         if not items:
             continue
-        width = items[0][1].samples.shape[1]
+        # The most common channel count, so one damaged payload cannot set it for the rest.
+        widths = [s.samples.shape[1] for _, s in items]
+        width = max(set(widths), key=widths.count)
         items = [(i, s) for i, s in items if s.samples.shape[1] == width]
         used = np.zeros(meta.n, dtype=bool)
         used[[i for i, _ in items]] = True
         c = np.where(used, counts[key], 0)
-        t_all, rate, residual = fit_sample_times(c, starts, ends)
+        try:
+            t_all, rate, residual = fit_sample_times(c, starts, ends)
+        except ValueError as exc:  # zero payload durations in a damaged sample table
+            raise HmbenchError(f"{path}: {key} telemetry: {exc}", hint=mp4.DAMAGED_HINT) from None
         samples = np.concatenate([s.samples for _, s in items], axis=0)
         first = items[0][1]
         timing = "fitted rate"
@@ -208,4 +226,5 @@ def read_telemetry(path: str | Path, keys: tuple[str, ...] = ("GYRO", "CORI", "I
         out[key] = SensorStream(key=key, t_s=t_all, samples=samples, rate_hz=rate, scale=first.scale,
                                 units=first.units, name=first.name, orin=first.orin,
                                 payload_counts=c, timing_residual_s=residual, timing=timing)
-    return Telemetry(path=path, firmware=firmware, model=model, video_times_s=video_times, streams=out)
+    return Telemetry(path=path, firmware=firmware, model=model, video_times_s=video_times, streams=out,
+                     payloads=meta.n, payloads_in_file=n_read, payloads_damaged=n_damaged)
