@@ -364,14 +364,8 @@ class KorniaRotationEstimator(Estimator):
             retry)
         margin = float(self.opts["prefer_motion_margin"])
         for j, sc in zip(retry, scores):
-            best = int(np.argmax(sc))
-            # A region that stays put while the rest of the view streams by is more likely
-            # the wearer's hand than the world: a larger rotation within ``margin`` wins.
             size = [np.linalg.norm(c) if np.all(np.isfinite(c)) else -1.0 for c in cands[j]]
-            close = [k for k in range(len(sc)) if sc[k] >= sc[best] - margin and size[k] > size[best]]
-            if close:
-                best = max(close, key=lambda k: sc[k])
-            omega[j] = cands[j][best]
+            omega[j] = cands[j][preferred_candidate(sc, size, margin)]
 
     def _fit(self, flows: np.ndarray, tex: np.ndarray, K: np.ndarray, dt: np.ndarray, init: np.ndarray | None = None):
         """``angular_velocity_from_flow`` on numpy arrays: (omega, coverage, explained) as numpy."""
@@ -483,6 +477,26 @@ class KorniaRotationEstimator(Estimator):
             raise HmbenchError(f"{self.name} needs camera intrinsics, but {where} has none", hint=_CAMERA_HINT)
         height, width = pair.first.shape[:2]
         return Camera.from_fov(width, height, float(hfov))
+
+
+def preferred_candidate(scores: Sequence[float], sizes: Sequence[float], margin: float) -> int:
+    """Index of the pre-alignment candidate a retry keeps.
+
+    The best ``photometric_agreement`` wins, except that a larger rotation scoring within
+    ``margin`` of it is preferred (the best-scoring such one; ties: the first): a region
+    that stays put while the rest of the view streams by is more likely the wearer's hand
+    than the world.
+
+    Args:
+        scores: (C,) each candidate's photometric agreement.
+        sizes: (C,) each candidate's rotation size (any measure that grows with the angle),
+            -1 where the rotation is unknown.
+    """
+    best = int(np.argmax(scores))
+    close = [k for k in range(len(scores)) if scores[k] >= scores[best] - margin and sizes[k] > sizes[best]]
+    if close:
+        best = max(close, key=lambda k: scores[k])
+    return best
 
 
 def templates_agree(matches, H: np.ndarray | None, share: float, radius_px: float = 8.0) -> bool:

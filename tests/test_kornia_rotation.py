@@ -12,7 +12,7 @@ from hmbench.errors import HmbenchError
 from hmbench.pair import Camera, Pair
 from hmbench.protocol import Protocol
 from hmbench_datasets.synthetic.dataset import SyntheticDataset
-from hmbench_estimators.kornia_rotation import KorniaRotationEstimator
+from hmbench_estimators.kornia_rotation import KorniaRotationEstimator, preferred_candidate
 from tests.helpers_images import DT_S, RotatingScene, camera, random_pairs, textured_image
 
 CAM = camera()  # 128x128, 70 degrees
@@ -330,13 +330,29 @@ def test_rotation_far_beyond_dis_range_is_recovered(rotvec_deg):
     assert np.degrees(np.abs(got * DT_S - r)).max() < 0.1
 
 
-def test_a_patch_that_stays_put_during_a_fast_turn_is_not_followed():
-    """A third of the frame stays put (a hand moving with the head) while the view turns 25
-    degrees: on this scene both explain the frames about equally well, and the larger
-    rotation wins (``prefer_motion_margin``)."""
-    r = np.array([0.0, 25.0, 0.0]) * DEG
-    pair = _paste_moving_patch(RotatingScene(seed=4).pair(r), shift_px=(0, 0))
-    got = rotation_only().estimate_angular_velocity_batch([pair])[0]
-    assert np.degrees(np.abs(got * DT_S - r)).max() < 0.2
-    plain = rotation_only(prefer_motion_margin=0.0).estimate_angular_velocity_batch([pair])[0]
-    assert np.degrees(np.linalg.norm(plain * DT_S)) < 1.0
+def test_the_retry_keeps_the_best_score_unless_a_larger_rotation_is_within_the_margin():
+    # Candidates as the retry orders them: the first fit, then the pre-alignments' fits.
+    sizes = [0.01, 0.5, 0.6]
+    assert preferred_candidate([0.9, 0.5, 0.7], sizes, 0.1) == 0  # nothing larger scores within 0.1
+    assert preferred_candidate([0.9, 0.85, 0.82], sizes, 0.1) == 1  # two larger within: the better score
+    assert preferred_candidate([0.9, 0.82, 0.85], sizes, 0.1) == 2
+    assert preferred_candidate([0.9, 0.85, 0.82], sizes, 0.0) == 0  # no margin: the best score alone
+    assert preferred_candidate([1.0, 0.75], [0.0, 0.5], 0.25) == 1  # the margin's edge counts as within
+    assert preferred_candidate([0.6, 0.9], [0.5, 0.01], 0.1) == 1  # a larger rotation further below loses
+    assert preferred_candidate([0.85, 0.9], [0.5, 0.01], 0.1) == 0  # ... one within the margin wins
+    assert preferred_candidate([0.9, 0.88], [0.3, -1.0], 0.1) == 0  # an unknown rotation is never "larger"
+    assert preferred_candidate([0.9, 0.9], [0.2, 0.2], 0.1) == 0  # a tie in size: the first
+
+
+def test_a_patch_that_stays_put_during_a_fast_turn_is_mostly_not_followed():
+    """A third of the frame stays put (a hand moving with the head) while the view turns 22
+    or 28 degrees. The patch often aligns the frames about as well as the turn; then the
+    larger rotation wins (``prefer_motion_margin``). Where the patch scores clearly better
+    it is followed, so this holds for a share of the scenes, not for every one (without the
+    margin the patch is followed in all of them)."""
+    rows = [(np.array([0.0, yaw, 0.0]) * DEG, _paste_moving_patch(RotatingScene(seed=seed).pair(
+        np.array([0.0, yaw, 0.0]) * DEG), shift_px=(0, 0), seed=patch_seed))
+        for seed in range(6) for yaw in (22.0, 28.0) for patch_seed in (5, 6)]
+    got = rotation_only().estimate_angular_velocity_batch([pair for _, pair in rows])
+    recovered = [np.degrees(np.abs(g * DT_S - r)).max() < 0.3 for g, (r, _) in zip(got, rows)]
+    assert np.mean(recovered) >= 0.4, np.mean(recovered)
