@@ -400,12 +400,11 @@ class KorniaRotationEstimator(Estimator):
             if np.all(np.isfinite(r)) and np.linalg.norm(r) > np.radians(2.0):
                 warps.append(self._homography(K, r))
         height, width = a.shape
-        probe = np.array([[0.0, 0.0, 1.0], [width - 1, 0.0, 1.0], [0.0, height - 1, 1.0], [width - 1, height - 1, 1.0],
-                          [(width - 1) / 2, (height - 1) / 2, 1.0]])
+        probe_x = np.array([0.0, width - 1, 0.0, width - 1, (width - 1) / 2])
+        probe_y = np.array([0.0, 0.0, height - 1, height - 1, (height - 1) / 2])
 
-        def where(Hm):
-            q = probe @ Hm.T
-            return q[:, :2] / q[:, 2:3]
+        def where(Hm):  # (5, 2) where Hm takes the corners and the centre; NaN (never "seen") behind the camera
+            return np.stack(warp_points_px(Hm, probe_x, probe_y), axis=1)
 
         seen = []
         if np.all(np.isfinite(first)):
@@ -512,9 +511,9 @@ def templates_agree(matches, H: np.ndarray | None, share: float, radius_px: floa
         return False
     if ok.sum() < 3:
         return True
-    p = np.concatenate([pts[ok], np.ones((int(ok.sum()), 1), np.float32)], axis=1)
-    q = p @ H.T
-    predicted = q[:, :2] / q[:, 2:3] - p[:, :2]
+    p = pts[ok].astype(np.float64)
+    predicted = np.stack(warp_points_px(H, p[:, 0], p[:, 1]), axis=1) - p
+    # A template the motion takes behind the camera (NaN) does not agree with it.
     return bool(np.mean(np.linalg.norm(predicted - disp[ok], axis=1) < radius_px) >= share)
 
 
@@ -551,13 +550,26 @@ def prealigned_flow(a: np.ndarray, b: np.ndarray, H: np.ndarray, method: str) ->
                                  borderMode=cv2.BORDER_REPLICATE)
     res = hflow.dense_flow(a, warped, method)
     u, v = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
-    x, y = u + res[..., 0], v + res[..., 1]
-    Hf = H.astype(np.float32)
-    z = Hf[2, 0] * x + Hf[2, 1] * y + Hf[2, 2]
+    x, y = warp_points_px(H.astype(np.float32), u + res[..., 0], v + res[..., 1])
     out = np.empty_like(res)
-    out[..., 0] = (Hf[0, 0] * x + Hf[0, 1] * y + Hf[0, 2]) / z - u
-    out[..., 1] = (Hf[1, 0] * x + Hf[1, 1] * y + Hf[1, 2]) / z - v
+    out[..., 0] = x - u
+    out[..., 1] = y - v
     return out
+
+
+def warp_points_px(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the homography ``H`` (3, 3) takes the pixels ``(x, y)`` (arrays of one shape).
+
+    NaN where ``H`` takes a pixel to infinity or behind the camera (homogeneous ``z <= 0``;
+    a rotation's homography ``K M K^-1`` keeps ``z > 0`` in view): a warp that divides by
+    zero gives no position, which the fit then ignores (it drops non-finite vectors).
+    """
+    z = H[2, 0] * x + H[2, 1] * y + H[2, 2]
+    ahead = z > 1e-6
+    zs = np.where(ahead, z, 1.0).astype(z.dtype)
+    nan = np.array(np.nan, dtype=z.dtype)
+    return (np.where(ahead, (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / zs, nan),
+            np.where(ahead, (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / zs, nan))
 
 
 def photometric_agreement(a: np.ndarray, b: np.ndarray, tex: np.ndarray, H: np.ndarray | None,

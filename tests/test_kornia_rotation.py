@@ -3,6 +3,9 @@ the omega convention, camera handling, batching and devices."""
 
 from __future__ import annotations
 
+import warnings
+
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -12,7 +15,8 @@ from hmbench.errors import HmbenchError
 from hmbench.pair import Camera, Pair
 from hmbench.protocol import Protocol
 from hmbench_datasets.synthetic.dataset import SyntheticDataset
-from hmbench_estimators.kornia_rotation import KorniaRotationEstimator, preferred_candidate
+from hmbench_estimators.kornia_rotation import (KorniaRotationEstimator, prealigned_flow, preferred_candidate,
+                                                warp_points_px)
 from tests.helpers_images import DT_S, RotatingScene, camera, random_pairs, textured_image
 
 CAM = camera()  # 128x128, 70 degrees
@@ -194,6 +198,25 @@ def test_robust_to_a_moving_patch_covering_a_third_of_the_frame():
 def test_textureless_pair_gives_nan():
     flat = np.full((CAM.height, CAM.width, 3), 128, np.uint8)
     assert np.isnan(rotation_only().estimate(Pair(flat, flat.copy(), DT_S, CAM)))
+
+
+def test_a_warp_that_takes_pixels_behind_the_camera_gives_them_no_flow():
+    """A candidate rotation may take part of a wide view behind the camera: the warp's
+    division by zero gives NaN there (which the fit drops), not inf or a flow that comes
+    from the far side."""
+    wide = Camera.from_fov(128, 128, 170.0)
+    H = geometry.rotation_homography(wide.K, geometry.rotvec_to_matrix(np.array([0.0, 60.0, 0.0]) * DEG))
+    u, v = np.meshgrid(np.arange(128.0), np.arange(128.0))
+    ahead = (np.stack([u, v, np.ones_like(u)], axis=-1) @ H.T)[..., 2] > 1e-6
+    assert 0.2 < ahead.mean() < 0.8
+    grey = cv2.cvtColor(textured_image(128, 128, seed=3), cv2.COLOR_RGB2GRAY)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a division by zero would warn
+        x, y = warp_points_px(H, u, v)
+        flow = prealigned_flow(grey, grey, H, "dis")
+    assert np.isnan(x[~ahead]).all() and np.isnan(y[~ahead]).all()
+    assert np.isfinite(x[ahead]).all() and np.isfinite(y[ahead]).all()
+    assert np.isnan(flow).any() and np.isfinite(flow).any()
 
 
 @pytest.mark.parametrize("config", [{}, {"scene_distance_m": None}], ids=["default", "rotation-only"])
