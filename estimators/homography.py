@@ -31,7 +31,9 @@ class HomographyEstimator(Estimator):
 
     NaN when there are fewer than ``min_matches`` cross-checked matches or fewer than
     ``min_inliers`` RANSAC inliers (a homography has 8 degrees of freedom: 4 points always
-    fit one, so a handful of inliers proves nothing), or when the homography is degenerate.
+    fit one, so a handful of inliers proves nothing), or when the homography cannot be a
+    camera rotation's (``is_rotation_homography``: not finite, singular, or folding the
+    view, as a mirror does).
 
     The ORB settings suit 128x128 frames: OpenCV's defaults (31 px border and patch,
     8 levels) leave almost no usable image at that size and find no keypoints on most
@@ -97,6 +99,8 @@ class HomographyEstimator(Estimator):
         H, inliers = cv2.findHomography(p1, p2, cv2.RANSAC, self.ransac_reproj_px)
         if H is None or inliers is None or int(inliers.sum()) < self.min_inliers:
             return None
+        if not is_rotation_homography(H, p1[inliers.ravel() > 0]):
+            return None
         return H
 
     def _tools(self) -> tuple["cv2.ORB", "cv2.BFMatcher"]:
@@ -107,6 +111,26 @@ class HomographyEstimator(Estimator):
         if key not in cache:
             cache[key] = (cv2.ORB_create(**self.orb_params), cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True))
         return cache[key]
+
+
+def is_rotation_homography(H: np.ndarray, points_px: np.ndarray) -> bool:
+    """Whether ``H`` (3, 3) can be a camera rotation's homography at the first-frame pixels
+    ``points_px`` (N, 2): finite, not singular, and keeping every point in front of the camera.
+
+    ``H`` is known up to a scale of either sign, and the rotation is read off
+    ``K^-1 H K / cbrt(det H)``; that takes the ray of a pixel ``x`` to one whose forward
+    component has the sign of ``(H x)_z * det H``. Where it is negative the points land
+    behind the camera: the view is folded (a mirror image, or a fit to wrong matches), and
+    the nearest rotation would be an arbitrary answer.
+    """
+    if not np.all(np.isfinite(H)):
+        return False
+    det = float(np.linalg.det(H))
+    if not np.isfinite(det) or abs(det) < 1e-12:
+        return False
+    p = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
+    z = H[2, 0] * p[:, 0] + H[2, 1] * p[:, 1] + H[2, 2]
+    return bool(np.all(z * det > 0))
 
 
 def _gray(img: np.ndarray) -> np.ndarray:

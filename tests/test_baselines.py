@@ -2,15 +2,17 @@
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 
+from hmbench import geometry
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
-from hmbench_estimators.homography import HomographyEstimator
+from hmbench_estimators.homography import HomographyEstimator, is_rotation_homography
 from hmbench_estimators.linreg import LinearRegressionEstimator
 from hmbench_estimators.zero import ZeroEstimator
-from tests.helpers_images import DT_S, RotatingScene, random_pairs, shifted_pair
+from tests.helpers_images import DT_S, RotatingScene, camera, random_pairs, shifted_pair
 
 SLOPE_DEG_PER_PX, INTERCEPT_DEG = 0.6, 1.5
 
@@ -152,6 +154,32 @@ def test_homography_nan_on_a_blank_image(scene):
     assert np.isnan(out[0]) and np.isnan(out[2]) and np.isfinite(out[1])
     omega = HomographyEstimator().estimate_angular_velocity_batch([blank_pair])
     assert np.all(np.isnan(omega))
+
+
+def test_a_homography_of_either_sign_is_a_rotation_but_a_folded_one_is_not():
+    """A homography is known up to a scale of either sign: a rotation's stays one when
+    negated. A mirror's, or any that takes the matched points behind the camera, does not."""
+    K = camera().K
+    H = geometry.rotation_homography(K, geometry.rotvec_to_matrix(np.radians([2.0, 5.0, -1.0])))
+    u, v = np.meshgrid(np.linspace(0.0, 127.0, 9), np.linspace(0.0, 127.0, 9))
+    points = np.stack([u.ravel(), v.ravel()], axis=1)
+    assert is_rotation_homography(H, points) and is_rotation_homography(-H, points)
+    mirror = K @ np.diag([-1.0, 1.0, 1.0]) @ np.linalg.inv(K)
+    assert not is_rotation_homography(mirror, points) and not is_rotation_homography(-mirror, points)
+    behind = geometry.rotation_homography(K, geometry.rotvec_to_matrix(np.radians([0.0, 80.0, 0.0])))
+    assert not is_rotation_homography(behind, points)  # 80 degrees of yaw takes part of a 70 degree view behind
+    assert not is_rotation_homography(np.zeros((3, 3)), points)
+    assert not is_rotation_homography(np.full((3, 3), np.nan), points)
+
+
+def test_homography_gives_nan_for_a_mirror_fit(scene, monkeypatch):
+    """Matches fitted by a mirror homography (a mirrored view, or wrong matches) used to come
+    out as the rotation nearest to it."""
+    pair = scene.pair(np.radians([0, 3, 0]))
+    K = pair.camera.K
+    mirror = K @ np.diag([-1.0, 1.0, 1.0]) @ np.linalg.inv(K)
+    monkeypatch.setattr(cv2, "findHomography", lambda p1, p2, *args: (mirror, np.ones((len(p1), 1), np.uint8)))
+    assert np.all(np.isnan(HomographyEstimator().estimate_angular_velocity_batch([pair])))
 
 
 def test_homography_needs_a_matching_camera(scene):
