@@ -55,9 +55,13 @@ class LinearRegressionEstimator(Estimator):
         return self.slope_deg_per_px is not None
 
     def modes_px(self, pairs: Sequence[Pair]) -> np.ndarray:
-        """(B,) int64 mode of rounded flow magnitudes, pixels per Δt, for B pairs of one size."""
-        flows = flow.dense_flow_batch([p.first for p in pairs], [p.second for p in pairs], self.flow_method)
-        return flow.flow_magnitude_modes(flows)
+        """(B,) int64 mode of rounded flow magnitudes, pixels per Δt, for B pairs (frames of any sizes)."""
+        modes = np.zeros(len(pairs), dtype=np.int64)
+        for idx in _indices_by_frame_size(pairs):  # a batch of flows must share one size
+            group = [pairs[i] for i in idx]
+            flows = flow.dense_flow_batch([p.first for p in group], [p.second for p in group], self.flow_method)
+            modes[idx] = flow.flow_magnitude_modes(flows)
+        return modes
 
     def fit(self, train_pairs: Iterable[Pair]) -> None:
         """Least-squares line on the train split (streamed; memory O(number of distinct modes)).
@@ -146,6 +150,14 @@ def _truth(pair: Pair) -> float:
         raise HmbenchError(f"train pair {pair.pair_id or '?'} has no finite ground truth (truth={pair.truth})",
                            hint="linreg is fitted on pairs with known head speed")
     return float(pair.truth)
+
+
+def _indices_by_frame_size(pairs: Sequence[Pair]) -> list[list[int]]:
+    """Indices of ``pairs`` grouped by frame size (H, W), in order of first appearance."""
+    groups: dict[tuple[int, ...], list[int]] = {}
+    for i, p in enumerate(pairs):
+        groups.setdefault(p.first.shape[:2], []).append(i)
+    return list(groups.values())
 
 
 def _chunks(it: Iterator[Pair], size: int) -> Iterator[list[Pair]]:

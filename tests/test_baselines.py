@@ -73,6 +73,12 @@ def test_linreg_never_predicts_negative_speeds():
     np.testing.assert_array_equal(est.estimate_batch([shifted_pair((0, 0)), shifted_pair((1, 0))]), [0.0, 0.0])
 
 
+def test_linreg_answers_a_batch_of_mixed_frame_sizes(fitted_linreg):
+    """Each pair's flow at its own size (a batch of flows once had to share one, and raised)."""
+    pairs = [shifted_pair((3, 0)), shifted_pair((0, 2), size_px=64), shifted_pair((5, 0), seed=1)]
+    np.testing.assert_array_equal(fitted_linreg.estimate_batch(pairs), [fitted_linreg.estimate(p) for p in pairs])
+
+
 def test_unfitted_linreg_raises():
     with pytest.raises(HmbenchError, match="not been fitted") as info:
         LinearRegressionEstimator().estimate_batch(random_pairs(1))

@@ -73,6 +73,18 @@ def test_raw_parts_and_normalisation():
     assert set(inputs.raw_parts([pair], inputs.DOUBLE_VISUAL, 32)) == {"first", "second"}
 
 
+def test_raw_parts_of_a_batch_of_mixed_frame_sizes_are_each_pairs_own():
+    """Frames of different sizes in one batch: each pair's flow is computed at its own size
+    (a batch of flows once had to share one, and such a batch raised)."""
+    pairs = [shifted_pair((3, -2), size_px=64), shifted_pair((1, 4), seed=1, size_px=48),
+             shifted_pair((-2, 0), seed=2, size_px=64)]
+    mixed = inputs.raw_parts(pairs, inputs.FLOW_DOUBLE_VISUAL, 32)
+    for i, pair in enumerate(pairs):
+        alone = inputs.raw_parts([pair], inputs.FLOW_DOUBLE_VISUAL, 32)
+        for part, value in alone.items():
+            np.testing.assert_array_equal(mixed[part][i], value[0], err_msg=part)
+
+
 def test_folding_batch_norm_keeps_the_outputs():
     torch.manual_seed(1)
     model = models.VggSpeedNet((2, 3), width=1 / 16, input_px=32)

@@ -173,7 +173,7 @@ class VggEstimator(Estimator):
         return float(self.estimate_batch([pair])[0])
 
     def estimate_batch(self, pairs: Sequence[Pair]) -> np.ndarray:
-        """(B,) float64 deg/s for B pairs (frames (H, W, 3) uint8 RGB, any one size).
+        """(B,) float64 deg/s for B pairs (frames (H, W, 3) uint8 RGB, any sizes, resized to the profile's input).
 
         Raises:
             HmbenchError: the estimator is neither trained nor given weights.

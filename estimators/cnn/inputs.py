@@ -87,10 +87,10 @@ def _resize_flow(f: np.ndarray, size_px: int) -> np.ndarray:
 
 def raw_parts(pairs: Sequence[Pair], layout: Layout, size_px: int, flow_method: str = FLOW_METHOD,
               workers: int | None = None) -> dict[str, np.ndarray]:
-    """The raw parts of ``layout`` for B pairs of one size.
+    """The raw parts of ``layout`` for B pairs.
 
     Args:
-        pairs: B pairs; frames (H, W, 3) uint8 RGB.
+        pairs: B pairs; frames (H, W, 3) uint8 RGB, any sizes (each is resized to S x S).
         layout: which parts to compute.
         size_px: side S of the network input.
         flow_method: ``hmbench.flow`` method.
@@ -102,15 +102,25 @@ def raw_parts(pairs: Sequence[Pair], layout: Layout, size_px: int, flow_method: 
     """
     out: dict[str, np.ndarray] = {}
     if layout.needs_flow:
-        flows = flow.dense_flow_batch([p.first for p in pairs], [p.second for p in pairs], flow_method,
-                                      workers=workers)
-        flows = np.nan_to_num(flows, nan=0.0, posinf=0.0, neginf=0.0)
-        out["flow"] = np.stack([_resize_flow(f, size_px) for f in flows]).transpose(0, 3, 1, 2).astype(np.float16)
+        out["flow"] = np.empty((len(pairs), 2, size_px, size_px), dtype=np.float16)
+        for idx in _indices_by_frame_size(pairs):  # a batch of flows must share one size
+            flows = flow.dense_flow_batch([pairs[i].first for i in idx], [pairs[i].second for i in idx], flow_method,
+                                          workers=workers)
+            flows = np.nan_to_num(flows, nan=0.0, posinf=0.0, neginf=0.0)
+            out["flow"][idx] = np.stack([_resize_flow(f, size_px) for f in flows]).transpose(0, 3, 1, 2)
     for part in ("first", "second"):
         if part in layout.parts:
             imgs = [_resize_image(getattr(p, part), size_px) for p in pairs]
             out[part] = np.ascontiguousarray(np.stack(imgs).transpose(0, 3, 1, 2))
     return out
+
+
+def _indices_by_frame_size(pairs: Sequence[Pair]) -> list[list[int]]:
+    """Indices of ``pairs`` grouped by frame size (H, W), in order of first appearance."""
+    groups: dict[tuple[int, ...], list[int]] = {}
+    for i, p in enumerate(pairs):
+        groups.setdefault(p.first.shape[:2], []).append(i)
+    return list(groups.values())
 
 
 def to_tensor(raw: Mapping[str, np.ndarray], layout: Layout, device: str | torch.device = "cpu") -> torch.Tensor:
