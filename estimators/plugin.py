@@ -43,6 +43,14 @@ def register_estimators(register):
     for target, name, summary in LEARNED:
         register(target, name=name, needs=set(), summary=summary)
 
+
+@hmbench.hookimpl
+def register_run_options(register):
+    register("--flownet-weights", "flownet_weights", metavar="PATH", path=True,
+             help="FlowNetS weights (a state dict, see hmbench_estimators.cnn.flownet) for the flownet-* "
+                  "estimators instead of hmbench's own pretraining")
+
+
 @hmbench.hookimpl
 def register_commands(cli):
     from hmbench_estimators.cnn.cli import figure, pretrain

@@ -43,6 +43,17 @@ class Estimator:
     def fit(self, train_pairs: Iterable[Pair]) -> None:
         """Learn from the train split; pairs carry ``truth``. Streams: iterate once."""
 
+    def prepare_fit(self, reporter: Any, dataset_label: str, train_key: str | None = None) -> None:
+        """Called by the runner just before ``fit`` (optional; the default does nothing).
+
+        Args:
+            reporter: the run's ``runner.Reporter``, to show training progress through
+                (``job_started``, ``advance``, ``message``).
+            dataset_label: the dataset trained on, for messages.
+            train_key: a cache key of the train split (dataset fingerprint, protocol,
+                limit), for data derived from it that several estimators can share.
+        """
+
     def estimate(self, pair: Pair) -> float:
         """Angular head speed in deg/s for one pair (no truth attached); NaN if unknown."""
         raise NotImplementedError(f"estimator {self.name!r} implements neither estimate() nor estimate_batch()")

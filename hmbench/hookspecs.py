@@ -75,5 +75,41 @@ def register_commands(cli: Any) -> None:
     """
 
 
-HOOK_NAMES: tuple[str, ...] = ("register_estimators", "register_datasets", "register_commands")
+class RegisterRunOption(TypingProtocol):
+    """The callback ``register_run_options`` receives.
+
+    ``register(flag, keyword, help, *, metavar="VALUE", path=False)``
+
+    Args:
+        flag: the option as users type it, e.g. ``"--flownet-weights"``; unique across
+            plugins and hmbench's own options.
+        keyword: the estimator keyword argument it sets, e.g. ``"flownet_weights"``.
+        help: one line for ``--help``.
+        metavar: how ``--help`` names the value.
+        path: True when the value is a file that must exist (checked before anything runs).
+    """
+
+    def __call__(self, flag: str, keyword: str, help: str, *, metavar: str = "VALUE",
+                 path: bool = False) -> None: ...
+
+
+@hookspec
+def register_run_options(register: RegisterRunOption) -> None:
+    """Add options to ``hmbench run`` and ``hmbench train`` that reach a plugin's estimators.
+
+    ``--flag VALUE`` passes ``keyword=VALUE`` to every selected estimator whose factory
+    names ``keyword`` explicitly, as ``--seed`` and ``--profile`` do (see
+    ``hmbench.options``); estimators that do not name it never see it. The core thus
+    knows no plugin's options, and a plugin's option is one flag, not a
+    ``--option NAME.KEY=VALUE`` per estimator.
+
+    Args:
+        register: see ``RegisterRunOption``. A flag that clashes with another is left out,
+            and the plugin's error records why.
+
+    Returns:
+        Nothing; return values are ignored.
+    """
+
+
 Factory = Callable[..., Any]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import os
+from collections.abc import Collection
 from dataclasses import dataclass
 
 import pluggy
@@ -129,6 +130,42 @@ def add_plugin_commands(cli: object) -> None:
             info = _infos.get(impl.plugin_name)
             if info is not None:
                 info.error = f"register_commands raised {type(exc).__name__}: {exc}"
+
+
+@dataclass(frozen=True)
+class RunOption:
+    """An option a plugin added to ``hmbench run`` and ``train`` (``hookspecs.register_run_options``)."""
+
+    flag: str
+    keyword: str
+    help: str
+    metavar: str
+    path: bool
+    plugin: str
+
+
+def run_options(reserved: Collection[str] = ()) -> list[RunOption]:
+    """Every plugin's run options, in registration order; a malformed flag or one that clashes
+    with ``reserved`` flags or an earlier plugin's is left out and recorded as the plugin's error."""
+    load_entry_points()
+    found: list[RunOption] = []
+    for impl in pm.hook.register_run_options.get_hookimpls():
+        info = _infos.get(impl.plugin_name)
+        distribution = info.distribution if info else impl.plugin_name
+
+        def register(flag: str, keyword: str, help: str, *, metavar: str = "VALUE", path: bool = False) -> None:
+            taken = set(reserved) | {o.flag for o in found}
+            if not (flag.startswith("--") and len(flag) > 2) or flag in taken or not keyword.isidentifier():
+                why = "is taken" if flag in taken else "is not --NAME with a keyword that is a Python name"
+                raise ValueError(f"run option {flag!r} ({keyword!r}) {why}")
+            found.append(RunOption(flag, keyword, help, metavar, path, distribution))
+
+        try:
+            impl.function(register=register)
+        except Exception as exc:
+            if info is not None:
+                info.error = f"register_run_options raised {type(exc).__name__}: {exc}"
+    return found
 
 
 def estimator_registry() -> Registry:

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import hmbench
-from hmbench import results
+from hmbench import options, results
 from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 
@@ -58,8 +58,6 @@ def check_unchanged(plan: Any, meta: dict[str, Any], run_file: Path) -> dict[str
             configuration) or a kept job's dataset fingerprint differs; the message names
             run.json and the field.
     """
-    from hmbench import runner  # runner imports this module
-
     recorded = meta.get("hmbench_version")
     if recorded != hmbench.__version__:
         raise HmbenchError(f"{run_file} was written by hmbench {recorded}, this is hmbench {hmbench.__version__} "
@@ -71,7 +69,7 @@ def check_unchanged(plan: Any, meta: dict[str, Any], run_file: Path) -> dict[str
         if name not in entries:
             raise HmbenchError(f"{run_file}: estimator {name!r} of a finished job is no longer installed",
                                hint=_NEW_RUN)
-        now = results.json_safe(runner.construct_estimator(entries[name], plan.estimator_options).describe())
+        now = results.json_safe(options.construct_estimator(entries[name], plan.estimator_options).describe())
         then = next(job["estimator_info"] for job in kept if job["estimator"] == name and job.get("estimator_info"))
         for field in ("version", "config"):
             if now.get(field) != then.get(field):

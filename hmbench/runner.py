@@ -13,8 +13,6 @@ workers. ``local`` without ``shard_size`` runs the whole split as one in-process
 
 from __future__ import annotations
 
-import inspect
-import dataclasses
 import shutil
 import time
 import uuid
@@ -26,7 +24,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from hmbench import cache, executors, metrics, resume, results, threads
+from hmbench import cache, executors, metrics, options, resume, results, threads
 from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
@@ -35,11 +33,11 @@ from hmbench.executors import Executor, TaskInterrupted, TaskOutcome
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 from hmbench.registry import Entry
+from hmbench.replay import TEST_SPLIT, Stream, TestPairs
 from hmbench.shards import (FittedState, Shard, ShardStore, ShardTask, auto_shard_size, evaluate_in_process,
                             failure_text, plan_shards, run_shard)
 
 TRAIN_SPLIT = "train"
-TEST_SPLIT = "test"
 BOOTSTRAP_RESAMPLES = 1000
 
 
@@ -126,33 +124,39 @@ def _fit_key(estimator: Estimator, dataset: Dataset, protocol: Protocol, limit: 
                             "protocol": protocol.to_dict(), "train_limit": limit})
 
 
-def construct_estimator(entry: Entry, options: dict[str, dict[str, Any]]) -> Estimator:
-    """``entry``'s factory called with the options meant for it that its signature names.
+@dataclass
+class JobSetUp:
+    """An estimator built for one job, and whether it can run on the job's dataset.
 
-    Options under ``"*"`` (``--seed``, ``--profile``) go to every estimator whose signature
-    names them explicitly, never to ``**kwargs``: an estimator that does not take
-    ``profile`` is built as if no ``--profile`` was given. Options under ``entry.name``
-    (``--option NAME.KEY=VALUE``, ``--weights``) were asked for by name and are always
-    passed, so a misspelt one fails that job with the estimator's own error.
+    Attributes:
+        estimator: built with the plan's options, on the plan's device.
+        recipe: the factory and keyword arguments it was built with (what workers call).
+        setup_s: seconds the construction took.
+        skip: why it cannot run on this dataset (an unmet need, no train split to learn
+            from), or None.
     """
-    factory, kwargs = estimator_recipe(entry, options)
-    return factory(**kwargs)
+
+    estimator: Estimator
+    recipe: tuple[Callable[..., Estimator], dict[str, Any]]
+    setup_s: float
+    skip: str | None
 
 
-def estimator_recipe(entry: Entry, options: dict[str, dict[str, Any]]) -> tuple[Callable[..., Estimator], dict[str, Any]]:
-    """The factory and keyword arguments ``construct_estimator`` calls (what a worker calls too)."""
-    general = options.get("*", {})
-    named = option_names(entry) if general else set()
-    return entry.load(), {**{k: v for k, v in general.items() if k in named}, **options.get(entry.name, {})}
-
-
-def option_names(entry: Entry) -> set[str]:
-    """The keyword parameters ``entry``'s factory names explicitly (``**kwargs`` not counted)."""
-    try:
-        params = inspect.signature(entry.load()).parameters
-    except Exception:  # no introspectable signature, or a broken plugin (its job reports that)
-        return set()
-    return {n for n, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+def set_up_job(entry: Entry, dataset: Dataset, plan: RunPlan) -> JobSetUp:
+    """Build ``entry``'s estimator for ``dataset`` (what ``run`` and ``train`` both do first)."""
+    t0 = time.perf_counter()
+    factory, kwargs = options.estimator_recipe(entry, plan.estimator_options)
+    estimator = factory(**kwargs)
+    estimator.device = plan.device
+    setup_s = time.perf_counter() - t0
+    missing = set(estimator.needs) - set(dataset.provides)
+    if missing:
+        skip: str | None = f"needs {', '.join(sorted(missing))}, which {dataset.label} does not provide"
+    elif estimator.trainable and TRAIN_SPLIT not in dataset.splits:
+        skip = f"needs training, and {dataset.label} has no {TRAIN_SPLIT} split"
+    else:
+        skip = None
+    return JobSetUp(estimator, (factory, kwargs), setup_s, skip)
 
 
 def _fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporter) -> dict[str, Any]:
@@ -173,10 +177,8 @@ def _fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Report
             yield p
             reporter.advance(1)
 
-    prepare = getattr(estimator, "prepare_fit", None)
-    if callable(prepare):  # optional hook: training progress through the run's display, a name for the data
-        prepare(reporter=reporter, dataset_label=dataset.label, train_key=cache.cache_key(
-            {"dataset": dataset.fingerprint(), "protocol": plan.protocol.to_dict(), "train_limit": plan.limit}))
+    estimator.prepare_fit(reporter=reporter, dataset_label=dataset.label, train_key=cache.cache_key(
+        {"dataset": dataset.fingerprint(), "protocol": plan.protocol.to_dict(), "train_limit": plan.limit}))
     t0 = time.perf_counter()
     estimator.fit(counted(dataset.pairs(TRAIN_SPLIT, plan.protocol, plan.limit)))
     fit_s = time.perf_counter() - t0
@@ -201,59 +203,18 @@ def train(plan: RunPlan, reporter: Reporter | None = None) -> list[dict[str, Any
             row: dict[str, Any] = {"estimator": entry.name, "dataset": dataset.label, "status": "ok", "error": None}
             rows.append(row)
             try:
-                estimator = construct_estimator(entry, plan.estimator_options)
-                estimator.device = plan.device
-                unmet = _unmet_needs(estimator, dataset)
-                if not estimator.trainable:
+                job = set_up_job(entry, dataset, plan)
+                if not job.estimator.trainable:
                     row.update(status="skipped", error="nothing to train (not a learned estimator, or given --weights)")
-                elif unmet:
-                    row.update(status="skipped", error=unmet)
+                elif job.skip:
+                    row.update(status="skipped", error=job.skip)
                 else:
-                    info = _fit(estimator, dataset, plan, reporter)
+                    info = _fit(job.estimator, dataset, plan, reporter)
                     row.update(info, fitted_dir=str(cache.fitted_dir(entry.name, info["fit_key"])))
             except Exception as exc:  # one broken estimator never takes down the others
                 error, trace = failure_text(exc)
                 row.update(status="failed", error=error, hint=getattr(exc, "hint", None), traceback=trace)
     return rows
-
-
-def _unmet_needs(estimator: Estimator, dataset: Dataset) -> str | None:
-    """Why ``estimator`` cannot run on ``dataset`` (what it needs and the dataset lacks), or None."""
-    missing = set(estimator.needs) - set(dataset.provides)
-    return f"needs {', '.join(sorted(missing))}, which {dataset.label} does not provide" if missing else None
-
-
-class TestPairs:
-    """A dataset's test split for every estimator in a run: streamed from the dataset, and
-    replayed from memory once one pass has finished within ``budget_bytes``.
-
-    Rendering or decoding the split again for each estimator can cost more than the
-    estimators themselves. A split larger than the budget simply streams every time, so
-    long recordings still need no more memory than a batch.
-    """
-
-    def __init__(self, dataset: Dataset, plan: RunPlan):
-        self.dataset = dataset
-        self.plan = plan
-        self.budget_bytes = plan.pair_cache_mb * 2**20
-        self.kept: list[Pair] | None = None
-
-    def __iter__(self) -> Iterator[Pair]:
-        if self.kept is not None:
-            yield from self.kept
-            return
-        kept: list[Pair] | None = [] if self.budget_bytes > 0 else None
-        size = 0
-        for pair in self.dataset.pairs(TEST_SPLIT, self.plan.protocol, self.plan.limit):
-            if kept is not None:
-                size += pair.first.nbytes + pair.second.nbytes
-                if size > self.budget_bytes:
-                    kept = None
-                else:  # copies: a dataset may reuse its frame buffers; truth_extra is never scored
-                    kept.append(dataclasses.replace(pair, first=pair.first.copy(), second=pair.second.copy(),
-                                                    truth_extra={}))
-            yield pair
-        self.kept = kept  # only a pass that ran to the end is replayed
 
 
 def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
@@ -268,24 +229,17 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
                               "status": "ok", "error": None}
     executor = executor or executors.LocalExecutor()
     try:
-        t0 = time.perf_counter()
-        factory, kwargs = estimator_recipe(entry, plan.estimator_options)
-        estimator = factory(**kwargs)
-        estimator.device = plan.device
-        setup_s = time.perf_counter() - t0
+        setup = set_up_job(entry, dataset, plan)
+        estimator, setup_s = setup.estimator, setup.setup_s
         result["estimator_info"] = estimator.describe()
-        unmet = _unmet_needs(estimator, dataset)
-        if unmet:
-            result.update(status="skipped", error=unmet)
-            return result, None
-        if estimator.trainable and TRAIN_SPLIT not in dataset.splits:
-            result.update(status="skipped", error=f"needs training, and {dataset.label} has no {TRAIN_SPLIT} split")
+        if setup.skip:
+            result.update(status="skipped", error=setup.skip)
             return result, None
         fit_info = _fit(estimator, dataset, plan, reporter) if estimator.trainable else {"fit_s": 0.0}
         total = dataset.count(TEST_SPLIT, plan.protocol, plan.limit)
         reporter.job_started(entry.name, dataset.label, "estimate", total)
-        job = _Job(entry, dataset, dataset_factory or type(dataset), plan, estimator, (factory, kwargs), fit_info,
-                   executor, test_pairs if test_pairs is not None else _Stream(dataset, plan))
+        job = _Job(entry, dataset, dataset_factory or type(dataset), plan, estimator, setup.recipe, fit_info,
+                   executor, test_pairs if test_pairs is not None else Stream(dataset, plan.protocol, plan.limit))
         ev, result["tasks"] = job.estimate(total, reporter)
         if ev.n == 0:
             raise HmbenchError(f"{dataset.label} has no scorable pairs in its {TEST_SPLIT} split")
@@ -313,16 +267,6 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         error, trace = failure_text(exc)
         result.update(status="failed", error=error, traceback=trace)
         return result, None
-
-
-class _Stream:
-    """A dataset's test split as ``pairs()`` gives it, opened afresh on every iteration."""
-
-    def __init__(self, dataset: Dataset, plan: RunPlan):
-        self.dataset, self.plan = dataset, plan
-
-    def __iter__(self) -> Iterator[Pair]:
-        return iter(self.dataset.pairs(TEST_SPLIT, self.plan.protocol, self.plan.limit))
 
 
 class _ShardFailed(Exception):
@@ -497,7 +441,7 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
                     done.append(failed)
                     reporter.job_finished(failed)
                 continue
-            test_pairs = TestPairs(dataset, plan)
+            test_pairs = TestPairs(dataset, plan.protocol, plan.limit, plan.pair_cache_mb)
             for entry in todo:
                 result, predictions = run_job(entry, dataset, plan, reporter, test_pairs, executor,
                                               dataset_entry.load())

@@ -7,7 +7,7 @@ import pytest
 from click.testing import CliRunner
 
 import hmbench
-from hmbench import cache, plugins, runner
+from hmbench import cache, options, plugins, runner
 from hmbench.cli import main
 from hmbench.registry import Entry
 from tests import fakes
@@ -43,10 +43,10 @@ class _TakesProfile(hmbench.Estimator):
 
 
 def test_options_go_only_to_factories_that_name_them():
-    options = {"*": {"profile": "tiny", "seed": 3}, "takes-profile": {"seed": 4}}
-    takes = runner.construct_estimator(Entry("takes-profile", "estimator", _TakesProfile, "p"), options)
+    given = {"*": {"profile": "tiny", "seed": 3}, "takes-profile": {"seed": 4}}
+    takes = options.construct_estimator(Entry("takes-profile", "estimator", _TakesProfile, "p"), given)
     assert takes.config == {"profile": "tiny", "seed": 4}
-    mean = runner.construct_estimator(Entry("counting-mean", "estimator", fakes.CountingMean, "p"), options)
+    mean = options.construct_estimator(Entry("counting-mean", "estimator", fakes.CountingMean, "p"), given)
     assert mean.config == {}  # **config does not swallow options meant for others
 
 

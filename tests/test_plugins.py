@@ -113,7 +113,10 @@ def test_unknown_names_suggest_the_closest():
 def test_every_hookspec_is_documented_and_tested():
     # datasette's habit: a hook without documentation or a test fails here.
     test_sources = "".join(p.read_text() for p in __import__("pathlib").Path(__file__).parent.glob("test_*.py"))
-    for name in hookspecs.HOOK_NAMES:
+    hook_names = [name for name, caller in vars(plugins.pm.hook).items()  # every spec; none listed by hand
+                  if not name.startswith("_") and caller.has_spec()]
+    assert {"register_estimators", "register_run_options"} <= set(hook_names)
+    for name in hook_names:
         spec = getattr(hookspecs, name)
         assert spec.__doc__ and "Args:" in spec.__doc__, name
         assert f"{name}=" in test_sources, f"hook {name} has no test"
@@ -149,3 +152,43 @@ def test_register_commands_hook_adds_a_subcommand(registered):
         assert CliRunner().invoke(main, ["hello-plugin"]).output.strip() == "hello from a plugin"
     finally:
         main.commands.pop("hello-plugin", None)
+
+
+def test_register_run_options_hook_reaches_the_estimators_that_name_the_keyword(registered):
+    from hmbench import options
+    from hmbench.registry import Entry
+
+    class TakesDepth(Oracle):
+        name = "takes-depth"
+
+        def __init__(self, depth_m=1.0):
+            super().__init__(depth_m=depth_m)
+
+    registered(_plugin("depth_plugin", register_run_options=lambda register: register(
+        "--depth-m", "depth_m", "scene depth, metres", metavar="M")), "depth-dist")
+    found = {o.flag: o for o in plugins.run_options(reserved=("--seed",))}
+    assert found["--depth-m"].keyword == "depth_m" and found["--depth-m"].plugin == "depth-dist"
+    assert "--flownet-weights" in found  # the built-in FlowNet estimators register theirs the same way
+    given = options.from_command_line([Entry("takes-depth", "estimator", TakesDepth, "p"),
+                                       Entry("oracle", "estimator", Oracle, "p")],
+                                      seed=0, shared={"depth_m": 2.5, "flownet_weights": None})
+    assert options.construct_estimator(Entry("takes-depth", "estimator", TakesDepth, "p"), given).config == \
+        {"depth_m": 2.5}
+    assert options.construct_estimator(Entry("oracle", "estimator", Oracle, "p"), given).config == {}
+
+
+def test_a_run_option_that_takes_a_flag_of_hmbench_is_left_out_with_the_plugins_error(registered):
+    registered(_plugin("greedy_plugin", register_run_options=lambda register: register(
+        "--seed", "seed", "another seed")), "greedy-dist")
+    assert "--seed" not in {o.flag for o in plugins.run_options(reserved=("--seed",))}
+    info = next(i for i in plugins.plugin_infos() if i.name == "greedy_plugin")
+    assert "register_run_options" in info.error and "--seed" in info.error
+
+
+def test_hmbench_run_and_train_offer_the_plugins_run_options():
+    from click.testing import CliRunner
+
+    from hmbench.cli import main
+
+    for command in ("run", "train"):
+        assert "--flownet-weights" in CliRunner().invoke(main, [command, "--help"]).output

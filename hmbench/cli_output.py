@@ -1,0 +1,87 @@
+"""What the command line shows: the two consoles, progress bars, and rows as tables or JSON.
+
+Data (tables, JSON) goes to stdout (``out``); progress and messages to stderr (``err``).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from typing import Any
+
+import click
+from rich.console import Console
+from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColumn, Task, TextColumn,
+                           TimeRemainingColumn)
+from rich.table import Table
+from rich.text import Text
+
+# Piped output keeps wide tables whole instead of squeezing them to 80 columns.
+out = Console(width=None if sys.stdout.isatty() else 240)
+err = Console(stderr=True)
+
+
+class RichReporter:
+    """Progress bars on stderr (transient; hidden when stderr is not a terminal)."""
+
+    def __init__(self, progress: Progress):
+        self.progress = progress
+        self.task: Any = None
+        self.description = ""
+
+    def job_started(self, estimator: str, dataset: str, phase: str, total: int | None) -> None:
+        if self.task is not None:
+            self.progress.remove_task(self.task)
+        self.description = f"{phase} {estimator} on {dataset}"
+        self.task = self.progress.add_task(self.description, total=total)
+
+    def advance(self, n: int) -> None:
+        if self.task is not None:
+            self.progress.advance(self.task, n)
+
+    def tasks_done(self, done: int, total: int) -> None:
+        if self.task is not None:
+            self.progress.update(self.task, description=f"{self.description} ({done}/{total} tasks)")
+
+    def job_finished(self, result: dict[str, Any]) -> None:
+        if self.task is not None:
+            self.progress.remove_task(self.task)
+            self.task = None
+        status = result["status"]
+        name = f"{result['estimator']} on {result['dataset']}"
+        if status == "ok":
+            timing = result.get("timing", {})
+            pps = timing.get("pairs_per_s")
+            wme = result.get("wme_deg")
+            wme_text = "no pairs below the last bin edge" if wme is None else f"WME {wme:.2f}° per Δt"
+            err.print(f"[green]ok[/] {name}: {wme_text}" + (f", {pps:.0f} pairs/s" if pps else ""), highlight=False)
+        else:
+            colour = "yellow" if status == "skipped" else "red"
+            err.print(f"[{colour}]{status}[/] {name}: {result.get('error')}", highlight=False, soft_wrap=True)
+
+    def message(self, text: str) -> None:
+        err.print(text, highlight=False, soft_wrap=True)
+
+
+class _RateColumn(ProgressColumn):
+    def render(self, task: Task) -> Text:
+        return Text(f"{task.speed:.0f} pairs/s" if task.speed else "")
+
+
+def progress() -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), _RateColumn(),
+                    TimeRemainingColumn(), console=err, transient=True, disable=not err.is_terminal)
+
+
+def print_rows(rows: list[dict[str, Any]], as_json: bool, title: str, columns: tuple[str, ...],
+                cells: Any) -> None:
+    """Rows as JSON (``--json``) or as a rich table whose cells come from ``cells(row)``."""
+    if as_json:
+        click.echo(json.dumps(rows, indent=2))
+        return
+    table = Table(title=title)
+    for col in columns:
+        table.add_column(col)
+    for r in rows:
+        table.add_row(*cells(r))
+    out.print(table)

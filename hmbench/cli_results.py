@@ -1,0 +1,137 @@
+"""``hmbench report`` and ``hmbench compare``: leaderboards and comparisons of finished runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+from rich.console import Console
+from rich.table import Table
+from rich.text import Text
+
+from hmbench.cli_output import err, out
+from hmbench.errors import HmbenchError
+
+def write_run_figures(out_dir: Path) -> None:
+    """Draw a finished run's figures into OUT_DIR/figures and embed them in its leaderboard.md.
+
+    Figures are extras: any failure here is a warning on stderr, never a failed run.
+    """
+    try:
+        from hmbench import figures, leaderboard, results
+
+        run_ = results.load(out_dir)
+        refs = figures.write_figures([(None, run_)], out_dir / "figures", out_dir,
+                                     log=lambda text: err.print(text, highlight=False))
+        results.atomic_write_text(out_dir / "leaderboard.md", leaderboard.markdown_report(run_.meta, figures=refs))
+        err.print(f"figures: {out_dir / 'figures'}", highlight=False)
+    except Exception as exc:  # noqa: BLE001 - the run itself is saved; figures must not fail it
+        err.print(f"[yellow]warning:[/] figures not written: {type(exc).__name__}: {exc}", highlight=False,
+                  soft_wrap=True)
+
+
+def _run_tags(run_dirs: tuple[Path, ...]) -> list[str]:
+    """How a multi-run report names each run: the directory name, or the path where names repeat."""
+    names = [d.resolve().name or str(d) for d in run_dirs]
+    return [name if names.count(name) == 1 else str(d) for name, d in zip(names, run_dirs)]
+
+
+@click.command()
+@click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path), metavar="RUN_DIR...")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="write the Markdown here (e.g. reports/NAME.md) instead of stdout")
+@click.option("--with-paper", is_flag=True,
+              help="end with the paper's Table 1 (its private dataset) as a labelled reference table")
+@click.option("--figures/--no-figures", "with_figures", default=None,
+              help="draw PNG figures into OUT's folder as NAME-figures/ and embed them  [default: with --out]")
+def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, with_figures: bool | None) -> None:
+    """Write the Markdown leaderboard of finished runs: one table per dataset across the runs.
+
+    Runs must share one protocol; rows of several runs are named ESTIMATOR (RUN).
+    """
+    from hmbench import leaderboard, results
+
+    if with_figures and out_path is None:
+        raise HmbenchError("--figures needs --out: the figures are written next to the report",
+                           hint="e.g. hmbench report RUN_DIR --out reports/NAME.md")
+    runs = [results.load(d) for d in run_dirs]
+    leaderboard.require_same_protocol([(r.path / results.RUN_FILE, r.meta) for r in runs])
+    tags: list[str | None] = [None] if len(runs) == 1 else list(_run_tags(run_dirs))
+    figure_refs = None
+    if out_path is not None:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        if with_figures is not False:
+            from hmbench import figures
+
+            figure_refs = figures.write_figures(list(zip(tags, runs)), out_path.parent / f"{out_path.stem}-figures",
+                                                out_path.parent, log=lambda text: err.print(text, highlight=False))
+    text = leaderboard.markdown_report_runs([(tag, r.meta) for tag, r in zip(tags, runs)], with_paper=with_paper,
+                                            figures=figure_refs)
+    if out_path is None:
+        click.echo(text)
+    else:
+        results.atomic_write_text(out_path, text)
+        err.print(f"wrote {out_path}", highlight=False)
+
+
+@click.command()
+@click.argument("base_run", type=click.Path(path_type=Path))
+@click.argument("new_run", type=click.Path(path_type=Path))
+@click.option("--fail", "fail_specs", multiple=True, metavar="SPEC",
+              help="exit 1 when NEW is worse than BASE beyond SPEC: wme:5% (relative), wme:0.5 (degrees per Δt), "
+                   "speed:10% (pairs/s drop); repeat or separate with commas")
+@click.option("--json", "as_json", is_flag=True, help="machine-readable output")
+def compare(base_run: Path, new_run: Path, fail_specs: tuple[str, ...], as_json: bool) -> None:
+    """Per-estimator change in WME and speed from BASE_RUN to NEW_RUN.
+
+    Refuses runs that scored different pairs (protocol, dataset fingerprint, --limit); warns
+    when machines, thread counts or library versions differ, since timings then do not compare.
+    """
+    from hmbench import compare as compare_mod
+    from hmbench import results
+
+    thresholds = compare_mod.parse_fail(fail_specs)
+    comparison = compare_mod.compare_runs(results.load(base_run), results.load(new_run), thresholds)
+    for warning in comparison.warnings:
+        err.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
+    if as_json:
+        click.echo(json.dumps({"base": str(base_run), "new": str(new_run), "warnings": comparison.warnings,
+                               "thresholds": [str(t) for t in thresholds],
+                               "rows": [r.to_dict() for r in comparison.rows]}, indent=2))
+    else:
+        wide = out if out.is_terminal else Console(width=160)  # a pipe or file gets every column unwrapped
+        wide.print(_comparison_table(comparison, base_run, new_run))
+    bad = comparison.regressions
+    if bad:
+        raise compare_mod.Regression(
+            f"{len(bad)} regression(s) beyond --fail {', '.join(str(t) for t in thresholds)}: "
+            + "; ".join(f"{r.estimator} on {r.dataset}: {', '.join(r.regressions)}" for r in bad),
+            hint=f"compared {new_run} against {base_run}")
+    if thresholds:
+        err.print(f"[green]no regression[/] beyond {', '.join(str(t) for t in thresholds)}", highlight=False)
+
+
+def _comparison_table(comparison: Any, base_run: Path, new_run: Path) -> Table:
+    def num(value: float, fmt: str) -> str:
+        return format(value, fmt) if value == value and abs(value) != float("inf") else "–"
+
+    table = Table(title=Text(f"{new_run} against {base_run}: WME in degrees per Δt, speed in pairs/s"))
+    for col in ("dataset", "estimator", "WME base", "WME new", "Δ WME", "Δ WME %", "pairs/s base", "pairs/s new",
+                "Δ pairs/s %", "verdict"):
+        table.add_column(Text(col), justify="left" if col in ("dataset", "estimator", "verdict") else "right")
+    for r in comparison.rows:
+        if r.base_status is None or r.new_status is None:
+            verdict = f"only in base ({r.base_status})" if r.new_status is None else f"only in new ({r.new_status})"
+        elif r.base_status != "ok" or r.new_status != "ok":
+            verdict = f"{r.base_status} -> {r.new_status}"
+        else:
+            verdict = "ok"
+        if r.regressions:
+            verdict = "REGRESSION"
+        table.add_row(*(Text(c) for c in (
+            r.dataset, r.estimator, num(r.base_wme_deg, ".2f"), num(r.new_wme_deg, ".2f"),
+            num(r.wme_change_deg, "+.2f"), num(r.wme_change_pct, "+.1f"), num(r.base_pairs_per_s, ".0f"),
+            num(r.new_pairs_per_s, ".0f"), num(r.speed_change_pct, "+.1f"), verdict)))
+    return table
