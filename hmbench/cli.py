@@ -237,10 +237,9 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> None:
                   f"{len(plan.datasets)} dataset(s){where} {verb} {out_dir}", highlight=False)
         with progress() as bars:
             status, job_results = runner.run(plan, RichReporter(bars), pool)
-    if status != "interrupted":
-        write_run_figures(out_dir)  # leaderboard.md with the figures; a failure only warns
     meta = results.read_meta(out_dir)
-    if status == "interrupted" or not (out_dir / "leaderboard.md").is_file():
+    # leaderboard.md with the figures; without them when interrupted or when drawing failed
+    if status == "interrupted" or not write_run_figures(out_dir):
         results.atomic_write_text(out_dir / "leaderboard.md", leaderboard.markdown_report(meta))
     for label in leaderboard.dataset_labels(meta):
         out.print(leaderboard.rich_table(meta, label))

@@ -14,10 +14,13 @@ from rich.text import Text
 from hmbench.cli_output import err, out
 from hmbench.errors import HmbenchError
 
-def write_run_figures(out_dir: Path) -> None:
+def write_run_figures(out_dir: Path) -> bool:
     """Draw a finished run's figures into OUT_DIR/figures and embed them in its leaderboard.md.
 
     Figures are extras: any failure here is a warning on stderr, never a failed run.
+
+    Returns:
+        True when leaderboard.md was written (with the figures that could be drawn).
     """
     try:
         from hmbench import figures, leaderboard, results
@@ -27,9 +30,11 @@ def write_run_figures(out_dir: Path) -> None:
                                      log=lambda text: err.print(text, highlight=False))
         results.atomic_write_text(out_dir / "leaderboard.md", leaderboard.markdown_report(run_.meta, figures=refs))
         err.print(f"figures: {out_dir / 'figures'}", highlight=False)
+        return True
     except Exception as exc:  # noqa: BLE001 - the run itself is saved; figures must not fail it
         err.print(f"[yellow]warning:[/] figures not written: {type(exc).__name__}: {exc}", highlight=False,
                   soft_wrap=True)
+        return False
 
 
 def _run_tags(run_dirs: tuple[Path, ...]) -> list[str]:
