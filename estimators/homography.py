@@ -13,6 +13,7 @@ from hmbench import flow, geometry
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
+from hmbench_estimators.paper_table1 import TABLE1
 
 _local = threading.local()  # per-thread ORB detector and matcher, created once
 
@@ -44,6 +45,7 @@ class HomographyEstimator(Estimator):
     """
 
     name = "homography"
+    paper = TABLE1[name]
     version = "1"
     needs: ClassVar[frozenset[str]] = frozenset({"camera"})
 

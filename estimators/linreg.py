@@ -12,6 +12,7 @@ from hmbench import flow
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
+from hmbench_estimators.paper_table1 import TABLE1
 
 _FIT_CHUNK = 64
 
@@ -40,6 +41,7 @@ class LinearRegressionEstimator(Estimator):
     """
 
     name = "linreg"
+    paper = TABLE1[name]
     version = "1"
 
     def __init__(self, flow_method: str = "dis", **config: Any) -> None:

@@ -6,10 +6,11 @@ The public API a plugin author needs: ``hookimpl``, ``Estimator``, ``Dataset``, 
 
 from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
-from hmbench.estimator import Estimator
+from hmbench.estimator import Estimator, PaperResult
 from hmbench.hookspecs import hookimpl
 from hmbench.pair import Camera, Pair
 from hmbench.protocol import Protocol
 
 __version__ = "0.1.0"
-__all__ = ["Camera", "Dataset", "Estimator", "HmbenchError", "Pair", "Protocol", "hookimpl", "__version__"]
+__all__ = ["Camera", "Dataset", "Estimator", "HmbenchError", "Pair", "PaperResult", "Protocol", "hookimpl",
+           "__version__"]

@@ -4,12 +4,36 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
 
 from hmbench.pair import Pair
+
+
+@dataclass(frozen=True)
+class PaperResult:
+    """What the reference paper (``hmbench.protocol.PAPER_CITATION``) reports for a method
+    on its own lab data: a reference beside hmbench's numbers, never comparable pair for pair.
+
+    Attributes:
+        method: the method's name in the paper's Table 1 (``"Linear Regression"``).
+        table_row: its row in Table 1, from 1 (orders the reference table).
+        per_bin_deg: ``(mean, std)`` absolute error per ground-truth bin, degrees per 5
+            frames, as printed (10 bins: 0-5, ..., 45-50).
+        wme_deg: the weighted mean error the paper reports.
+    """
+
+    method: str
+    table_row: int
+    per_bin_deg: tuple[tuple[float, float], ...]
+    wme_deg: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"method": self.method, "table_row": self.table_row,
+                "per_bin_deg": [list(b) for b in self.per_bin_deg], "wme_deg": self.wme_deg}
 
 
 class Estimator:
@@ -25,11 +49,15 @@ class Estimator:
         needs: what a dataset must provide, e.g. ``{"camera"}``. The runner skips an
             estimator whose needs a dataset cannot meet, and says so.
         device: ``"cpu"`` or ``"cuda"``; set by the runner from ``--device`` before ``fit``.
+        paper: what the reference paper reports for this method (``PaperResult``), for an
+            estimator that re-implements one of its methods; None otherwise. The
+            leaderboard's reference table is made of these.
     """
 
     name: ClassVar[str] = ""
     version: ClassVar[str] = "1"
     needs: ClassVar[frozenset[str] | set[str]] = frozenset()
+    paper: ClassVar[PaperResult | None] = None
 
     def __init__(self, **config: Any) -> None:
         self.config: dict[str, Any] = dict(config)

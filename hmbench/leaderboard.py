@@ -14,8 +14,10 @@ From a run document this reads ``protocol``, ``limit``, ``datasets[label]``
 (``ms_per_pair_wall``, ``pairs_per_s``) and ``estimator_info`` (``version``, ``config`` and
 ``training``, the training profile of a learned estimator).
 
-With ``with_paper`` the report ends with the paper's own Table 1 (``PAPER_TABLE1``) as a
-separate, labelled reference table: those numbers come from another dataset.
+With ``with_paper`` the report ends with the paper's own Table 1 as a separate, labelled
+reference table: those numbers come from another dataset. Its rows are what the runs'
+estimators declare (``Estimator.paper``, recorded per job as ``paper``), so the core knows no
+estimator's paper row, and a third-party re-implementation of a paper method gets one too.
 """
 
 from __future__ import annotations
@@ -34,46 +36,12 @@ from rich.text import Text
 
 from hmbench.errors import HmbenchError
 from hmbench.metrics import Scores
-from hmbench.protocol import PAPER, Protocol
+from hmbench.protocol import PAPER, PAPER_BIN_COUNTS, PAPER_CITATION, PAPER_LABEL, Protocol
 
 MISSING = "–"
 
 #: (tag, run.json document); tag None for a single run (rows are then not suffixed).
 Source = tuple[str | None, dict[str, Any]]
-
-PAPER_CITATION = ("S. Tsutsui, S. Bambach, D. Crandall and C. Yu, *Estimating Head Motion from Egocentric "
-                  "Vision*, ICMI 2018, Table 1")
-PAPER_LABEL = ("reported by Tsutsui et al. 2018 on their private child-parent lab dataset; "
-               "not comparable pair for pair")
-#: Test pairs per ground-truth bin in the paper's Table 1 (0-5, 5-10, ..., 45-50 degrees per 5 frames).
-PAPER_BIN_COUNTS = (7261, 790, 260, 131, 97, 61, 43, 38, 37, 19)
-#: The paper's Table 1 as printed: name, ``(mean, std)`` absolute error per bin, reported WME.
-#: Degrees per five frames (~0.17 s); the paper has no overflow bin, interval, coverage or timing.
-PAPER_TABLE1: tuple[tuple[str, tuple[tuple[float, float], ...], float], ...] = (
-    ("Linear Regression", ((2.0, 1.0), (2.9, 1.4), (8.1, 1.6), (13.4, 1.5), (18.7, 1.4), (23.8, 1.5),
-                           (28.3, 1.4), (33.6, 1.7), (38.6, 1.5), (43.6, 1.3)), 21.3),
-    ("Camera Geometry [14]", ((1.8, 9.4), (4.2, 16.7), (9.3, 25.6), (11.3, 21.7), (14.1, 28.0), (28.0, 39.0),
-                              (43.6, 50.3), (42.5, 44.1), (64.5, 50.8), (61.4, 51.8)), 28.1),
-    ("Flow", ((1.5, 2.7), (5.0, 5.0), (6.4, 6.2), (7.1, 6.3), (9.0, 6.0), (8.8, 5.3), (8.1, 6.0), (8.7, 6.5),
-              (9.6, 7.8), (10.9, 4.9)), 7.5),
-    ("Flow+Visual", ((2.7, 3.6), (5.5, 5.5), (6.1, 5.3), (6.9, 5.4), (6.8, 5.1), (7.0, 4.4), (8.8, 5.6),
-                     (8.1, 5.7), (10.8, 7.4), (16.4, 6.7)), 7.9),
-    ("Flow+Visual (Late Fusion)", ((4.8, 3.7), (8.1, 5.4), (7.9, 5.8), (8.2, 5.3), (8.1, 4.9), (6.6, 4.6),
-                                   (6.4, 5.0), (7.4, 5.3), (10.9, 7.1), (13.8, 5.6)), 8.2),
-    ("Flow+Double Visual", ((2.6, 3.6), (6.7, 5.2), (6.8, 5.8), (6.7, 6.3), (7.3, 5.4), (6.7, 4.7), (6.7, 5.5),
-                            (8.4, 5.8), (11.4, 6.4), (16.3, 6.6)), 8.0),
-    ("Double Visual", ((12.6, 7.7), (12.4, 8.0), (11.2, 6.9), (10.1, 6.4), (6.7, 4.4), (6.2, 3.6), (4.5, 3.9),
-                       (7.3, 5.9), (11.4, 5.8), (16.6, 4.6)), 9.9),
-    ("Tune whole FlowNet⁺", ((23.3, 1.2), (18.4, 1.4), (13.1, 1.4), (7.9, 1.4), (2.6, 1.4), (2.5, 1.5),
-                             (7.0, 1.4), (12.3, 1.6), (17.5, 1.3), (22.3, 1.3)), 12.7),
-    ("Tune last FlowNet⁺", ((3.8, 4.9), (5.6, 6.4), (7.2, 6.6), (7.7, 6.6), (7.5, 6.0), (7.5, 5.1), (6.7, 4.6),
-                            (7.8, 4.9), (7.0, 5.6), (11.5, 7.8)), 7.2),
-    ("Fine-tune FlowNet⁺", ((2.4, 3.8), (3.7, 5.0), (5.0, 5.7), (4.8, 4.6), (5.9, 4.5), (5.4, 4.4), (6.8, 5.1),
-                            (7.8, 5.0), (8.2, 5.2), (11.2, 7.2)), 6.1),
-    ("Tune FlowNet⁺ only", ((2.1, 2.4), (3.1, 3.5), (4.7, 5.2), (5.5, 4.5), (6.2, 5.0), (6.3, 4.6), (6.5, 5.1),
-                            (9.2, 5.8), (7.8, 6.1), (14.1, 9.7)), 6.5),
-)
-
 
 @dataclass(frozen=True)
 class FigureRef:
@@ -184,7 +152,7 @@ def markdown_report_runs(sources: Sequence[Source], *, with_paper: bool = False,
         lines.append(_markdown_board(_board([sources[i] for i in group.members], group.label)))
         lines += _markdown_figures(figures.get(group.slug, ()))
     if with_paper:
-        lines += ["", paper_table(Protocol.from_dict(sources[0][1]["protocol"]))]
+        lines += ["", paper_table(sources, Protocol.from_dict(sources[0][1]["protocol"]))]
     return "\n".join(lines).rstrip("\n") + "\n"
 
 
@@ -246,28 +214,42 @@ def describe_protocol(protocol: Protocol) -> str:
             f"bin edges [{edges}]°")
 
 
-def paper_table(protocol: Protocol | None = None) -> str:
-    """The paper's Table 1 as a Markdown reference table, labelled as such.
+def paper_table(sources: Sequence[Source], protocol: Protocol | None = None) -> str:
+    """The paper's Table 1 rows of the runs' estimators as a Markdown reference table, labelled as such.
 
     Args:
+        sources: the runs whose jobs' ``paper`` records give the rows (one per Table 1 row,
+            in the paper's order, naming the hmbench estimators that re-implement it).
         protocol: the protocol of the runs it is set beside; when it differs from the
             paper's, a line says how.
     """
+    rows: dict[int, tuple[dict[str, Any], list[str]]] = {}
+    for _, meta in sources:
+        for job in meta.get("results", []):
+            paper = job.get("paper")
+            if paper:
+                names = rows.setdefault(int(paper["table_row"]), (paper, []))[1]
+                if job["estimator"] not in names:
+                    names.append(job["estimator"])
     edges = PAPER.bin_edges_deg
     headers = ["Reported in the paper", *(f"{lo:g}-{hi:g} ({n})" for lo, hi, n in zip(edges[:-1], edges[1:],
                                                                                         PAPER_BIN_COUNTS)), "WME"]
     lines = ["## Reference: the paper's Table 1 (not hmbench results)", "",
-             f"Numbers {PAPER_LABEL}. Source: {PAPER_CITATION}; their rows, in their order. Absolute error "
-             "`mean ± std` in degrees per 5 frames (≈ 0.17 s), frames at 128×128, (n) test pairs per bin; the "
-             "paper reports no overflow bin, interval, coverage or timing. hmbench's `linreg` and `homography` "
-             "re-implement its Linear Regression and Camera Geometry baselines.", ""]
+             f"Numbers {PAPER_LABEL}. Source: {PAPER_CITATION}; the rows of the methods these runs re-implement "
+             "(the hmbench estimator in brackets), in the paper's order. Absolute error `mean ± std` in degrees per "
+             "5 frames (≈ 0.17 s), frames at 128×128, (n) test pairs per bin; the paper reports no overflow bin, "
+             "interval, coverage or timing.", ""]
     if protocol is not None and protocol != PAPER:
         lines += [f"These runs use another protocol ({describe_protocol(protocol)}) than the paper "
                   f"({describe_protocol(PAPER)}).", ""]
+    if not rows:
+        return "\n".join([*lines, "_None of these estimators re-implements a method of the paper._"]) + "\n"
     lines.append(_md_row(headers))
     lines.append("|" + "|".join([":---"] + ["---:"] * (len(headers) - 1)) + "|")
-    for name, bins, wme in PAPER_TABLE1:
-        lines.append(_md_row([f"{name} (paper)", *(f"{m:.1f} ± {s:.1f}" for m, s in bins), f"{wme:.1f}"]))
+    for _, (paper, names) in sorted(rows.items()):
+        name = f"{paper['method']} (paper; {', '.join(f'`{n}`' for n in names)})"
+        lines.append(_md_row([name, *(f"{m:.1f} ± {s:.1f}" for m, s in paper["per_bin_deg"]),
+                              f"{paper['wme_deg']:.1f}"]))
     return "\n".join(lines) + "\n"
 
 

@@ -72,6 +72,12 @@ class Protocol:
 
 
 PAPER = Protocol()
+PAPER_CITATION = ("S. Tsutsui, S. Bambach, D. Crandall and C. Yu, *Estimating Head Motion from Egocentric "
+                  "Vision*, ICMI 2018, Table 1")
+PAPER_LABEL = ("reported by Tsutsui et al. 2018 on their private child-parent lab dataset; "
+               "not comparable pair for pair")
+#: Test pairs per ground-truth bin in the paper's Table 1 (0-5, 5-10, ..., 45-50 degrees per 5 frames).
+PAPER_BIN_COUNTS = (7261, 790, 260, 131, 97, 61, 43, 38, 37, 19)
 
 
 def from_command_line(frame_step: int, resolution: str) -> Protocol:

@@ -232,6 +232,8 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         setup = set_up_job(entry, dataset, plan)
         estimator, setup_s = setup.estimator, setup.setup_s
         result["estimator_info"] = estimator.describe()
+        if estimator.paper is not None:  # the leaderboard's reference table is made of these
+            result["paper"] = estimator.paper.to_dict()
         if setup.skip:
             result.update(status="skipped", error=setup.skip)
             return result, None

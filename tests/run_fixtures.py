@@ -55,8 +55,10 @@ def job(estimator: str, truth_deg: np.ndarray, pred_deg: np.ndarray, *, dataset:
 def write_run(out_dir: Path, predictions: Mapping[str, np.ndarray], *, truth_deg: np.ndarray | None = None,
               protocol: Protocol = PROTOCOL, env: Mapping[str, Any] | None = None, dataset: str = "toy",
               dataset_meta: Mapping[str, Any] | None = None, speeds: Mapping[str, float] | None = None,
-              failed: Mapping[str, str] | None = None, limit: int | None = None, status: str = "complete") -> Path:
-    """A finished run directory: one ok job per entry of ``predictions`` (degrees per Δt), then failures."""
+              failed: Mapping[str, str] | None = None, limit: int | None = None, status: str = "complete",
+              papers: Mapping[str, Mapping[str, Any]] | None = None) -> Path:
+    """A finished run directory: one ok job per entry of ``predictions`` (degrees per Δt), then failures;
+    ``papers`` gives jobs the paper record their estimator declares (``PaperResult.to_dict()``)."""
     truth = toy_truth_deg() if truth_deg is None else truth_deg
     writer = results.RunWriter(out_dir, {
         "command": ["hmbench", "run", "--datasets", dataset], "seed": 0, "protocol": protocol, "limit": limit,
@@ -64,8 +66,11 @@ def write_run(out_dir: Path, predictions: Mapping[str, np.ndarray], *, truth_deg
         "datasets": {dataset: dict(dataset_meta or {"fingerprint": "f00dfeed", "version": "1", "dt_s": DT_S})},
     })
     for name, pred in predictions.items():
-        writer.add_result(*job(name, truth, np.asarray(pred, dtype=float), dataset=dataset, protocol=protocol,
-                               pairs_per_s=(speeds or {}).get(name, 2000.0)))
+        result, frame = job(name, truth, np.asarray(pred, dtype=float), dataset=dataset, protocol=protocol,
+                            pairs_per_s=(speeds or {}).get(name, 2000.0))
+        if name in (papers or {}):
+            result["paper"] = dict(papers[name])
+        writer.add_result(result, frame)
     for name, error in (failed or {}).items():
         writer.add_result({"estimator": name, "dataset": dataset, "status": "failed", "error": error}, None)
     writer.finish(status)

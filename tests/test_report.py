@@ -9,6 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from hmbench import leaderboard, results
+from hmbench.estimator import PaperResult
 from hmbench.cli import main
 from hmbench.protocol import Protocol
 from tests.run_fixtures import write_run
@@ -27,10 +28,15 @@ def cli():
     return CliRunner()
 
 
+#: What "good" and "fair" re-implement (made-up rows of the paper's Table 1, in its format).
+PAPERS = {"good": PaperResult("Flow", 3, tuple((1.0, 0.5) for _ in range(10)), 1.0).to_dict(),
+          "fair": PaperResult("Linear Regression", 1, tuple((2.0, 1.0) for _ in range(10)), 2.0).to_dict()}
+
+
 @pytest.fixture
 def run_dir(tmp_path):
     return write_run(tmp_path / "run", PREDICTIONS, truth_deg=TRUTH, failed={"broken": "RuntimeError: boom"},
-                     status="failed")
+                     status="failed", papers=PAPERS)
 
 
 def _table(text: str) -> list[list[str]]:
@@ -77,17 +83,18 @@ def test_paper_rows_are_a_separate_labelled_table(run_dir):
         in paper
     lines = [line for line in paper.splitlines() if line.startswith("|")]
     assert lines[0].startswith("| Reported in the paper | 0-5 (7261) | 5-10 (790) |") and lines[0].endswith("| WME |")
-    assert "| Linear Regression (paper) | 2.0 ± 1.0 |" in paper and paper.count("(paper) |") == 11
+    # The rows the runs' estimators declare, in the paper's order, naming the estimator.
+    assert lines[2].startswith("| Linear Regression (paper; `fair`) | 2.0 ± 1.0 |")
+    assert lines[3].startswith("| Flow (paper; `good`) | 1.0 ± 0.5 |") and len(lines) == 4
     assert "another protocol" in paper  # the fixture's bins are not the paper's
-    assert "(paper)" not in leaderboard.markdown_report(results.load(run_dir).meta)
+    assert "(paper" not in leaderboard.markdown_report(results.load(run_dir).meta)
 
 
-def test_paper_table_transcription_matches_its_reported_wme():
-    assert len(leaderboard.PAPER_TABLE1) == 11
-    for name, bins, wme in leaderboard.PAPER_TABLE1:
-        assert len(bins) == len(leaderboard.PAPER_BIN_COUNTS) == 10, name
-        assert abs(np.mean([m for m, _ in bins]) - wme) < 0.051, name
-    assert "another protocol" not in leaderboard.paper_table(Protocol())
+def test_a_run_without_paper_methods_gets_a_reference_table_that_says_so(tmp_path):
+    run = write_run(tmp_path / "run", {"zero": np.zeros(4)}, truth_deg=TRUTH, protocol=Protocol())
+    paper = leaderboard.markdown_report(results.load(run).meta, with_paper=True).split("## Reference")[1]
+    assert "None of these estimators re-implements a method of the paper" in paper
+    assert "another protocol" not in paper
 
 
 def test_report_cli_writes_markdown_with_figures(cli, run_dir, tmp_path):

@@ -19,11 +19,6 @@ def fake_plugin():
         yield
 
 
-@pytest.fixture(autouse=True)
-def own_cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("HMBENCH_CACHE_DIR", str(tmp_path / "cache"))
-
-
 def _run(tmp_path, out, *extra):
     args = ["run", "-e", "counting-mean,interrupts-once,oracle", "-d", "tiny:40", "--resolution", "16x16",
             "--option", f"interrupts-once.marker_dir={tmp_path}", "--out", str(out), *extra]

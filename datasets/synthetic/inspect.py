@@ -14,11 +14,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from hmbench.errors import HmbenchError
-from hmbench.protocol import Protocol
+from hmbench.protocol import PAPER_BIN_COUNTS, Protocol
 from hmbench_datasets.synthetic.dataset import SyntheticDataset
-
-# The paper's Table 1 ground-truth counts per 5° bin (degrees per 5 frames), test split.
-PAPER_BIN_COUNTS = (7261, 790, 260, 131, 97, 61, 43, 38, 37, 19)
 
 
 def flow_to_rgb(flow: np.ndarray, max_px: float | None = None) -> np.ndarray:

@@ -38,6 +38,7 @@ from hmbench_estimators.cnn import checkpoint, inputs, store, training
 from hmbench_estimators.cnn.models import VggSpeedNet, fused_for_inference
 from hmbench_estimators.cnn.profiles import DEFAULT_PROFILE, get_profile
 from hmbench_estimators.cnn.progress import ReporterProgress, RichProgress, TrainingProgress
+from hmbench_estimators.paper_table1 import TABLE1
 
 CHECKPOINT_FILE = "model.pt"
 _INFER_BATCH = 64
@@ -236,6 +237,7 @@ class VggFlow(VggEstimator):
     """VGG-A-BN on dense optical flow (2 channels): the paper's "Flow"."""
 
     name = "vgg-flow"
+    paper = TABLE1[name]
     layout = inputs.FLOW
 
 
@@ -243,6 +245,7 @@ class VggFlowVisual(VggEstimator):
     """VGG-A-BN on flow + the first frame, early fusion (5 channels): "Flow+Visual"."""
 
     name = "vgg-flow-visual"
+    paper = TABLE1[name]
     layout = inputs.FLOW_VISUAL
 
 
@@ -250,6 +253,7 @@ class VggFlowVisualLate(VggEstimator):
     """Flow and the first frame in two VGG-A-BN streams, fused before the FC layer: "Late Fusion"."""
 
     name = "vgg-flow-visual-late"
+    paper = TABLE1[name]
     layout = inputs.FLOW_VISUAL
     late_fusion = True
 
@@ -258,6 +262,7 @@ class VggFlowDoubleVisual(VggEstimator):
     """VGG-A-BN on flow + both frames, early fusion (8 channels): "Flow+Double Visual"."""
 
     name = "vgg-flow-double-visual"
+    paper = TABLE1[name]
     layout = inputs.FLOW_DOUBLE_VISUAL
 
 
@@ -265,4 +270,5 @@ class VggDoubleVisual(VggEstimator):
     """VGG-A-BN on both frames, no flow (6 channels): "Double Visual"."""
 
     name = "vgg-double-visual"
+    paper = TABLE1[name]
     layout = inputs.DOUBLE_VISUAL

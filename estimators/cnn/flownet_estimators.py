@@ -41,6 +41,7 @@ from hmbench_estimators.cnn.estimators import VggEstimator
 from hmbench_estimators.cnn.flownet import FlowNetPlus, load_flownets_state
 from hmbench_estimators.cnn.profiles import DEFAULT_PROFILE
 from hmbench_estimators.cnn.progress import TrainingProgress
+from hmbench_estimators.paper_table1 import TABLE1
 
 #: Which parameters train in each mode (None: all of them).
 TRAINABLE: dict[str, Callable[[str], bool] | None] = {
@@ -187,6 +188,7 @@ class FlowNetWhole(FlowNetEstimator):
     """FlowNet⁺ from random weights, everything trained: the paper's "Whole"."""
 
     name = "flownet-whole"
+    paper = TABLE1[name]
     start, trains = "random", "all"
 
 
@@ -194,6 +196,7 @@ class FlowNetLast(FlowNetEstimator):
     """Pretrained FlowNetS frozen, only the added layers trained: "Last layers"."""
 
     name = "flownet-last"
+    paper = TABLE1[name]
     start, trains = "pretrained", "head"
 
 
@@ -201,6 +204,7 @@ class FlowNetFinetune(FlowNetEstimator):
     """Pretrained FlowNetS, everything trained with the learning rate / 100: "Fine-tune"."""
 
     name = "flownet-finetune"
+    paper = TABLE1[name]
     start, trains = "pretrained", "all"
     learning_rate_factor = FINETUNE_LR_FACTOR
 
@@ -209,4 +213,5 @@ class FlowNetOnly(FlowNetEstimator):
     """The trained ``flownet-last``, then only FlowNetS trained, the head frozen: "FlowNet only"."""
 
     name = "flownet-only"
+    paper = TABLE1[name]
     start, trains = "last", "flownet"
