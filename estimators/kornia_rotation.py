@@ -562,10 +562,13 @@ def warp_points_px(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndar
 
     NaN where ``H`` takes a pixel to infinity or behind the camera (homogeneous ``z <= 0``;
     a rotation's homography ``K M K^-1`` keeps ``z > 0`` in view): a warp that divides by
-    zero gives no position, which the fit then ignores (it drops non-finite vectors).
+    zero gives no position, which the fit then ignores (it drops non-finite vectors). A
+    non-finite pixel has no position either.
     """
+    finite = np.isfinite(x) & np.isfinite(y)
+    x, y = np.where(finite, x, 0).astype(x.dtype, copy=False), np.where(finite, y, 0).astype(y.dtype, copy=False)
     z = H[2, 0] * x + H[2, 1] * y + H[2, 2]
-    ahead = z > 1e-6
+    ahead = finite & (z > 1e-6)
     zs = np.where(ahead, z, 1.0).astype(z.dtype)
     nan = np.array(np.nan, dtype=z.dtype)
     return (np.where(ahead, (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / zs, nan),

@@ -214,6 +214,8 @@ def test_a_warp_that_takes_pixels_behind_the_camera_gives_them_no_flow():
         warnings.simplefilter("error")  # a division by zero would warn
         x, y = warp_points_px(H, u, v)
         flow = prealigned_flow(grey, grey, H, "dis")
+        lost = warp_points_px(H, np.array([np.nan, np.inf, 5.0]), np.array([0.0, 0.0, -np.inf]))  # non-finite flow
+    assert np.isnan(lost).all()
     assert np.isnan(x[~ahead]).all() and np.isnan(y[~ahead]).all()
     assert np.isfinite(x[ahead]).all() and np.isfinite(y[ahead]).all()
     assert np.isnan(flow).any() and np.isfinite(flow).any()
