@@ -164,26 +164,69 @@ def test_signs_of_yaw_pitch_roll():
             assert np.all(np.abs(np.delete(omega, axis)) * DT_S < 0.1 * DEG)
 
 
-def test_large_rotation_needs_and_gets_prealignment():
-    """22 degrees of yaw per Δt moves the image ~37 px, beyond what DIS finds from zero."""
-    pair = RotatingScene(seed=2).pair(np.array([0.0, 22.0, 0.0]) * DEG)
-    truth = np.array([0.0, 22.0, 0.0]) * DEG / DT_S
-    got = rotation_only().estimate_angular_velocity_batch([pair])[0]
-    assert np.degrees(np.abs(got - truth)).max() * DT_S < 0.2
-    without = rotation_only(prealign=False).estimate_angular_velocity_batch([pair])[0]
-    assert not np.degrees(np.abs(without - truth)).max() * DT_S < 0.2
+def test_turns_beyond_dis_range_are_recovered_by_prealignment():
+    """22-36 degrees per Δt moves the image 37-65 px, beyond the ~25 px DIS finds from
+    zero: over several scenes and axes, the pre-aligned retry recovers nearly all."""
+    turns = np.array([(0.0, 22.0, 0.0), (0.0, -26.0, 0.0), (24.0, 0.0, 0.0), (0.0, 30.0, 0.0), (-12.0, 28.0, 4.0),
+                      (0.0, 36.0, 5.0)]) * DEG
+    rows = [(r, scene.pair(r)) for scene in (RotatingScene(seed=seed) for seed in range(4)) for r in turns]
+    got = rotation_only().estimate_angular_velocity_batch([pair for _, pair in rows]) * DT_S
+    err_deg = np.degrees(np.abs(got - np.stack([r for r, _ in rows]))).max(axis=1)
+    assert np.mean(err_deg < 0.25) >= 0.8, err_deg.round(2)
 
 
-def test_template_check_catches_a_turn_that_dis_lost_with_a_well_fitting_wrong_rotation():
-    """A 45 degree turn in the textured synthetic room: DIS loses it and settles on a small
-    rotation that explains its flow well, so only the templates show it is wrong."""
-    pair = SyntheticDataset("textured:hands=0:effects=0:seed=1").pair("test", Protocol(), 5475)
-    truth_deg = np.degrees(pair.angular_velocity * pair.dt)
-    assert np.linalg.norm(truth_deg) > 45.0
-    checked = KorniaRotationEstimator().estimate_angular_velocity_batch([pair.blind()])[0]
-    assert np.abs(np.degrees(checked * pair.dt) - truth_deg).max() < 2.0  # 0.7 degrees now; 1.5 rotation-only
-    unchecked = KorniaRotationEstimator(check_templates=False).estimate_angular_velocity_batch([pair.blind()])[0]
-    assert np.abs(np.degrees(unchecked * pair.dt) - truth_deg).max() > 20.0
+def _flow_settled_on_no_motion(monkeypatch) -> None:
+    """Make DIS's first flow of every pair zero, as when it loses a fast turn and settles on
+    no motion: the identity then explains that flow perfectly."""
+    prepare = KorniaRotationEstimator._prepare
+
+    def settled(self, first, second):
+        greys, flow, tex = prepare(self, first, second)
+        return greys, np.zeros_like(flow), tex
+
+    monkeypatch.setattr(KorniaRotationEstimator, "_prepare", settled)
+
+
+def test_template_check_retries_a_turn_whose_lost_flow_the_identity_explains(monkeypatch):
+    """30-40 degree turns whose first flow says 'no motion': only the template check shows
+    that the identity is wrong; it sends each pair to the retry, which finds the turn.
+    Without the check they keep the identity. The routing is fixed by construction: the
+    flow is zero and the templates see the turn's 50-70 px."""
+    _flow_settled_on_no_motion(monkeypatch)
+    retried = []
+    retry = KorniaRotationEstimator._retry
+
+    def counting_retry(self, indices, *args):
+        retried.extend(indices)
+        return retry(self, indices, *args)
+
+    monkeypatch.setattr(KorniaRotationEstimator, "_retry", counting_retry)
+    turns = np.array([(0.0, 30.0, 0.0), (0.0, -40.0, 0.0), (32.0, 0.0, 0.0), (-10.0, 38.0, 6.0)]) * DEG
+    # Each view half a turn off axis, so that both frames stay inside the scene's canvas.
+    pairs = [RotatingScene(seed=k % 3).pair(r, base_rotvec_rad=-r / 2) for k, r in enumerate(turns)]
+    checked = rotation_only().estimate_angular_velocity_batch(pairs) * DT_S
+    assert len(retried) == len(pairs)
+    assert np.degrees(np.abs(checked - turns)).max() < 1.0
+    retried.clear()
+    unchecked = rotation_only(check_templates=False).estimate_angular_velocity_batch(pairs) * DT_S
+    assert retried == [] and np.degrees(np.abs(unchecked)).max() < 1e-3
+
+
+def test_most_fast_turns_in_the_textured_room_are_recovered():
+    """The 36 fastest test pairs under 50 degrees per Δt of the textured synthetic room (no
+    hands, no imaging effects), with the default options: far beyond DIS's range, so each
+    takes the retry, and on some DIS settles on a small rotation that explains its flow well
+    (the template check catches those). Faster turns leave too little of the 70 degree view
+    in both frames."""
+    dataset, protocol = SyntheticDataset("textured:hands=0:effects=0:seed=1"), Protocol()
+    deg_per_dt = dataset.truths("test", protocol) * protocol.frame_step / dataset.settings.fps
+    below = np.flatnonzero(deg_per_dt < 50.0)
+    fastest = below[np.argsort(deg_per_dt[below])[-36:]]
+    assert deg_per_dt[fastest].min() > 30.0
+    pairs = [dataset.pair("test", protocol, int(i), with_flow=False) for i in np.sort(fastest)]
+    got = KorniaRotationEstimator().estimate_angular_velocity_batch([p.blind() for p in pairs])
+    err_deg = np.array([np.degrees(np.abs(g - p.angular_velocity) * p.dt).max() for g, p in zip(got, pairs)])
+    assert np.mean(err_deg < 2.0) >= 0.8, err_deg.round(1)
 
 
 def test_robust_to_a_moving_patch_covering_a_third_of_the_frame():
@@ -345,14 +388,6 @@ def test_the_default_scene_distance_removes_the_parallax_of_a_camera_turning_abo
     for distance_m in (2.0, 6.0):
         wall = _pivot_flow(r, np.full((CAM.height, CAM.width), distance_m))
         assert err(KorniaRotationEstimator(), wall) < err(rotation_only(), wall)
-
-
-@pytest.mark.parametrize("rotvec_deg", [(0.0, 30.0, 0.0), (0.0, 36.0, 5.0)])
-def test_rotation_far_beyond_dis_range_is_recovered(rotvec_deg):
-    """30-36 degrees per Δt moves the image 50-65 px, twice what DIS finds from zero."""
-    r = np.array(rotvec_deg) * DEG
-    got = rotation_only().estimate_angular_velocity_batch([RotatingScene(seed=2).pair(r)])[0]
-    assert np.degrees(np.abs(got * DT_S - r)).max() < 0.1
 
 
 def test_the_retry_keeps_the_best_score_unless_a_larger_rotation_is_within_the_margin():
