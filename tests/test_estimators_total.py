@@ -256,9 +256,11 @@ def test_real_turns_batched_with_degenerate_pairs_are_answered(name, ready):
     degenerate = [_pair(_constant(128, 128, 90)), _pair(_bright_pixel(128, 128)), _pair(_noise(128, 128)),
                   _pair(_stripes(128, 128, vertical=False))]
     batch = [p.blind() for p in labelled]
-    for k, pair in enumerate(degenerate):
-        batch.insert(3 * k + 1, pair)
-    real = np.array([any(p is b for p in degenerate) for b in batch]) == 0
+    slots = [1, 4, 7, 10]  # one degenerate pair after every two real ones
+    for slot, pair in zip(slots, degenerate):
+        batch.insert(slot, pair)
+    real = np.ones(len(batch), bool)
+    real[slots] = False
     speed = ready(name).estimate_batch(batch)[real]
     err_deg_per_dt = np.abs(speed - [p.truth for p in labelled]) * DT_S
     assert np.mean(np.isfinite(speed)) >= 0.8, speed
