@@ -183,6 +183,10 @@ class KorniaRotationEstimator(Estimator):
                 hint="a typical head-mounted camera has a horizontal field of view of 60-120 degrees",
             )
 
+    def resolved_config(self) -> dict[str, Any]:
+        """Every option, ``DEFAULTS`` applied."""
+        return dict(self.opts)
+
     def estimate(self, pair: Pair) -> float:
         """Angular speed in deg/s for one pair; NaN if too little trustworthy flow."""
         return float(self.estimate_batch([pair])[0])

@@ -245,7 +245,7 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> None:
         out.print(leaderboard.rich_table(meta, label))
     err.print(f"results: {out_dir / 'run.json'}, {out_dir / 'predictions.csv'}, {out_dir / 'leaderboard.md'}",
               highlight=False)
-    failed = [f"{r['estimator']} on {r['dataset']}" for r in job_results if r["status"] in ("failed", "interrupted")]
+    failed = [f"{r.estimator} on {r.dataset}" for r in job_results if r.status in ("failed", "interrupted")]
     if status == "interrupted":
         raise RunFailed("run interrupted; finished jobs are saved",
                         hint=f"continue it with: hmbench run --resume {out_dir}")

@@ -47,17 +47,17 @@ class RichReporter:
         if self.task is not None:
             self.progress.remove_task(self.task)
             self.task = None
-        status = result["status"]
-        name = f"{result['estimator']} on {result['dataset']}"
+        status = result.status
+        name = f"{result.estimator} on {result.dataset}"
         if status == "ok":
-            timing = result.get("timing", {})
+            timing = result.timing or {}
             pps = timing.get("pairs_per_s")
-            wme = result.get("wme_deg")
+            wme = result.wme_deg
             wme_text = "no pairs below the last bin edge" if wme is None else f"WME {wme:.2f}° per Δt"
             err.print(f"[green]ok[/] {name}: {wme_text}" + (f", {pps:.0f} pairs/s" if pps else ""), highlight=False)
         else:
             colour = "yellow" if status == "skipped" else "red"
-            err.print(f"[{colour}]{status}[/] {name}: {result.get('error')}", highlight=False, soft_wrap=True)
+            err.print(f"[{colour}]{status}[/] {name}: {result.error}", highlight=False, soft_wrap=True)
 
     def message(self, text: str) -> None:
         err.print(text, highlight=False, soft_wrap=True)

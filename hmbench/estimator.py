@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -123,5 +124,23 @@ class Estimator:
         self.set_state(json.loads((directory / "state.json").read_text()))
 
     def describe(self) -> dict[str, Any]:
-        """What identifies this estimator's predictions: recorded in run.json and cache keys."""
+        """What identifies this estimator's predictions: recorded in run.json and cache keys.
+
+        ``config`` holds the options it was given, not the defaults, so that a default that
+        changes with a new ``version`` does not also change every cache key twice.
+        """
         return {"name": self.name, "version": self.version, "config": self.config}
+
+    def resolved_config(self) -> dict[str, Any]:
+        """Every option with the defaults applied: what run.json records beside ``describe()``.
+
+        The default reads the defaults of the constructor's keyword parameters; estimators
+        that keep their defaults elsewhere (a ``DEFAULTS`` table) override it.
+        """
+        try:
+            params = inspect.signature(type(self).__init__).parameters.values()
+        except (TypeError, ValueError):
+            params = []
+        defaults = {p.name: p.default for p in params
+                    if p.default is not inspect.Parameter.empty and p.kind is not p.VAR_KEYWORD}
+        return {**defaults, **self.config}

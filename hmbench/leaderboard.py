@@ -10,7 +10,7 @@ interrupted are listed under the table with their reason.
 
 From a run document this reads ``protocol``, ``limit``, ``datasets[label]``
 (``fingerprint``, ``version`` and ``dt_s`` when present), ``environment`` (see
-``results.environment``) and, per job, ``metrics`` (``Scores.to_dict()``), ``timing``
+``hmbench.environment``) and, per job, ``metrics`` (``Scores.to_dict()``), ``timing``
 (``ms_per_pair_wall``, ``pairs_per_s``) and ``estimator_info`` (``version``, ``config`` and
 ``training``, the training profile of a learned estimator).
 
@@ -36,6 +36,7 @@ from rich.text import Text
 
 from hmbench.errors import HmbenchError
 from hmbench.metrics import Scores
+from hmbench.results import JobResult
 from hmbench.protocol import PAPER, PAPER_BIN_COUNTS, PAPER_CITATION, PAPER_LABEL, Protocol
 
 MISSING = "–"
@@ -159,9 +160,9 @@ def markdown_report_runs(sources: Sequence[Source], *, with_paper: bool = False,
 def dataset_labels(run_meta: dict[str, Any]) -> list[str]:
     """Dataset labels: those described in the run, then any only its jobs name."""
     labels = list(run_meta.get("datasets") or {})
-    for job in run_meta.get("results", []):
-        if job.get("dataset") not in labels:
-            labels.append(job.get("dataset"))
+    for job in _jobs(run_meta):
+        if job.dataset not in labels:
+            labels.append(job.dataset)
     return labels
 
 
@@ -225,12 +226,11 @@ def paper_table(sources: Sequence[Source], protocol: Protocol | None = None) -> 
     """
     rows: dict[int, tuple[dict[str, Any], list[str]]] = {}
     for _, meta in sources:
-        for job in meta.get("results", []):
-            paper = job.get("paper")
-            if paper:
-                names = rows.setdefault(int(paper["table_row"]), (paper, []))[1]
-                if job["estimator"] not in names:
-                    names.append(job["estimator"])
+        for job in _jobs(meta):
+            if job.paper:
+                names = rows.setdefault(int(job.paper["table_row"]), (job.paper, []))[1]
+                if job.estimator not in names:
+                    names.append(job.estimator)
     edges = PAPER.bin_edges_deg
     headers = ["Reported in the paper", *(f"{lo:g}-{hi:g} ({n})" for lo, hi, n in zip(edges[:-1], edges[1:],
                                                                                         PAPER_BIN_COUNTS)), "WME"]
@@ -256,9 +256,9 @@ def paper_table(sources: Sequence[Source], protocol: Protocol | None = None) -> 
 def _board(sources: Sequence[Source], dataset: str) -> _Board:
     protocol = Protocol.from_dict(sources[0][1]["protocol"])
     labels = protocol.bin_labels()
-    jobs = [(tag, job) for tag, meta in sources for job in meta.get("results", []) if job.get("dataset") == dataset]
-    ranked = [(tag, job, Scores.from_dict(job["metrics"])) for tag, job in jobs if job.get("status") == "ok"]
-    ranked.sort(key=lambda r: (math.isnan(r[2].wme_deg), r[2].wme_deg, r[1]["estimator"], r[0] or ""))
+    jobs = [(tag, job) for tag, meta in sources for job in _jobs(meta) if job.dataset == dataset]
+    ranked = [(tag, job, Scores.from_dict(job.metrics)) for tag, job in jobs if job.status == "ok" and job.metrics]
+    ranked.sort(key=lambda r: (math.isnan(r[2].wme_deg), r[2].wme_deg, r[1].estimator, r[0] or ""))
 
     if ranked:  # every estimator of a group scores the same test pairs, so the counts agree
         first = ranked[0][2]
@@ -268,7 +268,7 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
         bin_headers = list(labels)
     bin_headers[-1] += " †"
     headers = ["Estimator", *bin_headers, "WME [95% CI]", "Bins used", "Coverage (%)", "ms/pair", "pairs/s"]
-    rows = [_row(_name(tag, job) + (" ‡" if _raised(job) else ""), job, scores) for tag, job, scores in ranked]
+    rows = [_row(_name(tag, job) + (" ‡" if job.raised_pairs else ""), job, scores) for tag, job, scores in ranked]
 
     dt_s = next((d for _, meta in sources if (d := _dataset_info(meta, dataset).get("dt_s"))), None)
     unit = f"degrees per Δt = {protocol.frame_step} frames" + (f" ({dt_s:.3g} s)" if dt_s else "")
@@ -276,22 +276,20 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
              "WME: mean of the per-bin mean errors over the non-empty bins (Bins used); 95% CI from a bootstrap "
              "stratified by bin. Coverage: share of pairs with an answer; the others are scored as 0. "
              "ms/pair: median over batches of wall time per pair; pairs/s: over the whole test split."]
-    notes += [f"‡ {_name(tag, job)}: {_raised(job)['count']} pair(s) raised an error and count as unanswered "
-              f"(the first, {_raised(job)['first_pair_id']}: {_first_line(_raised(job)['first_error'])})."
-              for tag, job, _ in ranked if _raised(job)]
-    unranked = [(_name(tag, job), str(job.get("status")), _first_line(job.get("error")))
-                for tag, job in jobs if job.get("status") != "ok"]
+    notes += [f"‡ {_name(tag, job)}: {job.raised_pairs['count']} pair(s) raised an error and count as unanswered "
+              f"(the first, {job.raised_pairs['first_pair_id']}: {_first_line(job.raised_pairs['first_error'])})."
+              for tag, job, _ in ranked if job.raised_pairs]
+    unranked = [(_name(tag, job), job.status, _first_line(job.error)) for tag, job in jobs if job.status != "ok"]
     return _Board(unit=unit, headers=headers, rows=rows, notes=notes, unranked=unranked)
 
 
-def _raised(job: dict[str, Any]) -> dict[str, Any] | None:
-    """The job's ``raised_pairs`` record when some of its pairs raised, else None."""
-    raised = job.get("raised_pairs")
-    return raised if raised and raised.get("count") else None
+def _jobs(run_meta: dict[str, Any]) -> list[JobResult]:
+    """The jobs of a run document, typed."""
+    return [JobResult.from_json(job, f"results[{i}]") for i, job in enumerate(run_meta.get("results", []))]
 
 
-def _name(tag: str | None, job: dict[str, Any]) -> str:
-    return str(job.get("estimator")) + ("" if tag is None else f" ({tag})")
+def _name(tag: str | None, job: JobResult) -> str:
+    return job.estimator + ("" if tag is None else f" ({tag})")
 
 
 def _markdown_board(board: _Board) -> str:
@@ -322,8 +320,8 @@ def _markdown_figures(figures: Sequence[FigureRef]) -> list[str]:
     return lines
 
 
-def _row(name: str, job: dict[str, Any], scores: Scores) -> list[str]:
-    timing = job.get("timing") or {}
+def _row(name: str, job: JobResult, scores: Scores) -> list[str]:
+    timing = job.timing or {}
     lo, hi = scores.wme_ci95_deg
     wme = _fmt_1dp(scores.wme_deg)
     if wme != MISSING and math.isfinite(lo) and math.isfinite(hi):
@@ -385,9 +383,9 @@ def _reproducibility(run_meta: dict[str, Any]) -> list[str]:
 
 def _estimator_infos(run_meta: dict[str, Any]) -> dict[str, dict[str, Any]]:
     infos: dict[str, dict[str, Any]] = {}
-    for job in run_meta.get("results", []):
-        if job.get("estimator_info"):
-            infos.setdefault(job["estimator"], job["estimator_info"])
+    for job in _jobs(run_meta):
+        if job.estimator_info:
+            infos.setdefault(job.estimator, job.estimator_info)
     return infos
 
 

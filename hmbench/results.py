@@ -3,7 +3,7 @@
 A run directory holds
 
 - ``run.json``: schema version, hmbench version, times, status, command, seed, protocol,
-  environment (``environment()``), datasets (fingerprints and whatever else the runner
+  environment (``hmbench.environment``), datasets (fingerprints and whatever else the runner
   records) and one entry per estimator x dataset job (status, error, metrics, timing).
 - ``predictions.csv``: one row per scored pair, columns ``CSV_COLUMNS`` (``PREDICTION_COLUMNS``,
   then the angular velocities, empty for estimators that give no direction).
@@ -18,16 +18,12 @@ finished; ``load`` reads both files back as pandas DataFrames.
 from __future__ import annotations
 
 import copy
-import importlib
 import io
 import json
 import math
 import os
-import platform
-import socket
-import subprocess
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -54,63 +50,84 @@ _REQUIRED_JOB_KEYS = ("estimator", "dataset", "status")
 _WRITER_KEYS = ("schema_version", "hmbench_version", "created", "finished", "status", "results", "predictions_bytes",
                 "resumed")
 
-#: Modules whose versions ``environment()`` records, by the name it records them under.
-_LIBRARIES = {"torch": "torch", "kornia": "kornia", "opencv": "cv2", "numpy": "numpy", "pandas": "pandas"}
+JOB_STATUSES = ("ok", "skipped", "failed", "interrupted")
 
 
-def environment(cwd: Path | None = None) -> dict[str, Any]:
-    """What the numbers of a run depend on: versions, machine, threads, git commit.
+@dataclass
+class JobResult:
+    """One estimator x dataset job, as the runner reports it and run.json records it.
 
-    Missing libraries, an unreadable /proc/cpuinfo or a directory outside git give None
-    for the affected fields; this never raises.
-
-    Args:
-        cwd: the directory whose git repository is recorded (default: the working directory).
+    Attributes:
+        estimator, dataset: the job (the estimator's registry name, the dataset's label).
+        status: one of ``JOB_STATUSES``; error: why a job is not ok (first line of it for
+            the leaderboard), or None.
+        plugin, plugin_version: the distribution that registered the estimator, and its
+            installed version (None when it is not an installed distribution).
+        estimator_info: ``Estimator.describe()`` (what keys caches and resumes) plus
+            ``resolved_config``, every option with the defaults applied.
+        paper: the estimator's ``PaperResult.to_dict()``, when it re-implements a method of
+            the reference paper.
+        metrics: ``Scores.to_dict()`` of an ok job; split, dt_s: the split scored and its
+            median Δt, seconds.
+        timing: setup, fit and estimate times, throughput, thread counts.
+        tasks: how the estimate step was cut into tasks and how they went.
+        raised_pairs: ``RaisedPairs.to_dict()`` when pairs raised and count as NaN.
+        traceback: of a failure that looks like a bug (None for user errors).
     """
-    modules = {label: _try_import(name) for label, name in _LIBRARIES.items()}
-    versions = {"hmbench": hmbench.__version__, "python": platform.python_version(),
-                **{label: getattr(module, "__version__", None) for label, module in modules.items()}}
-    from hmbench import threads
 
-    commit = _git(["rev-parse", "HEAD"], cwd)
-    status = _git(["status", "--porcelain", "--untracked-files=no"], cwd) if commit else None
-    return {
-        "versions": versions,
-        "platform": platform.platform(),
-        "cpu_model": _cpu_model(),
-        "logical_cpus": os.cpu_count(),
-        **threads.counts(),
-        "hostname": socket.gethostname(),
-        "git_commit": commit,
-        "git_dirty": None if status is None else bool(status),
-    }
+    estimator: str
+    dataset: str
+    status: str = "ok"
+    error: str | None = None
+    plugin: str | None = None
+    plugin_version: str | None = None
+    estimator_info: dict[str, Any] | None = None
+    paper: dict[str, Any] | None = None
+    metrics: dict[str, Any] | None = None
+    split: str | None = None
+    dt_s: float | None = None
+    timing: dict[str, Any] | None = None
+    tasks: dict[str, Any] | None = None
+    raised_pairs: dict[str, Any] | None = None
+    traceback: str | None = None
 
+    def __post_init__(self) -> None:
+        if self.status not in JOB_STATUSES:
+            raise ValueError(f"job status must be one of {', '.join(JOB_STATUSES)}, got {self.status!r}")
 
-def _try_import(module: str) -> Any:
-    try:
-        return importlib.import_module(module)
-    except ImportError:
-        return None
+    @property
+    def wme_deg(self) -> float | None:
+        """The weighted mean error, degrees per Δt, of an ok job; None otherwise."""
+        return None if self.metrics is None else self.metrics.get("wme_deg")
 
+    def to_json(self) -> dict[str, Any]:
+        """The job as run.json records it: the fields that are set, and the scores' headline."""
+        out: dict[str, Any] = {"estimator": self.estimator, "dataset": self.dataset, "status": self.status,
+                               "error": self.error}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name not in out and value is not None:
+                out[f.name] = value
+        if self.metrics is not None:
+            out.update(wme_deg=self.metrics.get("wme_deg"), per_bin=self.metrics.get("per_bin"))
+        return out
 
-def _cpu_model() -> str | None:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() in ("model name", "Hardware", "Processor") and value.strip():
-                return value.strip()
-    except OSError:
-        pass
-    return platform.processor() or None
+    @classmethod
+    def from_json(cls, job: Any, where: str = "a job") -> "JobResult":
+        """A job of run.json read back; keys this hmbench does not know are passed over.
 
-
-def _git(args: list[str], cwd: Path | None) -> str | None:
-    """stdout of a git command, stripped, or None when git or the repository is missing."""
-    try:
-        proc = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=10)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return proc.stdout.strip() if proc.returncode == 0 else None
+        Raises:
+            HmbenchError: ``job`` is not an object with ``estimator``, ``dataset`` and a
+                valid ``status``; the message starts with ``where``.
+        """
+        rerun = "re-run `hmbench run` for this directory"
+        if not isinstance(job, dict) or any(k not in job for k in _REQUIRED_JOB_KEYS):
+            raise HmbenchError(f"{where} lacks one of {', '.join(_REQUIRED_JOB_KEYS)}", hint=rerun)
+        known = {f.name for f in fields(cls)}
+        try:
+            return cls(**{k: v for k, v in job.items() if k in known})
+        except (TypeError, ValueError) as exc:
+            raise HmbenchError(f"{where} is malformed: {exc}", hint=rerun) from None
 
 
 def json_safe(obj: Any) -> Any:
@@ -252,18 +269,16 @@ class RunWriter:
         """A JSON-safe copy of run.json as last written or about to be."""
         return json_safe(self.meta)
 
-    def add_result(self, result: dict[str, Any], predictions: pd.DataFrame | None) -> None:
-        """Append one job (its dict as recorded in ``results``) and its prediction rows, then write.
+    def add_result(self, result: JobResult, predictions: pd.DataFrame | None) -> None:
+        """Append one job and its prediction rows, then write.
 
         Args:
-            result: at least ``estimator``, ``dataset``, ``status``; ``metrics`` is
-                ``Scores.to_dict()`` when the status is ``"ok"``.
+            result: the job; ``metrics`` is ``Scores.to_dict()`` when its status is ``"ok"``.
             predictions: rows for predictions.csv, with at least ``PREDICTION_COLUMNS`` and
                 no columns outside ``CSV_COLUMNS``.
         """
-        missing = [k for k in _REQUIRED_JOB_KEYS if k not in result]
-        if missing:
-            raise ValueError(f"job result lacks {', '.join(missing)}")
+        if not isinstance(result, JobResult):
+            raise TypeError(f"add_result takes a JobResult, not {type(result).__name__}")
         if predictions is not None:
             absent = [c for c in PREDICTION_COLUMNS if c not in predictions.columns]
             if absent:
@@ -272,7 +287,7 @@ class RunWriter:
             if unknown:
                 raise ValueError(f"predictions have column(s) {', '.join(unknown)} outside {', '.join(CSV_COLUMNS)}")
             self._append_predictions(predictions)
-        self.meta["results"].append(copy.deepcopy(result))
+        self.meta["results"].append(copy.deepcopy(result.to_json()))
         atomic_write_json(self.path / RUN_FILE, self.meta)
 
     def finish(self, status: str) -> None:
@@ -393,30 +408,27 @@ def _result_columns() -> list[str]:
             "wme_ci95_hi_deg", "nonempty_bins", "mae_deg", "rmse_deg", "pearson_r", *_TIMING_COLUMNS]
 
 
-def _job_row(job: Any, i: int, path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+def _job_row(raw: Any, i: int, path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """One row of ``Run.results`` and the job's rows of ``Run.per_bin``."""
-    if not isinstance(job, dict) or any(k not in job for k in _REQUIRED_JOB_KEYS):
-        raise HmbenchError(f"{path}: results[{i}] lacks one of {', '.join(_REQUIRED_JOB_KEYS)}",
-                           hint="re-run `hmbench run` for this directory")
-    row: dict[str, Any] = {k: job[k] for k in _REQUIRED_JOB_KEYS}
-    row["error"] = job.get("error")
-    timing = job.get("timing") or {}
+    job = JobResult.from_json(raw, f"{path}: results[{i}]")
+    row: dict[str, Any] = {"estimator": job.estimator, "dataset": job.dataset, "status": job.status,
+                           "error": job.error}
+    timing = job.timing or {}
     row.update({col: _number(timing.get(key)) for col, key in _TIMING_COLUMNS.items()})
-    if job.get("metrics") is None:
-        if job["status"] == "ok":
-            raise HmbenchError(f"{path}: results[{i}] ({job['estimator']} on {job['dataset']}) is ok but has no metrics",
-                               hint="re-run `hmbench run` for this directory")
+    where = f"{path}: results[{i}] ({job.estimator} on {job.dataset})"
+    if job.metrics is None:
+        if job.status == "ok":
+            raise HmbenchError(f"{where} is ok but has no metrics", hint="re-run `hmbench run` for this directory")
         return row, []
     try:
-        scores = Scores.from_dict(job["metrics"])
+        scores = Scores.from_dict(job.metrics)
     except (KeyError, TypeError, ValueError) as exc:
-        raise HmbenchError(f"{path}: results[{i}] ({job['estimator']} on {job['dataset']}) has malformed "
-                           f"metrics ({type(exc).__name__}: {exc})",
+        raise HmbenchError(f"{where} has malformed metrics ({type(exc).__name__}: {exc})",
                            hint="re-run `hmbench run` for this directory") from None
     row.update(n=scores.n, coverage=scores.coverage, wme_deg=scores.wme_deg, wme_ci95_lo_deg=scores.wme_ci95_deg[0],
                wme_ci95_hi_deg=scores.wme_ci95_deg[1], nonempty_bins=scores.nonempty_bins, mae_deg=scores.mae_deg,
                rmse_deg=scores.rmse_deg, pearson_r=scores.pearson_r)
-    bins = [{"estimator": job["estimator"], "dataset": job["dataset"], "lo_deg": b.lo_deg, "hi_deg": b.hi_deg,
+    bins = [{"estimator": job.estimator, "dataset": job.dataset, "lo_deg": b.lo_deg, "hi_deg": b.hi_deg,
              "count": b.count, "mae_deg": b.mae_deg, "std_deg": b.std_deg, "overflow": overflow}
             for b, overflow in [*((b, False) for b in scores.per_bin), (scores.overflow, True)]]
     return row, bins

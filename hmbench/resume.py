@@ -24,9 +24,10 @@ KEPT_STATUSES = ("ok", "skipped")
 _NEW_RUN = "start a new run with --out NEW_DIR (or rerun the same command without --resume to replace it)"
 
 
-def kept_jobs(meta: dict[str, Any]) -> list[dict[str, Any]]:
+def kept_jobs(meta: dict[str, Any]) -> list[results.JobResult]:
     """The jobs of run.json ``meta`` that a resumed run keeps, in their recorded order."""
-    return [job for job in meta["results"] if job.get("status") in KEPT_STATUSES]
+    jobs = [results.JobResult.from_json(job, f"run.json results[{i}]") for i, job in enumerate(meta["results"])]
+    return [job for job in jobs if job.status in KEPT_STATUSES]
 
 
 def recorded_arguments(meta: dict[str, Any], run_file: Path) -> list[str]:
@@ -65,18 +66,18 @@ def check_unchanged(plan: Any, meta: dict[str, Any], run_file: Path) -> dict[str
                            hint=f"resume it with hmbench {recorded}, or {_NEW_RUN}")
     kept = kept_jobs(meta)
     entries = {entry.name: entry for entry in plan.estimators}
-    for name in sorted({job["estimator"] for job in kept if job.get("estimator_info") is not None}):
+    for name in sorted({job.estimator for job in kept if job.estimator_info is not None}):
         if name not in entries:
             raise HmbenchError(f"{run_file}: estimator {name!r} of a finished job is no longer installed",
                                hint=_NEW_RUN)
         now = results.json_safe(options.construct_estimator(entries[name], plan.estimator_options).describe())
-        then = next(job["estimator_info"] for job in kept if job["estimator"] == name and job.get("estimator_info"))
+        then = next(job.estimator_info for job in kept if job.estimator == name and job.estimator_info)
         for field in ("version", "config"):
             if now.get(field) != then.get(field):
                 raise HmbenchError(f"{run_file}: {name}'s {field} was {then.get(field)!r} ('estimator_info.{field}'), "
                                    f"and is {now.get(field)!r} now", hint=_NEW_RUN)
     opened: dict[str, Dataset] = {}
-    kept_labels = {job["dataset"] for job in kept}
+    kept_labels = {job.dataset for job in kept}
     for dataset_entry, arg in plan.datasets:
         label = dataset_entry.name if arg is None else f"{dataset_entry.name}:{arg}"
         before = meta.get("datasets", {}).get(label, {}).get("fingerprint")

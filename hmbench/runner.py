@@ -13,6 +13,7 @@ workers. ``local`` without ``shard_size`` runs the whole split as one in-process
 
 from __future__ import annotations
 
+import importlib.metadata
 import shutil
 import time
 import uuid
@@ -24,7 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from hmbench import cache, executors, metrics, options, resume, results, threads
+from hmbench import cache, environment, executors, metrics, options, resume, results, threads
 from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
@@ -115,7 +116,7 @@ class Reporter:
     def job_started(self, estimator: str, dataset: str, phase: str, total: int | None) -> None: ...
     def advance(self, n: int) -> None: ...
     def tasks_done(self, done: int, total: int) -> None: ...
-    def job_finished(self, result: dict[str, Any]) -> None: ...
+    def job_finished(self, result: results.JobResult) -> None: ...
     def message(self, text: str) -> None: ...
 
 
@@ -219,56 +220,64 @@ def train(plan: RunPlan, reporter: Reporter | None = None) -> list[dict[str, Any
 
 def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
             test_pairs: Iterable[Pair] | None = None, executor: Executor | None = None,
-            dataset_factory: Callable[[str | None], Dataset] | None = None) -> tuple[dict[str, Any], pd.DataFrame | None]:
+            dataset_factory: Callable[[str | None], Dataset] | None = None,
+            ) -> tuple[results.JobResult, pd.DataFrame | None]:
     """One estimator on one dataset. Raises only KeyboardInterrupt; failures are returned.
 
     ``executor`` runs the estimate step's tasks (default: in this process); workers open
     the dataset as ``dataset_factory(dataset.arg)`` (default: its class).
     """
-    result: dict[str, Any] = {"estimator": entry.name, "dataset": dataset.label, "plugin": entry.plugin,
-                              "status": "ok", "error": None}
+    result = results.JobResult(entry.name, dataset.label, plugin=entry.plugin,
+                               plugin_version=_distribution_version(entry.plugin))
     executor = executor or executors.LocalExecutor()
     try:
         setup = set_up_job(entry, dataset, plan)
-        estimator, setup_s = setup.estimator, setup.setup_s
-        result["estimator_info"] = estimator.describe()
+        estimator = setup.estimator
+        result.estimator_info = {**estimator.describe(), "resolved_config": estimator.resolved_config()}
         if estimator.paper is not None:  # the leaderboard's reference table is made of these
-            result["paper"] = estimator.paper.to_dict()
+            result.paper = estimator.paper.to_dict()
         if setup.skip:
-            result.update(status="skipped", error=setup.skip)
+            result.status, result.error = "skipped", setup.skip
             return result, None
         fit_info = _fit(estimator, dataset, plan, reporter) if estimator.trainable else {"fit_s": 0.0}
         total = dataset.count(TEST_SPLIT, plan.protocol, plan.limit)
         reporter.job_started(entry.name, dataset.label, "estimate", total)
         job = _Job(entry, dataset, dataset_factory or type(dataset), plan, estimator, setup.recipe, fit_info,
                    executor, test_pairs if test_pairs is not None else Stream(dataset, plan.protocol, plan.limit))
-        ev, result["tasks"] = job.estimate(total, reporter)
+        ev, result.tasks = job.estimate(total, reporter)
         if ev.n == 0:
             raise HmbenchError(f"{dataset.label} has no scorable pairs in its {TEST_SPLIT} split")
-        if ev.raised.count == ev.n:  # not a hard pair: a broken estimator
-            result.update(status="failed", error=ev.raised.first_error, traceback=ev.raised.first_traceback,
-                          raised_pairs=ev.raised.to_dict())
-            return result, None
-        scores = score_evaluation(ev, plan.protocol, plan.seed)
         if ev.raised.count:  # scored as unanswered; the leaderboard notes them
-            result["raised_pairs"] = ev.raised.to_dict()
+            result.raised_pairs = ev.raised.to_dict()
+        if ev.raised.count == ev.n:  # not a hard pair: a broken estimator
+            result.status, result.error, result.traceback = "failed", ev.raised.first_error, ev.raised.first_traceback
+            return result, None
+        if ev.raised.count:
             reporter.message(f"{entry.name} on {dataset.label}: {ev.raised.count} pair(s) raised and count as NaN; "
                              f"the first, {ev.raised.first_pair_id}: {ev.raised.first_error}")
-        result.update(metrics=scores, wme_deg=scores["wme_deg"], per_bin=scores["per_bin"], split=TEST_SPLIT,
-                      dt_s=float(np.median(ev.dt_s)),
-                      timing={"setup_s": setup_s, **fit_info, **ev.timing(), **threads.counts()})
+        result.metrics = score_evaluation(ev, plan.protocol, plan.seed)
+        result.split, result.dt_s = TEST_SPLIT, float(np.median(ev.dt_s))
+        result.timing = {"setup_s": setup.setup_s, **fit_info, **ev.timing(), **threads.counts()}
         return result, predictions_frame(ev, entry.name, dataset.label, TEST_SPLIT)
     except (KeyboardInterrupt, TaskInterrupted):
-        result.update(status="interrupted", error="interrupted by the user")
+        result.status, result.error = "interrupted", "interrupted by the user"
         raise _Interrupted(result) from None
     except _ShardFailed as failed:
-        result.update(status="failed", error=failed.outcome.error, traceback=failed.outcome.traceback,
-                      tasks=failed.tasks)
+        result.status, result.error, result.traceback = "failed", failed.outcome.error, failed.outcome.traceback
+        result.tasks = failed.tasks
         return result, None
     except Exception as exc:  # one broken estimator never takes down the others
-        error, trace = failure_text(exc)
-        result.update(status="failed", error=error, traceback=trace)
+        result.status = "failed"
+        result.error, result.traceback = failure_text(exc)
         return result, None
+
+
+def _distribution_version(distribution: str) -> str | None:
+    """The installed version of a plugin's distribution (None for one registered by hand)."""
+    try:
+        return importlib.metadata.version(distribution)
+    except (importlib.metadata.PackageNotFoundError, ValueError):
+        return None
 
 
 class _ShardFailed(Exception):
@@ -357,7 +366,7 @@ class _Job:
 
 
 class _Interrupted(Exception):
-    def __init__(self, result: dict[str, Any]):
+    def __init__(self, result: results.JobResult):
         super().__init__("interrupted")
         self.result = result
 
@@ -386,8 +395,9 @@ def check_shard_size(plan: RunPlan) -> None:
 
 
 def run(plan: RunPlan, reporter: Reporter | None = None,
-        executor: Executor | None = None) -> tuple[str, list[dict[str, Any]]]:
-    """Run every job of the plan; returns the final status and the job results.
+        executor: Executor | None = None) -> tuple[str, list[results.JobResult]]:
+    """Run every job of the plan; returns the final status and the job results (a resumed
+    run's kept jobs first).
 
     Status is ``"complete"`` (every job ok or skipped), ``"failed"`` or ``"interrupted"``.
     ``executor`` defaults to the one the plan names, started here and stopped at the end.
@@ -409,7 +419,7 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
     if plan.resume:
         run_file = Path(plan.out_dir) / results.RUN_FILE
         opened = resume.check_unchanged(plan, results.read_meta(plan.out_dir), run_file)
-        writer = results.RunWriter.reopen(plan.out_dir, resume.KEPT_STATUSES, results.environment())
+        writer = results.RunWriter.reopen(plan.out_dir, resume.KEPT_STATUSES, environment.environment())
     else:
         writer = results.RunWriter(plan.out_dir, {
             "command": plan.command, "cwd": str(Path.cwd()), "seed": plan.seed, "protocol": plan.protocol.to_dict(),
@@ -417,10 +427,10 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
             "bootstrap_resamples": BOOTSTRAP_RESAMPLES, "pair_cache_mb": plan.pair_cache_mb,
             "executor": {**executor.describe(), "retries": effective_retries(plan, executor),
                          "shard_size": plan.shard_size},
-            "environment": results.environment(), "datasets": {},
+            "environment": environment.environment(), "datasets": {},
         })
-    done: list[dict[str, Any]] = list(writer.meta["results"])  # a resumed run's kept jobs
-    finished = {(job["estimator"], job["dataset"]) for job in done}
+    done = [results.JobResult.from_json(job) for job in writer.meta["results"]]  # a resumed run's kept jobs
+    finished = {(job.estimator, job.dataset) for job in done}
     status = "complete"
     try:
         for dataset_entry, arg in plan.datasets:
@@ -437,8 +447,8 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
                 why = f"{exc} (hint: {hint})" if hint else str(exc)
                 reporter.message(f"dataset {label} failed: {why}")
                 for entry in todo:
-                    failed = {"estimator": entry.name, "dataset": label, "plugin": entry.plugin,
-                              "status": "failed", "error": f"dataset: {type(exc).__name__}: {why}"}
+                    failed = results.JobResult(entry.name, label, "failed", f"dataset: {type(exc).__name__}: {why}",
+                                               plugin=entry.plugin)
                     writer.add_result(failed, None)
                     done.append(failed)
                     reporter.job_finished(failed)
@@ -447,8 +457,8 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
             for entry in todo:
                 result, predictions = run_job(entry, dataset, plan, reporter, test_pairs, executor,
                                               dataset_entry.load())
-                if "dt_s" in result:  # the leaderboard states Δt in seconds too
-                    writer.meta["datasets"][dataset.label].setdefault("dt_s", result["dt_s"])
+                if result.dt_s is not None:  # the leaderboard states Δt in seconds too
+                    writer.meta["datasets"][dataset.label].setdefault("dt_s", result.dt_s)
                 writer.add_result(result, predictions)
                 done.append(result)
                 reporter.job_finished(result)
@@ -459,7 +469,7 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
         status = "interrupted"
     except KeyboardInterrupt:  # between jobs, e.g. while a dataset is being opened
         status = "interrupted"
-    if status != "interrupted" and any(r["status"] == "failed" for r in done):
+    if status != "interrupted" and any(r.status == "failed" for r in done):
         status = "failed"
     writer.finish(status)
     return status, done

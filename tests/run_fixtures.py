@@ -39,13 +39,13 @@ def toy_truth_deg(n: int = 60, seed: int = 0) -> np.ndarray:
 
 def job(estimator: str, truth_deg: np.ndarray, pred_deg: np.ndarray, *, dataset: str = "toy",
         protocol: Protocol = PROTOCOL, pairs_per_s: float = 2000.0,
-        info: Mapping[str, Any] | None = None) -> tuple[dict[str, Any], pd.DataFrame]:
+        info: Mapping[str, Any] | None = None) -> tuple[results.JobResult, pd.DataFrame]:
     """One ok job (as the runner records it) and its predictions.csv rows."""
     metrics = score(truth_deg, pred_deg, protocol.bin_edges_deg, seed=0, n_boot=200).to_dict()
     timing = {**TIMING, "pairs_per_s": pairs_per_s, "ms_per_pair_wall": 1e3 / pairs_per_s}
-    result = {"estimator": estimator, "dataset": dataset, "status": "ok", "error": None,
-              "estimator_info": dict(info or {"name": estimator, "version": "1", "config": {}}),
-              "metrics": metrics, "wme_deg": metrics["wme_deg"], "per_bin": metrics["per_bin"], "timing": timing}
+    result = results.JobResult(estimator, dataset, estimator_info=dict(info or {"name": estimator, "version": "1",
+                                                                                 "config": {}}),
+                               metrics=metrics, timing=timing)
     frame = pd.DataFrame({"estimator": estimator, "dataset": dataset, "split": "test",
                           "pair_id": [f"p{i:03d}" for i in range(len(truth_deg))], "dt_s": DT_S,
                           "truth_deg_s": truth_deg / DT_S, "prediction_deg_s": pred_deg / DT_S})
@@ -69,10 +69,10 @@ def write_run(out_dir: Path, predictions: Mapping[str, np.ndarray], *, truth_deg
         result, frame = job(name, truth, np.asarray(pred, dtype=float), dataset=dataset, protocol=protocol,
                             pairs_per_s=(speeds or {}).get(name, 2000.0))
         if name in (papers or {}):
-            result["paper"] = dict(papers[name])
+            result.paper = dict(papers[name])
         writer.add_result(result, frame)
     for name, error in (failed or {}).items():
-        writer.add_result({"estimator": name, "dataset": dataset, "status": "failed", "error": error}, None)
+        writer.add_result(results.JobResult(name, dataset, "failed", error), None)
     writer.finish(status)
     return Path(out_dir)
 

@@ -222,8 +222,8 @@ def _run_counting_mean(tmp_path):
                           datasets=[(plugins.dataset_registry().get("tiny"), "12")],
                           protocol=Protocol(width=16, height=16), out_dir=tmp_path / "run")
     status, results = runner.run(plan)
-    assert status == "complete" and results[0]["status"] == "ok"
-    return results[0]["timing"]["fit_cache"]
+    assert status == "complete" and results[0].status == "ok"
+    return results[0].timing["fit_cache"]
 
 
 def test_a_cleared_fitted_state_is_simply_refitted(cli, root, tmp_path, fake_plugin):

@@ -62,7 +62,7 @@ def test_local_process_and_a_dask_local_cluster_give_identical_predictions(tmp_p
                      protocol=Protocol(), limit=96, batch_size=32, **kw)
 
     status, local = runner.run(plan("local"))  # one whole-split task per job, fits linreg
-    assert status == "complete" and local[1]["timing"]["fit_cache"] == "miss"
+    assert status == "complete" and local[1].timing["fit_cache"] == "miss"
     with executors.ProcessExecutor(workers=2) as pool:
         _, process = runner.run(plan("process", shard_size=32), executor=pool)
     with executors.DaskExecutor("local", workers=2) as cluster:
@@ -72,9 +72,9 @@ def test_local_process_and_a_dask_local_cluster_give_identical_predictions(tmp_p
     assert len(expected) == 3 * 96
     for name, results in (("process", process), ("dask", dask)):
         pd.testing.assert_frame_equal(_predictions(tmp_path, name), expected, check_exact=True)
-        assert [r["metrics"] for r in results] == [r["metrics"] for r in local]
-        assert all(r["tasks"]["count"] == 3 for r in results)
-        assert results[1]["timing"]["fit_cache"] == "hit"  # fitted once; the state travelled
+        assert [r.metrics for r in results] == [r.metrics for r in local]
+        assert all(r.tasks["count"] == 3 for r in results)
+        assert results[1].timing["fit_cache"] == "hit"  # fitted once; the state travelled
         assert not (tmp_path / name / "shards").exists()  # finished jobs leave only predictions.csv
     meta = json.loads((tmp_path / "dask" / "run.json").read_text())
     assert meta["executor"]["name"] == "dask" and meta["executor"]["workers"] == 2
@@ -98,7 +98,7 @@ def test_local_shards_match_the_whole_split_and_report_tasks_done(tmp_path):
     pd.testing.assert_frame_equal(_predictions(tmp_path, "sharded"), _predictions(tmp_path, "whole"), check_exact=True)
     assert reporter.tasks == [(1, 3), (2, 3), (3, 3)] * 2
     assert reporter.advanced == 2 * 100
-    assert results[0]["tasks"] == {**results[0]["tasks"], "count": 3, "shard_size": 40, "retried": 0}
+    assert results[0].tasks == {**results[0].tasks, "count": 3, "shard_size": 40, "retried": 0}
 
 
 # -- failures --------------------------------------------------------------------------------
@@ -109,7 +109,7 @@ def test_a_failing_task_is_retried_then_succeeds(tmp_path):
         status, results = runner.run(_plan(tmp_path, "run", "flaky", shard_size=20, estimator_options=options),
                                      executor=pool)
     assert status == "complete"
-    assert results[0]["tasks"]["retried"] == 5  # every shard (one batch each) failed once
+    assert results[0].tasks["retried"] == 5  # every shard (one batch each) failed once
     assert np.all(_predictions(tmp_path, "run").prediction_deg_s == 2.0)
 
 
@@ -117,13 +117,13 @@ def test_a_task_failing_every_try_fails_its_job_only_and_keeps_finished_shards(t
     status, results = runner.run(_plan(tmp_path, "run", "fails-on-pair,zero", shard_size=20, retries=1))
     assert status == "failed"
     failed, ok = results
-    assert failed["status"] == "failed" and failed["error"] == "InvalidPredictions: fails-on-pair returned 21 speeds " \
+    assert failed.status == "failed" and failed.error == "InvalidPredictions: fails-on-pair returned 21 speeds " \
                                                               "for a batch of 20 pairs"
-    assert failed["tasks"]["failed_shard"] == [40, 60] and failed["tasks"]["attempts"] == 2
+    assert failed.tasks["failed_shard"] == [40, 60] and failed.tasks["attempts"] == 2
     kept = sorted(p.name for p in (tmp_path / "run" / "shards").rglob("*.npz"))
     assert kept == ["000000000-000000020.npz", "000000020-000000040.npz",  # the retry ran after the others
                     "000000060-000000080.npz", "000000080-000000100.npz"]
-    assert ok["status"] == "ok" and ok["metrics"]["n"] == 100
+    assert ok.status == "ok" and ok.metrics["n"] == 100
     saved = json.loads((tmp_path / "run" / "run.json").read_text())
     assert [r["status"] for r in saved["results"]] == ["failed", "ok"]
     assert saved["executor"]["retries"] == 1
@@ -131,7 +131,7 @@ def test_a_task_failing_every_try_fails_its_job_only_and_keeps_finished_shards(t
 
 def test_local_retries_nothing_by_default_as_before(tmp_path):
     _, results = runner.run(_plan(tmp_path, "run", "flaky", estimator_options={"flaky": {"marker_dir": str(tmp_path)}}))
-    assert results[0]["status"] == "failed" and results[0]["tasks"]["attempts"] == 1
+    assert results[0].status == "failed" and results[0].tasks["attempts"] == 1
 
 
 def test_a_lost_process_worker_loses_nothing_and_its_shard_is_retried(tmp_path):
@@ -139,8 +139,8 @@ def test_a_lost_process_worker_loses_nothing_and_its_shard_is_retried(tmp_path):
     with executors.ProcessExecutor(workers=2) as pool:
         status, results = runner.run(_plan(tmp_path, "run", "dies-once", shard_size=20, estimator_options=options),
                                      executor=pool)
-    assert status == "complete", results[0].get("error")
-    assert results[0]["tasks"]["retried"] >= 1
+    assert status == "complete", results[0].error
+    assert results[0].tasks["retried"] >= 1
     predictions = _predictions(tmp_path, "run")
     assert len(predictions) == 100 and np.all(predictions.prediction_deg_s == 4.0)
 
@@ -150,7 +150,7 @@ def test_a_lost_dask_worker_is_replaced_and_the_run_completes(tmp_path):
     with executors.DaskExecutor("local", workers=2) as cluster:
         status, results = runner.run(_plan(tmp_path, "run", "dies-once", shard_size=20, estimator_options=options),
                                      executor=cluster)
-    assert status == "complete", results[0].get("error")
+    assert status == "complete", results[0].error
     assert len(_predictions(tmp_path, "run")) == 100
 
 
@@ -159,7 +159,7 @@ def test_an_interrupt_on_a_worker_stops_the_run_and_keeps_what_finished(tmp_path
         status, results = runner.run(_plan(tmp_path, "run", "zero,interrupts,counting-mean", shard_size=20),
                                      executor=pool)
     assert status == "interrupted"
-    assert [r["status"] for r in results] == ["ok", "interrupted"]
+    assert [r.status for r in results] == ["ok", "interrupted"]
     assert set(_predictions(tmp_path, "run").estimator) == {"zero"}
 
 

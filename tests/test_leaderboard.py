@@ -19,10 +19,9 @@ TIMING = {"setup_s": 0.1, "fit_s": 0.0, "ms_per_pair_wall": 0.5, "ms_per_pair_cp
           "torch_threads": 2, "opencv_threads": 2, "batches": 1}
 
 
-def _ok(estimator: str, pred_deg: np.ndarray, info: dict) -> tuple[dict, pd.DataFrame]:
+def _ok(estimator: str, pred_deg: np.ndarray, info: dict) -> tuple[results.JobResult, pd.DataFrame]:
     metrics = score(TRUTH_DEG, pred_deg, PROTOCOL.bin_edges_deg, seed=0).to_dict()
-    job = {"estimator": estimator, "dataset": "toy", "status": "ok", "error": None, "estimator_info": info,
-           "metrics": metrics, "wme_deg": metrics["wme_deg"], "per_bin": metrics["per_bin"], "timing": TIMING}
+    job = results.JobResult(estimator, "toy", estimator_info=info, metrics=metrics, timing=TIMING)
     frame = pd.DataFrame({"estimator": estimator, "dataset": "toy", "split": "test",
                           "pair_id": [f"p{i}" for i in range(4)], "dt_s": DT_S,
                           "truth_deg_s": TRUTH_DEG / DT_S, "prediction_deg_s": pred_deg / DT_S})
@@ -43,10 +42,8 @@ def run_meta(tmp_path: Path) -> dict:
     # good: errors 0.5, 1.5 | 2 | - | 20 (NaN scored as 0) -> 1.0 ± 0.5, 2.0 ± 0.0, WME 1.5, coverage 75%.
     good_info = {"name": "good", "version": "2", "config": {"k": 1}, "training": {"profile": "cpu", "epochs": 3}}
     writer.add_result(*_ok("good", np.array([1.5, 1.5, 9.0, np.nan]), good_info))
-    writer.add_result({"estimator": "broken", "dataset": "toy", "status": "failed",
-                       "error": "RuntimeError: boom\nTraceback line"}, None)
-    writer.add_result({"estimator": "geo", "dataset": "toy", "status": "skipped",
-                       "error": "needs camera, which toy does not provide"}, None)
+    writer.add_result(results.JobResult("broken", "toy", "failed", "RuntimeError: boom\nTraceback line"), None)
+    writer.add_result(results.JobResult("geo", "toy", "skipped", "needs camera, which toy does not provide"), None)
     writer.finish("failed")
     return results.load(tmp_path / "run").meta
 

@@ -36,5 +36,5 @@ def test_a_run_records_the_paper_row_of_each_job_for_the_leaderboard(tmp_path):
                               datasets=[(plugins.dataset_registry().get("tiny"), "20")],
                               protocol=Protocol(width=16, height=16), out_dir=tmp_path / "run")
         _, (zero, linreg) = runner.run(plan)
-    assert "paper" not in zero
-    assert linreg["paper"] == TABLE1["linreg"].to_dict() and linreg["paper"]["method"] == "Linear Regression"
+    assert zero.paper is None
+    assert linreg.paper == TABLE1["linreg"].to_dict() and linreg.paper["method"] == "Linear Regression"

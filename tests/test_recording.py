@@ -300,8 +300,8 @@ def test_runner_scores_a_recording_and_a_broken_dataset_fails_alone(tmp_path):
                           datasets=[(datasets.get("recording"), str(bad)), (datasets.get("recording"), str(good))],
                           protocol=PROTOCOL, out_dir=tmp_path / "run")
     status, results = runner.run(plan)
-    assert [r["status"] for r in results] == ["failed", "ok"]
-    assert "exactly one of" in results[0]["error"]
+    assert [r.status for r in results] == ["failed", "ok"]
+    assert "exactly one of" in results[0].error
     meta = json.loads((tmp_path / "run" / "run.json").read_text())
     config = meta["datasets"][f"recording:{good}"]["config"]
     assert config["recordings"][0]["truth_source"] == "gyro"

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 import hmbench
-from hmbench import results
+from hmbench import environment, results
 from hmbench.errors import HmbenchError
 from hmbench.metrics import score
 from hmbench.protocol import Protocol
@@ -25,12 +25,11 @@ def predictions(estimator: str, truth_deg_s: list[float], pred_deg_s: list[float
                          "truth_deg_s": truth_deg_s, "prediction_deg_s": pred_deg_s})
 
 
-def ok_job(estimator: str, truth_deg_s: list[float], pred_deg_s: list[float]) -> dict:
+def ok_job(estimator: str, truth_deg_s: list[float], pred_deg_s: list[float]) -> results.JobResult:
     metrics = score(np.array(truth_deg_s) * 0.5, np.array(pred_deg_s) * 0.5, PROTOCOL.bin_edges_deg).to_dict()
-    return {"estimator": estimator, "dataset": "toy", "status": "ok", "error": None, "metrics": metrics,
-            "wme_deg": metrics["wme_deg"], "per_bin": metrics["per_bin"],
-            "timing": {"setup_s": 0.1, "fit_s": 0.0, "ms_per_pair_wall": 2.0, "ms_per_pair_cpu": 1.5,
-                       "pairs_per_s": 500.0, "torch_threads": 2, "opencv_threads": 2, "batches": 1}}
+    return results.JobResult(estimator, "toy", metrics=metrics,
+                             timing={"setup_s": 0.1, "fit_s": 0.0, "ms_per_pair_wall": 2.0, "ms_per_pair_cpu": 1.5,
+                                     "pairs_per_s": 500.0, "torch_threads": 2, "opencv_threads": 2, "batches": 1})
 
 
 @pytest.fixture
@@ -41,14 +40,13 @@ def run_dir(tmp_path: Path) -> Path:
     # truth in deg/s at dt 0.5 s: 2, 12, 30 deg/s -> 1, 6, 15 deg per Δt.
     truth, zeros = [2.0, 12.0, 30.0], [0.0, 0.0, 0.0]
     writer.add_result(ok_job("zero", truth, zeros), predictions("zero", truth, zeros))
-    writer.add_result({"estimator": "broken", "dataset": "toy", "status": "failed",
-                       "error": "RuntimeError: boom"}, None)
+    writer.add_result(results.JobResult("broken", "toy", "failed", "RuntimeError: boom"), None)
     writer.finish("failed")
     return out
 
 
 def test_environment_records_versions_machine_and_git():
-    env = results.environment(cwd=Path(hmbench.__file__).parent)
+    env = environment.environment(cwd=Path(hmbench.__file__).parent)
     assert set(env["versions"]) == {"hmbench", "python", "torch", "kornia", "opencv", "numpy", "pandas"}
     assert env["versions"]["numpy"] == np.__version__
     assert env["logical_cpus"] >= 1 and env["hostname"]
@@ -61,7 +59,7 @@ def test_environment_records_versions_machine_and_git():
 
 
 def test_environment_outside_git_does_not_fail(tmp_path):
-    env = results.environment(cwd=tmp_path)
+    env = environment.environment(cwd=tmp_path)
     assert env["git_commit"] is None and env["git_dirty"] is None
 
 
@@ -202,3 +200,16 @@ def test_atomic_writes_respect_the_umask(tmp_path):
     finally:
         os.umask(old)
     assert (tmp_path / "x.md").stat().st_mode & 0o777 == 0o644
+
+
+def test_a_job_result_round_trips_through_run_json_and_a_bad_one_names_its_place():
+    job = ok_job("zero", [2.0], [0.0])
+    job.raised_pairs = {"count": 1, "first_error": "E: x", "first_pair_id": "p0"}
+    doc = job.to_json()
+    assert doc["wme_deg"] == job.wme_deg and doc["per_bin"] == job.metrics["per_bin"]  # the headline stays on top
+    assert "traceback" not in doc  # unset fields are left out
+    assert results.JobResult.from_json({**doc, "from_a_newer_hmbench": 1}) == job
+    with pytest.raises(HmbenchError, match=r"results\[3\] is malformed.*status"):
+        results.JobResult.from_json({"estimator": "x", "dataset": "d", "status": "done"}, "results[3]")
+    with pytest.raises(HmbenchError, match=r"results\[4\] lacks"):
+        results.JobResult.from_json({"estimator": "x"}, "results[4]")

@@ -63,16 +63,16 @@ def _run_json(tmp_path):
 def test_estimators_never_see_ground_truth(tmp_path):
     status, results = runner.run(_plan(tmp_path, "oracle"))
     assert status == "complete"
-    assert results[0]["status"] == "ok", results[0]
+    assert results[0].status == "ok", results[0]
 
 
 def test_one_broken_estimator_does_not_stop_the_others(tmp_path):
     status, results = runner.run(_plan(tmp_path, "broken,garbage,oracle"))
-    by_name = {r["estimator"]: r for r in results}
+    by_name = {r.estimator: r for r in results}
     assert status == "failed"
-    assert by_name["broken"]["status"] == "failed" and "deliberately broken" in by_name["broken"]["error"]
-    assert by_name["garbage"]["status"] == "failed" and "41 speeds for a batch of 40" in by_name["garbage"]["error"]
-    assert by_name["oracle"]["status"] == "ok"
+    assert by_name["broken"].status == "failed" and "deliberately broken" in by_name["broken"].error
+    assert by_name["garbage"].status == "failed" and "41 speeds for a batch of 40" in by_name["garbage"].error
+    assert by_name["oracle"].status == "ok"
     saved = _run_json(tmp_path)
     assert saved["status"] == "failed"
     assert [r["status"] for r in saved["results"]] == ["failed", "failed", "ok"]
@@ -84,14 +84,14 @@ def test_pairs_that_raise_become_nan_and_are_counted_without_failing_the_job(tmp
     plan = _plan(tmp_path, "raises-on-some", "tiny:100", executor=executor, batch_size=20,
                  **({} if executor == "local" else {"workers": 2, "shard_size": 40}))
     status, (result,) = runner.run(plan)
-    assert status == "complete" and result["status"] == "ok"
-    assert result["raised_pairs"] == {"count": 10, "first_error": "FloatingPointError: singular system",
+    assert status == "complete" and result.status == "ok"
+    assert result.raised_pairs == {"count": 10, "first_error": "FloatingPointError: singular system",
                                       "first_pair_id": "test/0003"}
     predictions = pd.read_csv(tmp_path / "run" / "predictions.csv", dtype={"pair_id": str})
     raised = predictions.pair_id.str.endswith("3")
     assert predictions[raised].prediction_deg_s.isna().all()
     assert (predictions[~raised].prediction_deg_s == 1.0).all()  # the rest of each batch kept its answers
-    assert result["metrics"]["coverage"] == pytest.approx(0.9)
+    assert result.metrics["coverage"] == pytest.approx(0.9)
     assert _run_json(tmp_path)["results"][0]["raised_pairs"]["count"] == 10
     from hmbench import leaderboard
 
@@ -102,17 +102,17 @@ def test_pairs_that_raise_become_nan_and_are_counted_without_failing_the_job(tmp
 def test_a_job_fails_when_every_pair_raises(tmp_path):
     status, (result,) = runner.run(_plan(tmp_path, "raises-on-some", "tiny:100", estimator_options={
         "raises-on-some": {"digit": ""}}))  # every id ends in ""
-    assert status == "failed" and result["status"] == "failed"
-    assert result["error"] == "FloatingPointError: singular system" and "Traceback" in result["traceback"]
-    assert result["raised_pairs"]["count"] == 100
+    assert status == "failed" and result.status == "failed"
+    assert result.error == "FloatingPointError: singular system" and "Traceback" in result.traceback
+    assert result.raised_pairs["count"] == 100
 
 
 def test_nan_is_scored_as_zero_and_counted_in_coverage(tmp_path):
     _, results = runner.run(_plan(tmp_path, "abstains,zero"))
     abstains, zero = results
-    assert abstains["metrics"]["coverage"] == 0.0
-    assert zero["metrics"]["coverage"] == 1.0
-    assert abstains["wme_deg"] == pytest.approx(zero["wme_deg"])
+    assert abstains.metrics["coverage"] == 0.0
+    assert zero.metrics["coverage"] == 1.0
+    assert abstains.wme_deg == pytest.approx(zero.wme_deg)
     predictions = pd.read_csv(tmp_path / "run" / "predictions.csv")
     assert len(predictions[predictions.estimator == "abstains"]) == 40  # never dropped
 
@@ -132,7 +132,7 @@ def test_fitted_state_is_cached_by_dataset_fingerprint(tmp_path):
     runner.run(_plan(tmp_path, "counting-mean"))
     _, results = runner.run(_plan(tmp_path, "counting-mean"))
     assert fakes.CountingMean.fits == 1
-    assert results[0]["timing"]["fit_cache"] == "hit"
+    assert results[0].timing["fit_cache"] == "hit"
     runner.run(_plan(tmp_path, "counting-mean", datasets="tiny:30"))
     assert fakes.CountingMean.fits == 2
 
@@ -140,7 +140,7 @@ def test_fitted_state_is_cached_by_dataset_fingerprint(tmp_path):
 def test_an_estimator_whose_needs_are_unmet_is_skipped_with_the_reason(tmp_path):
     status, results = runner.run(_plan(tmp_path, "needs-depth"))
     assert status == "complete"
-    assert results[0]["status"] == "skipped" and "depth" in results[0]["error"]
+    assert results[0].status == "skipped" and "depth" in results[0].error
 
 
 def test_results_record_truth_predictions_and_timing(tmp_path):
@@ -169,8 +169,8 @@ def test_a_dataset_that_fails_to_open_fails_its_jobs_only(tmp_path):
     with _dataset_plugin(Unopenable):
         status, results = runner.run(_plan(tmp_path, "zero", datasets="unopenable,tiny"))
     assert status == "failed"
-    assert [r["status"] for r in results] == ["failed", "ok"]
-    assert "no such recording" in results[0]["error"]
+    assert [r.status for r in results] == ["failed", "ok"]
+    assert "no such recording" in results[0].error
 
 
 def test_dataset_specs_parse_name_and_argument():
@@ -183,10 +183,10 @@ def test_an_unreadable_cache_entry_is_refitted(tmp_path):
     _, first = runner.run(_plan(tmp_path, "counting-mean"))
     from hmbench import cache
 
-    (cache.fitted_dir("counting-mean", first[0]["timing"]["fit_key"]) / "state.json").write_text("{broken")
+    (cache.fitted_dir("counting-mean", first[0].timing["fit_key"]) / "state.json").write_text("{broken")
     _, second = runner.run(_plan(tmp_path, "counting-mean"))
     assert fakes.CountingMean.fits == 2
-    assert second[0]["status"] == "ok" and second[0]["timing"]["fit_cache"] == "miss"
+    assert second[0].status == "ok" and second[0].timing["fit_cache"] == "miss"
 
 
 def test_a_trainable_estimator_is_skipped_on_a_dataset_without_a_train_split(tmp_path):
@@ -197,8 +197,8 @@ def test_a_trainable_estimator_is_skipped_on_a_dataset_without_a_train_split(tmp
     with _dataset_plugin(TestOnly):
         status, results = runner.run(_plan(tmp_path, "counting-mean,zero", datasets="test-only"))
     assert status == "complete"
-    assert results[0]["status"] == "skipped" and "no train split" in results[0]["error"]
-    assert results[1]["status"] == "ok"
+    assert results[0].status == "skipped" and "no train split" in results[0].error
+    assert results[1].status == "ok"
 
 
 class _CountingTiny(fakes.TinyDataset):
@@ -218,7 +218,7 @@ def test_the_test_split_is_streamed_once_when_it_fits_the_pair_cache(tmp_path):
         assert _CountingTiny.test_passes == 1
         _, streamed = runner.run(_plan(tmp_path, "zero,oracle,abstains", datasets="counting-tiny", pair_cache_mb=0))
         assert _CountingTiny.test_passes == 4
-    assert [r["wme_deg"] for r in cached] == [r["wme_deg"] for r in streamed]
+    assert [r.wme_deg for r in cached] == [r.wme_deg for r in streamed]
 
 
 def test_a_pass_that_failed_halfway_is_not_replayed(tmp_path):
@@ -227,5 +227,18 @@ def test_a_pass_that_failed_halfway_is_not_replayed(tmp_path):
         # 200 pairs: garbage fails its job in the first batch of 64, before the stream has ended.
         _, results = runner.run(_plan(tmp_path, "garbage,zero,oracle", datasets="counting-tiny:200"))
     assert _CountingTiny.test_passes == 2  # garbage stopped the first pass; zero's pass is replayed to oracle
-    assert [r["status"] for r in results] == ["failed", "ok", "ok"]
-    assert results[1]["metrics"]["n"] == results[2]["metrics"]["n"] == 200
+    assert [r.status for r in results] == ["failed", "ok", "ok"]
+    assert results[1].metrics["n"] == results[2].metrics["n"] == 200
+
+
+def test_a_job_records_its_plugins_version_and_every_option_with_defaults_applied(tmp_path):
+    _, (builtin, fake) = runner.run(_plan(tmp_path, "zero,raises-on-some", estimator_options={
+        "raises-on-some": {"digit": "7"}}))
+    assert builtin.plugin == "hmbench" and builtin.plugin_version == hmbench.__version__
+    assert fake.plugin == "fake-dist" and fake.plugin_version is None  # registered by hand, not installed
+    info = _run_json(tmp_path)["results"][1]["estimator_info"]
+    assert info["config"] == {"digit": "7"} and info["resolved_config"] == {"digit": "7"}
+    from hmbench_estimators.kornia_rotation import DEFAULTS, KorniaRotationEstimator
+
+    resolved = KorniaRotationEstimator(grid_step_px=8).resolved_config()
+    assert set(resolved) == set(DEFAULTS) and resolved["grid_step_px"] == 8
