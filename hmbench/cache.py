@@ -55,10 +55,10 @@ def cache_dir() -> Path:
     return root
 
 
-def cache_key(parts: dict[str, Any]) -> str:
-    """A stable short hash of a JSON-serialisable description."""
+def cache_key(parts: dict[str, Any], length: int = 20) -> str:
+    """A stable short hash (``length`` hex digits) of a JSON-serialisable description."""
     blob = json.dumps(parts, sort_keys=True, default=str)
-    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+    return hashlib.sha256(blob.encode()).hexdigest()[:length]
 
 
 def fitted_dir(estimator_name: str, key: str) -> Path:
@@ -71,6 +71,9 @@ def write_dir_atomically(final: Path, write: Callable[[Path], None]) -> None:
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
     try:
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o777 & ~mask)  # mkdtemp makes 0700; the folder is for sharing like any other
         write(tmp)
         if final.exists():  # a concurrent run finished first; keep its entry
             shutil.rmtree(tmp)

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import hashlib
 import itertools
-import json
 from collections.abc import Iterator
 from typing import Any, ClassVar
 
+from hmbench.cache import cache_key
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 
@@ -71,6 +70,4 @@ class Dataset:
 
     def fingerprint(self) -> str:
         """Short hash of name, version and configuration; keys caches and results."""
-        blob = json.dumps({"name": self.name, "version": self.version, "config": self.config()},
-                          sort_keys=True, default=str)
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+        return cache_key({"name": self.name, "version": self.version, "config": self.config()}, length=16)

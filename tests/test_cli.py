@@ -5,6 +5,7 @@ import json
 import pytest
 from click.testing import CliRunner
 
+import hmbench
 from hmbench.cli import main
 
 
@@ -15,7 +16,7 @@ def cli():
 
 def test_version(cli):
     result = cli.invoke(main, ["--version"])
-    assert result.exit_code == 0 and "0.1.0" in result.output
+    assert result.exit_code == 0 and hmbench.__version__ in result.output
 
 
 def test_unknown_estimator_is_a_usage_error_with_did_you_mean(cli, tmp_path):

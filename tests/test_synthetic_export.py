@@ -52,7 +52,7 @@ def test_export_round_trips(tmp_path):
         assert recomputed == pytest.approx(pair.truth, abs=1e-4)
         flow = np.load(out / "flow" / flow_file_name(pair.pair_id))
         assert flow.dtype == np.float32 and np.array_equal(flow, pair.truth_extra["flow"])
-    assert not list(tmp_path.glob(".rec.partial-*"))
+    assert [p.name for p in tmp_path.iterdir()] == ["rec"]  # no staging folder left beside it
 
 
 def test_export_of_several_sequences_writes_one_recording_each(tmp_path):
@@ -76,7 +76,7 @@ def test_export_refuses_a_folder_in_use_and_leaves_nothing_on_failure(tmp_path, 
     monkeypatch.setattr(np, "save", broken)
     with pytest.raises(RuntimeError):
         export_recording(SyntheticDataset("lab:test_pairs=20"), "test", tmp_path / "new", PAPER, limit=3)
-    assert not (tmp_path / "new").exists() and not list(tmp_path.glob(".new.partial-*"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["busy"]  # neither the export nor its staging folder
 
 
 def test_montage_and_histogram_are_pngs(tmp_path):

@@ -12,14 +12,13 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import shutil
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from hmbench import geometry
+from hmbench.cache import write_dir_atomically
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
@@ -35,8 +34,8 @@ def export_recording(dataset: SyntheticDataset, split: str, out_dir: str | Path,
     pair uses. When the pairs come from one sequence, ``out_dir`` is that recording; when
     they span several (the train split has three), each sequence becomes a recording in
     ``out_dir/s0``, ``out_dir/s1``, ... (a folder of recordings). Everything is written to
-    a hidden sibling folder first and renamed at the end, so a failed export leaves no
-    complete-looking ``out_dir``.
+    a hidden sibling folder first and renamed at the end (``cache.write_dir_atomically``),
+    so a failed export leaves no complete-looking ``out_dir``.
 
     Returns:
         ``out_dir``.
@@ -59,28 +58,27 @@ def export_recording(dataset: SyntheticDataset, split: str, out_dir: str | Path,
             touched.append(seq.name)
         left -= dataset.count_in_sequence(seq, protocol)
     nested = len(touched) > 1
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = out.parent / f".{out.name}.partial-{os.getpid()}"
-    shutil.rmtree(staging, ignore_errors=True)
-    writers: dict[str, _RecordingWriter] = {}
-    try:
-        sequences = {seq.name: seq for seq in dataset.sequences(split)}
-        for pair in dataset.pairs(split, protocol, limit=limit, with_flow=True):
-            name = pair.meta["sequence"]
-            if name not in writers:
-                folder = staging / name.split("/")[-1] if nested else staging
-                writers[name] = _RecordingWriter(folder, sequences[name], protocol, dataset.settings.fps)
-            writers[name].add(pair)
-        for writer in writers.values():
-            writer.close()
-        if out.exists():
-            out.rmdir()
-        os.replace(staging, out)
-    except BaseException:
-        for writer in writers.values():
-            writer.close_files()
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+    sequences = {seq.name: seq for seq in dataset.sequences(split)}
+
+    def write(staging: Path) -> None:
+        writers: dict[str, _RecordingWriter] = {}
+        try:
+            for pair in dataset.pairs(split, protocol, limit=limit, with_flow=True):
+                name = pair.meta["sequence"]
+                if name not in writers:
+                    folder = staging / name.split("/")[-1] if nested else staging
+                    writers[name] = _RecordingWriter(folder, sequences[name], protocol, dataset.settings.fps)
+                writers[name].add(pair)
+            for writer in writers.values():
+                writer.close()
+        except BaseException:
+            for writer in writers.values():
+                writer.close_files()
+            raise
+
+    if out.exists():
+        out.rmdir()  # empty (checked above); the export appears in its place in one rename
+    write_dir_atomically(out, write)
     return out
 
 
