@@ -9,7 +9,7 @@ from typing import Any, ClassVar
 import cv2
 import numpy as np
 
-from hmbench import flow, geometry
+from hmbench import geometry, threads
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
@@ -69,7 +69,7 @@ class HomographyEstimator(Estimator):
         """(B, 3) float64 rad/s, ``rotvec(R_rel) / dt`` in the first camera's frame; NaN rows if unknown."""
         if len(pairs) == 0:
             return np.zeros((0, 3), dtype=np.float64)
-        rotvecs = flow.thread_map(self.relative_rotvec, list(pairs))
+        rotvecs = threads.thread_map(self.relative_rotvec, list(pairs))
         dt_s = np.array([p.dt for p in pairs], dtype=np.float64)
         return np.stack(rotvecs) / dt_s[:, None]
 

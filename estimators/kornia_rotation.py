@@ -91,7 +91,7 @@ import numpy as np
 import torch
 
 from hmbench import flow as hflow
-from hmbench import geometry
+from hmbench import geometry, threads
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Camera, Pair
@@ -215,9 +215,9 @@ class KorniaRotationEstimator(Estimator):
                 # solver), so that the solver too runs on both cores. Shares interleave
                 # (every n-th pair): fast head turns, which take extra flows, come in runs of
                 # consecutive pairs, and contiguous halves would leave one thread idle.
-                n = 1 if dev.type != "cpu" else min(len(idx), hflow.default_workers())
+                n = 1 if dev.type != "cpu" else min(len(idx), threads.pool_threads())
                 shares = [idx[k::n] for k in range(n)]
-                results = hflow.thread_map(lambda share: self._estimate_group([pairs[i] for i in share]),
+                results = threads.thread_map(lambda share: self._estimate_group([pairs[i] for i in share]),
                                            shares, workers=n)
                 for share, omega in zip(shares, results):
                     out[share] = omega
@@ -293,13 +293,13 @@ class KorniaRotationEstimator(Estimator):
         o = self.opts
         K = np.stack([self._camera(p).K for p in group])
         dt = np.array([p.dt for p in group])
-        prep = hflow.thread_map(lambda p: self._prepare(p.first, p.second), group)
+        prep = threads.thread_map(lambda p: self._prepare(p.first, p.second), group)
         tex = [t for _, _, t in prep]
         omega, _, explained = self._fit(np.stack([f for _, f, _ in prep]), np.stack(tex), K, dt)
         if o["prealign"]:
             low = [not explained[j] >= float(o["retry_below"]) for j in range(len(group))]
             need = [j for j in range(len(group)) if o["check_templates"] or low[j]]
-            tmpl = dict(zip(need, hflow.thread_map(lambda j: template_matches(*prep[j][0]), need)))
+            tmpl = dict(zip(need, threads.thread_map(lambda j: template_matches(*prep[j][0]), need)))
             retry = [j for j in need if low[j] or not templates_agree(
                 tmpl[j], self._homography(K[j], omega[j] * dt[j]), float(o["retry_below"]))]
             if retry:
@@ -310,7 +310,7 @@ class KorniaRotationEstimator(Estimator):
         roll_deg = np.degrees(np.abs(omega[:, 2] * dt))
         refine = [j for j in range(len(group)) if roll_deg[j] > float(o["refine_roll_deg"])]
         if refine:
-            flows = hflow.thread_map(lambda j: prealigned_flow(
+            flows = threads.thread_map(lambda j: prealigned_flow(
                 *prep[j][0], self._homography(K[j], omega[j] * dt[j]), o["refine_flow_method"]), refine)
             om2, _, _ = self._fit(np.stack(flows), np.stack([tex[j] for j in refine]), K[refine], dt[refine],
                                   init=omega[refine])
@@ -333,10 +333,10 @@ class KorniaRotationEstimator(Estimator):
         greys = {j: prep[j][0] for j in retry}
         tex = {j: prep[j][2] for j in retry}
         tmpl = [templates[j] for j in retry]
-        orbs = hflow.thread_map(lambda j: orb_matches(*greys[j]), retry)
+        orbs = threads.thread_map(lambda j: orb_matches(*greys[j]), retry)
         rot_t = self._fit_matches(tmpl, K[retry])
         rot_o = self._fit_matches(orbs, K[retry], min_inliers=8)
-        extra = hflow.thread_map(
+        extra = threads.thread_map(
             lambda r: self._prealigned_flows(*greys[retry[r]], K[retry[r]], tmpl[r][1][tmpl[r][2]],
                                              [rot_t[r], rot_o[r]], omega[retry[r]] * dt[retry[r]]),
             list(range(len(retry))))
@@ -352,7 +352,7 @@ class KorniaRotationEstimator(Estimator):
             live = [r for r in range(len(owner)) if np.all(np.isfinite(om2[r]))]
             if not live:
                 break
-            flows = hflow.thread_map(lambda r: prealigned_flow(
+            flows = threads.thread_map(lambda r: prealigned_flow(
                 *greys[owner[r]], self._homography(K[owner[r]], om2[r] * dt[owner[r]]),
                 self.opts["retry_flow_method"]), live)
             js = [owner[r] for r in live]
@@ -363,7 +363,7 @@ class KorniaRotationEstimator(Estimator):
         cands: dict[int, list[np.ndarray]] = {j: [omega[j].copy()] for j in retry}
         for r, j in enumerate(owner):
             cands[j].append(om2[r])
-        scores = hflow.thread_map(
+        scores = threads.thread_map(
             lambda j: [photometric_agreement(*greys[j], tex[j], self._homography(K[j], w * dt[j])) for w in cands[j]],
             retry)
         margin = float(self.opts["prefer_motion_margin"])

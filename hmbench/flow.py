@@ -20,26 +20,19 @@ farneback      0.31 / 0.85 / 7.0 / 29      2.7
 All methods fail beyond about 25 px of motion (a quarter of the frame), where DIS's
 coarsest pyramid level stops.
 
-Threads: OpenCV's own parallelism does not speed DIS up at this size (it keeps both cores
-busy for the same wall time), so the batch functions instead spread pairs over a small
-thread pool (OpenCV releases the GIL). While the pool works, OpenCV's own threads are
-turned off (``cv2.setNumThreads(1)``, restored afterwards): its workers would spin on the
-cores the pool threads need. On two cores, 400 DIS flows at 128x128 ran at 780 flows/s in
-one thread, 1,010 in two threads with OpenCV's threads on, and 1,540 with them off.
+Threads: the batch functions spread pairs over hmbench's thread pool
+(``hmbench.threads.thread_map``, which also says why OpenCV's own threads are off meanwhile).
 """
 
 from __future__ import annotations
 
-import contextlib
 import threading
-from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
-from typing import TypeVar
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
 
-from hmbench import threads
+from hmbench.threads import thread_map
 
 _DIS_PRESETS = {
     "dis": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
@@ -47,15 +40,8 @@ _DIS_PRESETS = {
     "dis-ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
 }
 METHODS = (*_DIS_PRESETS, "farneback")
-MAX_WORKERS = threads.MAX_POOL_THREADS
 
 _local = threading.local()  # per-thread DIS objects: they are not safe to share
-_pool: ThreadPoolExecutor | None = None
-_pool_lock = threading.Lock()
-_POOL_PREFIX = "hmbench-cv"
-
-T = TypeVar("T")
-R = TypeVar("R")
 
 
 def _gray(img: np.ndarray) -> np.ndarray:
@@ -103,7 +89,7 @@ def dense_flow_batch(firsts: Sequence[np.ndarray], seconds: Sequence[np.ndarray]
                      workers: int | None = None) -> np.ndarray:
     """(B, H, W, 2) float32 flow for B frame pairs of one size (see ``dense_flow``).
 
-    ``workers``: threads to spread the pairs over (default ``default_workers()``).
+    ``workers``: threads to spread the pairs over (default ``hmbench.threads.pool_threads()``).
     """
     check_method(method)
     if len(firsts) != len(seconds):
@@ -139,59 +125,3 @@ def flow_magnitude_modes(flows: np.ndarray) -> np.ndarray:
     n_bins = int(mag.max(initial=0)) + 1
     counts = np.bincount((mag + n_bins * np.arange(b)[:, None]).ravel(), minlength=b * n_bins)
     return counts.reshape(b, n_bins).argmax(axis=1)
-
-
-def default_workers() -> int:
-    """Threads the batch helpers use by default: the process's thread budget
-    (``hmbench.threads``, ``--threads``; the usable CPUs unless set), at most 4."""
-    return min(MAX_WORKERS, threads.pool_threads())
-
-
-def thread_map(fn: Callable[[T], R], items: Sequence[T], workers: int | None = None) -> list[R]:
-    """``[fn(x) for x in items]``, in order, spread over up to ``workers`` threads.
-
-    For OpenCV calls, which release the GIL. Each thread takes one contiguous chunk.
-    Runs in the calling thread when there is one worker or one item, or when called from
-    inside the pool itself (no deadlock).
-    """
-    n = default_workers() if workers is None else max(1, int(workers))
-    n = min(n, len(items), MAX_WORKERS)
-    if n <= 1 or threading.current_thread().name.startswith(_POOL_PREFIX):
-        return [fn(x) for x in items]
-    bounds = np.linspace(0, len(items), n + 1).astype(int)
-    chunks = [items[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:])]
-    with _opencv_single_threaded():
-        futures = [_executor().submit(lambda c: [fn(x) for x in c], c) for c in chunks]
-        return [r for f in futures for r in f.result()]
-
-
-_opencv_lock = threading.Lock()
-_opencv_users = 0
-_opencv_threads_before = 1
-
-
-@contextlib.contextmanager
-def _opencv_single_threaded():
-    """OpenCV's own threads off while a pool works; the setting is process-wide, so the
-    first caller in saves it and the last one out restores it."""
-    global _opencv_users, _opencv_threads_before
-    with _opencv_lock:
-        if _opencv_users == 0:
-            _opencv_threads_before = cv2.getNumThreads()
-            cv2.setNumThreads(1)
-        _opencv_users += 1
-    try:
-        yield
-    finally:
-        with _opencv_lock:
-            _opencv_users -= 1
-            if _opencv_users == 0:
-                cv2.setNumThreads(_opencv_threads_before)
-
-
-def _executor() -> ThreadPoolExecutor:
-    global _pool
-    with _pool_lock:
-        if _pool is None:
-            _pool = ThreadPoolExecutor(max_workers=MAX_WORKERS, thread_name_prefix=_POOL_PREFIX)
-        return _pool

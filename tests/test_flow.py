@@ -1,8 +1,5 @@
 """The shared dense-flow module: known shifts, rotation flow, batches, the magnitude mode."""
 
-import threading
-
-import cv2
 import numpy as np
 import pytest
 
@@ -96,30 +93,6 @@ def test_mode_of_a_shifted_pair():
     for s in range(0, 8, 2):
         pair = shifted_pair((s, 0), seed=s)
         assert flow.flow_magnitude_mode(flow.dense_flow(pair.first, pair.second)) == s
-
-
-def test_thread_map_keeps_order_and_runs_nested_calls_inline():
-    items = list(range(37))
-    assert flow.thread_map(lambda x: x * x, items, workers=3) == [x * x for x in items]
-    assert flow.thread_map(lambda x: x, [], workers=2) == []
-    names = flow.thread_map(lambda _: flow.thread_map(lambda __: threading.current_thread().name, [0, 1]),
-                            [0, 1], workers=2)
-    assert all(n[0] == n[1] for n in names)  # the inner call did not fan out again
-    assert 1 <= flow.default_workers() <= flow.MAX_WORKERS
-
-
-def test_thread_map_turns_opencv_threads_off_while_the_pool_works_and_restores_them():
-    before = cv2.getNumThreads()
-    try:
-        cv2.setNumThreads(3)
-        inside = flow.thread_map(lambda _: cv2.getNumThreads(), list(range(4)), workers=2)
-        assert inside == [1, 1, 1, 1]  # OpenCV's workers would spin on the pool's cores
-        assert cv2.getNumThreads() == 3
-        with pytest.raises(ZeroDivisionError):
-            flow.thread_map(lambda x: 1 // x, [1, 0], workers=2)
-        assert cv2.getNumThreads() == 3  # restored after a failure too
-    finally:
-        cv2.setNumThreads(before)
 
 
 def test_flow_does_not_depend_on_the_size_of_an_earlier_call():
