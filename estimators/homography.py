@@ -9,7 +9,7 @@ from typing import Any, ClassVar
 import cv2
 import numpy as np
 
-from hmbench import geometry, threads
+from hmbench import flow, geometry, threads
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
@@ -89,8 +89,8 @@ class HomographyEstimator(Estimator):
     def homography(self, pair: Pair) -> np.ndarray | None:
         """(3, 3) float64 homography, first-frame to second-frame pixels, or None if untrustworthy."""
         orb, matcher = self._tools()
-        k1, d1 = orb.detectAndCompute(_gray(pair.first), None)
-        k2, d2 = orb.detectAndCompute(_gray(pair.second), None)
+        k1, d1 = orb.detectAndCompute(flow.grey(pair.first), None)
+        k2, d2 = orb.detectAndCompute(flow.grey(pair.second), None)
         if d1 is None or d2 is None or len(k1) < self.min_matches or len(k2) < self.min_matches:
             return None
         matches = matcher.match(d1, d2)
@@ -133,10 +133,6 @@ def is_rotation_homography(H: np.ndarray, points_px: np.ndarray) -> bool:
     p = np.asarray(points_px, dtype=np.float64).reshape(-1, 2)
     z = H[2, 0] * p[:, 0] + H[2, 1] * p[:, 1] + H[2, 2]
     return bool(np.all(z * det > 0))
-
-
-def _gray(img: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
 
 
 def _camera_K(pair: Pair) -> np.ndarray:

@@ -386,7 +386,7 @@ class KorniaRotationEstimator(Estimator):
 
     def _prepare(self, first: np.ndarray, second: np.ndarray):
         """Grey frames, flow without pre-alignment and texture weights of one pair."""
-        a, b = _grey(first), _grey(second)
+        a, b = hflow.grey(first), hflow.grey(second)
         flow = hflow.dense_flow(a, b, self.opts["flow_method"])
         return (a, b), flow, texture_weight(a, self.opts["min_texture"])
 
@@ -724,7 +724,3 @@ def _torch_threads(device: torch.device):
         yield
     finally:
         torch.set_num_threads(before)
-
-
-def _grey(img: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img

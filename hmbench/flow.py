@@ -44,7 +44,9 @@ METHODS = (*_DIS_PRESETS, "farneback")
 _local = threading.local()  # per-thread DIS objects: they are not safe to share
 
 
-def _gray(img: np.ndarray) -> np.ndarray:
+def grey(img: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 grey frame: an (H, W, 3) uint8 RGB frame converted (OpenCV's luma
+    weights), an (H, W) frame returned as it is (not copied)."""
     return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
 
 
@@ -79,7 +81,7 @@ def dense_flow(first: np.ndarray, second: np.ndarray, method: str = "dis") -> np
         ``first[v, u] ~ second[v + flow[v, u, 1], u + flow[v, u, 0]]``.
     """
     check_method(method)
-    a, b = _gray(first), _gray(second)
+    a, b = grey(first), grey(second)
     if method == "farneback":
         return cv2.calcOpticalFlowFarneback(a, b, None, 0.5, 4, 15, 3, 5, 1.1, 0)
     return _dis(_DIS_PRESETS[method], a.shape).calc(a, b, None)

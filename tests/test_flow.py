@@ -1,5 +1,6 @@
 """The shared dense-flow module: known shifts, rotation flow, batches, the magnitude mode."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -15,6 +16,14 @@ def test_dense_flow_recovers_a_known_shift(method):
     median = np.median(f[16:-16, 16:-16].reshape(-1, 2), axis=0)
     tol = 0.1 if method == "dis" else 0.3
     np.testing.assert_allclose(median, [3.0, -2.0], atol=tol)
+
+
+def test_grey_converts_rgb_and_passes_grey_frames_through():
+    rgb = shifted_pair((0, 0)).first
+    g = flow.grey(rgb)
+    assert g.shape == rgb.shape[:2] and g.dtype == np.uint8
+    np.testing.assert_array_equal(g, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+    assert flow.grey(g) is g
 
 
 def test_dense_flow_accepts_grey_frames():
