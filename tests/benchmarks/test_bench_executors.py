@@ -110,12 +110,12 @@ def test_bench_executor_speedup(benchmark, tmp_path, name):
         status, results = benchmark.pedantic(
             runner.run, args=(plan,), kwargs={"executor": executor}, iterations=1,
             rounds=ROUNDS if benchmark.enabled else 1, setup=time_local if benchmark.enabled else None)
-    assert status == "complete" and results[0]["metrics"]["n"] == pairs
+    assert status == "complete" and results[0].metrics["n"] == pairs
     if not benchmark.enabled:
         return
     best_s = benchmark.stats.stats.min
     benchmark.extra_info.update(
-        executor=name, workers=executor.workers, pairs=pairs, tasks=results[0]["tasks"]["count"],
+        executor=name, workers=executor.workers, pairs=pairs, tasks=results[0].tasks["count"],
         startup_s=round(startup_s, 2), local_s=round(min(local_s), 3), run_s=round(best_s, 3),
         speedup_over_local=round(min(local_s) / best_s, 2), pairs_per_s=round(pairs / best_s, 1),
         load_average_1min=round(os.getloadavg()[0], 2),
