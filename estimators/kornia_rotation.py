@@ -20,7 +20,8 @@ Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
    hand. Gauss-Newton on SO(3) with Tukey-biweight IRLS then refines it (3 steps,
    ``tukey_c_px`` = 1.5 px: vectors further from the model, such as hands, toys and people
    moving on their own, get weight 0).
-4. **Large motion.** DIS loses motion beyond ~25 px (about 15 degrees per ``Δt`` at a 70
+4. **Large motion** (``hmbench_estimators.rotation_retry``, its matching in
+   ``image_matching``). DIS loses motion beyond ~25 px (about 15 degrees per ``Δt`` at a 70
    degree field of view) and then often settles on a small wrong rotation. So 16 coarse
    template matches (normalised cross-correlation at 32 x 32, any length) are made for
    every pair, and a pair is tried again when the fit explains less than ``retry_below`` =
@@ -82,11 +83,9 @@ little overlap between the frames.
 from __future__ import annotations
 
 import contextlib
-import threading
 from collections.abc import Sequence
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 
@@ -95,6 +94,8 @@ from hmbench import geometry, threads
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Camera, Pair
+from hmbench_estimators import rotation_retry
+from hmbench_estimators.image_matching import prealigned_flow, texture_weight
 from hmbench_estimators.rotation_fit import fit_rotation
 
 _CAMERA_HINT = (
@@ -297,13 +298,7 @@ class KorniaRotationEstimator(Estimator):
         tex = [t for _, _, t in prep]
         omega, _, explained = self._fit(np.stack([f for _, f, _ in prep]), np.stack(tex), K, dt)
         if o["prealign"]:
-            low = [not explained[j] >= float(o["retry_below"]) for j in range(len(group))]
-            need = [j for j in range(len(group)) if o["check_templates"] or low[j]]
-            tmpl = dict(zip(need, threads.thread_map(lambda j: template_matches(*prep[j][0]), need)))
-            retry = [j for j in need if low[j] or not templates_agree(
-                tmpl[j], self._homography(K[j], omega[j] * dt[j]), float(o["retry_below"]))]
-            if retry:
-                self._retry(retry, omega, prep, K, dt, tmpl)
+            rotation_retry.retry_doubtful_pairs(self, omega, explained, prep, K, dt)
         # DIS's smoothness term shrinks flow gradients: a roll of 4 degrees per pair comes
         # out ~3 % short. Pairs with more roll than ``refine_roll_deg`` are fitted again on
         # the residual flow after warping the second frame by the first estimate.
@@ -318,58 +313,6 @@ class KorniaRotationEstimator(Estimator):
                 if np.all(np.isfinite(om2[r])):
                     omega[j] = om2[r]
         return omega
-
-    def _retry(self, retry: list[int], omega: np.ndarray, prep: list, K: np.ndarray, dt: np.ndarray,
-               templates: dict[int, tuple]) -> None:
-        """Try pre-aligned flows for the pairs ``retry``; update ``omega`` (B, 3) in place.
-
-        ``templates``: each retried pair's ``template_matches``, by its index.
-
-        Candidates: global shifts of template-match clusters, and the rotations fitted to
-        the template and the ORB matches. The first fit and each candidate's are compared
-        by ``photometric_agreement``: coverage would favour the pre-alignment itself
-        (where DIS finds no residual, the flow is the pre-alignment's).
-        """
-        greys = {j: prep[j][0] for j in retry}
-        tex = {j: prep[j][2] for j in retry}
-        tmpl = [templates[j] for j in retry]
-        orbs = threads.thread_map(lambda j: orb_matches(*greys[j]), retry)
-        rot_t = self._fit_matches(tmpl, K[retry])
-        rot_o = self._fit_matches(orbs, K[retry], min_inliers=8)
-        extra = threads.thread_map(
-            lambda r: self._prealigned_flows(*greys[retry[r]], K[retry[r]], tmpl[r][1][tmpl[r][2]],
-                                             [rot_t[r], rot_o[r]], omega[retry[r]] * dt[retry[r]]),
-            list(range(len(retry))))
-        owner = [j for j, flows in zip(retry, extra) for _ in flows]
-        if not owner:
-            return
-        om2, _, _ = self._fit(np.stack([f for flows in extra for f in flows]), np.stack([tex[j] for j in owner]),
-                              K[owner], dt[owner])
-        for _ in range(int(self.opts["retry_iterations"])):
-            # DIS recovers only part of a residual motion of ~10 px or more (and periodic
-            # texture such as drapes holds it there): warp by each candidate, compute the
-            # flow again and refit, so that candidates converge before they are compared.
-            live = [r for r in range(len(owner)) if np.all(np.isfinite(om2[r]))]
-            if not live:
-                break
-            flows = threads.thread_map(lambda r: prealigned_flow(
-                *greys[owner[r]], self._homography(K[owner[r]], om2[r] * dt[owner[r]]),
-                self.opts["retry_flow_method"]), live)
-            js = [owner[r] for r in live]
-            om3, _, _ = self._fit(np.stack(flows), np.stack([tex[j] for j in js]), K[js], dt[js])
-            for q, r in enumerate(live):
-                if np.all(np.isfinite(om3[q])):
-                    om2[r] = om3[q]
-        cands: dict[int, list[np.ndarray]] = {j: [omega[j].copy()] for j in retry}
-        for r, j in enumerate(owner):
-            cands[j].append(om2[r])
-        scores = threads.thread_map(
-            lambda j: [photometric_agreement(*greys[j], tex[j], self._homography(K[j], w * dt[j])) for w in cands[j]],
-            retry)
-        margin = float(self.opts["prefer_motion_margin"])
-        for j, sc in zip(retry, scores):
-            size = [np.linalg.norm(c) if np.all(np.isfinite(c)) else -1.0 for c in cands[j]]
-            omega[j] = cands[j][preferred_candidate(sc, size, margin)]
 
     def _fit(self, flows: np.ndarray, tex: np.ndarray, K: np.ndarray, dt: np.ndarray, init: np.ndarray | None = None):
         """``angular_velocity_from_flow`` on numpy arrays: (omega, coverage, explained) as numpy."""
@@ -389,57 +332,6 @@ class KorniaRotationEstimator(Estimator):
         a, b = hflow.grey(first), hflow.grey(second)
         flow = hflow.dense_flow(a, b, self.opts["flow_method"])
         return (a, b), flow, texture_weight(a, self.opts["min_texture"])
-
-    def _prealigned_flows(self, a: np.ndarray, b: np.ndarray, K: np.ndarray, disp: np.ndarray,
-                          rotvecs: list[np.ndarray], first: np.ndarray) -> list[np.ndarray]:
-        """(H, W, 2) float32 flows a -> b, each computed after pre-aligning ``b``.
-
-        Pre-alignments: the global shifts of the largest clusters of the coarse
-        displacements ``disp`` (T, 2), and each rotation in ``rotvecs`` ((3,) rad) that is
-        finite and over 2 degrees, as its homography; those that move the frame within
-        4 px of the first fit ``first`` (3,) rad, or of an earlier candidate, are skipped.
-        """
-        warps = [np.array([[1.0, 0.0, sx], [0.0, 1.0, sy], [0.0, 0.0, 1.0]]) for sx, sy in shift_clusters_px(disp)]
-        for r in rotvecs:
-            if np.all(np.isfinite(r)) and np.linalg.norm(r) > np.radians(2.0):
-                warps.append(self._homography(K, r))
-        height, width = a.shape
-        probe_x = np.array([0.0, width - 1, 0.0, width - 1, (width - 1) / 2])
-        probe_y = np.array([0.0, 0.0, height - 1, height - 1, (height - 1) / 2])
-
-        def where(Hm):  # (5, 2) where Hm takes the corners and the centre; NaN (never "seen") behind the camera
-            return np.stack(warp_points_px(Hm, probe_x, probe_y), axis=1)
-
-        seen = []
-        if np.all(np.isfinite(first)):
-            seen.append(where(self._homography(K, first)))
-        out = []
-        for Hm in warps:
-            w = where(Hm)
-            if any(np.abs(w - s).max() < 4.0 for s in seen):
-                continue
-            seen.append(w)
-            out.append(prealigned_flow(a, b, Hm, self.opts["flow_method"]))
-        return out
-
-    def _fit_matches(self, matches: list, K: np.ndarray, min_inliers: int = 3) -> np.ndarray:
-        """(R, 3) rad: rotation fitted to each pair's sparse matches; NaN where too few agree.
-
-        Args:
-            matches: R tuples ``(points (T, 2), displacements (T, 2), ok (T,))``, one T.
-            K: (R, 3, 3) intrinsics.
-        """
-        dev = torch.device(self.device)
-        pts = torch.from_numpy(np.stack([m[0] for m in matches])).to(dev, torch.float32)
-        disp = torch.from_numpy(np.stack([m[1] for m in matches])).to(dev, torch.float32)
-        ok = torch.from_numpy(np.stack([m[2] for m in matches])).to(dev, torch.float32)
-        with torch.no_grad():
-            fit = fit_rotation(pts, disp, ok, torch.from_numpy(K).to(dev, torch.float32), n_hypotheses=64,
-                               ransac_threshold_px=6.0, irls_iterations=3, tukey_c_px=8.0,
-                               uniforms=self._uniforms(64, dev, torch.float32), min_inliers=min_inliers)
-        rotvec = fit.rotvec.double().cpu().numpy()
-        rotvec[~fit.determined.cpu().numpy()] = np.nan
-        return rotvec
 
     @property
     def _scene_inverse_depth_m(self) -> float:
@@ -480,235 +372,6 @@ class KorniaRotationEstimator(Estimator):
             raise HmbenchError(f"{self.name} needs camera intrinsics, but {where} has none", hint=_CAMERA_HINT)
         height, width = pair.first.shape[:2]
         return Camera.from_fov(width, height, float(hfov))
-
-
-def preferred_candidate(scores: Sequence[float], sizes: Sequence[float], margin: float) -> int:
-    """Index of the pre-alignment candidate a retry keeps.
-
-    The best ``photometric_agreement`` wins, except that a larger rotation scoring within
-    ``margin`` of it is preferred (the best-scoring such one; ties: the first): a region
-    that stays put while the rest of the view streams by is more likely the wearer's hand
-    than the world.
-
-    Args:
-        scores: (C,) each candidate's photometric agreement.
-        sizes: (C,) each candidate's rotation size (any measure that grows with the angle),
-            -1 where the rotation is unknown.
-    """
-    best = int(np.argmax(scores))
-    close = [k for k in range(len(scores)) if scores[k] >= scores[best] - margin and sizes[k] > sizes[best]]
-    if close:
-        best = max(close, key=lambda k: scores[k])
-    return best
-
-
-def templates_agree(matches, H: np.ndarray | None, share: float, radius_px: float = 8.0) -> bool:
-    """True unless the template matches contradict the motion ``H`` (3, 3), a homography.
-
-    Contradict: at least 3 templates matched, and fewer than ``share`` of them lie within
-    ``radius_px`` of where ``H`` takes them (None, an unknown motion, always contradicts).
-    DIS loses motion beyond ~25 px and then often settles on a small wrong rotation that
-    explains its flow well; the templates see the large motion.
-    """
-    pts, disp, ok = matches
-    if H is None:
-        return False
-    if ok.sum() < 3:
-        return True
-    p = pts[ok].astype(np.float64)
-    predicted = np.stack(warp_points_px(H, p[:, 0], p[:, 1]), axis=1) - p
-    # A template the motion takes behind the camera (NaN) does not agree with it.
-    return bool(np.mean(np.linalg.norm(predicted - disp[ok], axis=1) < radius_px) >= share)
-
-
-def texture_weight(grey: np.ndarray, min_texture: float = 1e-4) -> np.ndarray:
-    """(H, W) float32 in [0, 1]: ``min(1, lambda / min_texture)`` of (H, W) uint8 grey.
-
-    ``lambda`` is the smaller eigenvalue of the 5 x 5 structure tensor (OpenCV's
-    ``cornerMinEigenVal``, aperture 3): large at corners and texture, near 0 on flat
-    regions and along straight edges (where flow is ambiguous).
-    """
-    lam = cv2.cornerMinEigenVal(grey, 5, 3)
-    return np.clip(lam / min_texture, 0.0, 1.0).astype(np.float32)
-
-
-def prealigned_flow(a: np.ndarray, b: np.ndarray, H: np.ndarray, method: str) -> np.ndarray:
-    """(H, W, 2) float32 flow a -> b, computed as DIS flow from ``a`` to ``b`` warped by ``H``.
-
-    Args:
-        a, b: (H, W) uint8 grey frames.
-        H: (3, 3) homography mapping ``a``'s pixels near where they appear in ``b``.
-        method: ``hmbench.flow`` method.
-
-    Returns:
-        ``H(p + residual(p)) - p``: the residual flow to the warped frame carried back to
-        ``b``'s pixels.
-    """
-    height, width = a.shape
-    shift = np.allclose(H[2], [0.0, 0.0, 1.0]) and np.allclose(H[:2, :2], np.eye(2))
-    if shift and np.allclose(H[:2, 2], np.round(H[:2, 2])):
-        flags = cv2.INTER_NEAREST  # a whole-pixel shift: no resampling blur
-    else:
-        flags = cv2.INTER_LINEAR
-    warped = cv2.warpPerspective(b, H, (width, height), flags=flags | cv2.WARP_INVERSE_MAP,
-                                 borderMode=cv2.BORDER_REPLICATE)
-    res = hflow.dense_flow(a, warped, method)
-    u, v = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
-    x, y = warp_points_px(H.astype(np.float32), u + res[..., 0], v + res[..., 1])
-    out = np.empty_like(res)
-    out[..., 0] = x - u
-    out[..., 1] = y - v
-    return out
-
-
-def warp_points_px(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Where the homography ``H`` (3, 3) takes the pixels ``(x, y)`` (arrays of one shape).
-
-    NaN where ``H`` takes a pixel to infinity or behind the camera (homogeneous ``z <= 0``;
-    a rotation's homography ``K M K^-1`` keeps ``z > 0`` in view): a warp that divides by
-    zero gives no position, which the fit then ignores (it drops non-finite vectors). A
-    non-finite pixel has no position either.
-    """
-    finite = np.isfinite(x) & np.isfinite(y)
-    x, y = np.where(finite, x, 0).astype(x.dtype, copy=False), np.where(finite, y, 0).astype(y.dtype, copy=False)
-    z = H[2, 0] * x + H[2, 1] * y + H[2, 2]
-    ahead = finite & (z > 1e-6)
-    zs = np.where(ahead, z, 1.0).astype(z.dtype)
-    nan = np.array(np.nan, dtype=z.dtype)
-    return (np.where(ahead, (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / zs, nan),
-            np.where(ahead, (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / zs, nan))
-
-
-def photometric_agreement(a: np.ndarray, b: np.ndarray, tex: np.ndarray, H: np.ndarray | None,
-                          window: int = 7, min_ncc: float = 0.8) -> float:
-    """How well a motion aligns the frames: the texture-weighted share of matching pixels.
-
-    ``b`` is warped onto ``a`` by the motion's homography ``H``; a pixel matches when the
-    normalised cross-correlation of its ``window`` x ``window`` neighbourhoods exceeds
-    ``min_ncc`` (insensitive to exposure changes, and smooth regions that a misalignment
-    leaves similar do not pass for aligned).
-
-    Args:
-        a, b: (H, W) uint8 grey frames.
-        tex: (H, W) float32 texture weights of ``a`` (``texture_weight``).
-        H: (3, 3) first-frame pixels -> second-frame pixels (``_homography``); None (an
-            unknown motion) scores -1.
-
-    Returns:
-        The weighted share of ``a``'s pixels inside the warped ``b`` that match; 0 when
-        less than a tenth of ``a``'s texture stays in view.
-    """
-    if H is None:
-        return -1.0
-    height, width = a.shape
-    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-    warped = cv2.warpPerspective(b.astype(np.float32), H, (width, height), flags=flags, borderMode=cv2.BORDER_REPLICATE)
-    inside = cv2.warpPerspective(np.ones_like(b, np.float32), H, (width, height), flags=flags,
-                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.999
-    x = a.astype(np.float32)
-    box = lambda img: cv2.boxFilter(img, -1, (window, window), borderType=cv2.BORDER_REFLECT)
-    mx, my = box(x), box(warped)
-    cov = box(x * warped) - mx * my
-    var = (box(x * x) - mx * mx) * (box(warped * warped) - my * my)
-    ncc = cov / np.sqrt(np.maximum(var, 1e-6))
-    overlap = float((tex * inside).sum())
-    if overlap <= 0 or overlap < 0.1 * float(tex.sum()):
-        return 0.0
-    return float((tex * (inside & (ncc > min_ncc))).sum()) / overlap
-
-
-def template_matches(a: np.ndarray, b: np.ndarray, *, size: int = 32, template: int = 8, grid: int = 4,
-                     min_ncc: float = 0.6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Coarse correspondences with no limit on their length, for pre-alignment.
-
-    Both frames are reduced to ``size`` x ``size``, and a ``grid`` x ``grid`` lattice of
-    ``template``-pixel patches of ``a`` is matched over all of ``b`` (normalised
-    cross-correlation); a match counts when textured and above ``min_ncc``.
-
-    Args:
-        a, b: (H, W) uint8 grey frames.
-
-    Returns:
-        points: (T, 2) float32 patch centres in ``a``, pixels; displacements: (T, 2)
-        float32, pixels, to the match in ``b``; ok: (T,) bool. ``T = grid ** 2``.
-    """
-    height, width = a.shape
-    kx, ky = width / size, height / size
-    a2 = cv2.resize(a, (size, size), interpolation=cv2.INTER_AREA)
-    b2 = cv2.resize(b, (size, size), interpolation=cv2.INTER_AREA)
-    starts = np.linspace(0, size - template, grid).round().astype(int)
-    ys, xs = np.meshgrid(starts, starts, indexing="ij")
-    ys, xs = ys.ravel(), xs.ravel()
-    offs = np.arange(template)
-    patches = a2[(ys[:, None] + offs)[:, :, None], (xs[:, None] + offs)[:, None, :]]  # (T, t, t)
-    textured = patches.reshape(len(ys), -1).std(axis=1) >= 2.0  # a flat patch would match anywhere
-    pts = np.stack([(xs + template / 2) * kx - 0.5, (ys + template / 2) * ky - 0.5], axis=1).astype(np.float32)
-    disp = np.zeros((len(ys), 2), np.float32)
-    ok = np.zeros(len(ys), bool)
-    for i in np.flatnonzero(textured):
-        scores = cv2.matchTemplate(b2, np.ascontiguousarray(patches[i]), cv2.TM_CCOEFF_NORMED)
-        _, ncc, _, (x1, y1) = cv2.minMaxLoc(scores)
-        disp[i] = ((x1 - xs[i]) * kx, (y1 - ys[i]) * ky)
-        ok[i] = ncc >= min_ncc
-    return pts, disp, ok
-
-
-_orb = threading.local()
-ORB_PARAMS = {"nfeatures": 300, "scaleFactor": 1.2, "nlevels": 3, "edgeThreshold": 8, "patchSize": 15,
-              "fastThreshold": 10}
-
-
-def orb_matches(a: np.ndarray, b: np.ndarray, max_matches: int = 128) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """ORB keypoint matches (cross-checked): rotation-invariant coarse correspondences.
-
-    Args:
-        a, b: (H, W) uint8 grey frames.
-
-    Returns:
-        points: (M, 2) float32 in ``a``; displacements: (M, 2) float32 to ``b``; ok: (M,)
-        bool. ``M = max_matches``; rows past the matches found are padding (ok False).
-    """
-    tools = getattr(_orb, "tools", None)
-    if tools is None:
-        tools = _orb.tools = (cv2.ORB_create(**ORB_PARAMS), cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True))
-    orb, matcher = tools
-    pts = np.zeros((max_matches, 2), np.float32)
-    disp = np.zeros((max_matches, 2), np.float32)
-    ok = np.zeros(max_matches, bool)
-    k1, d1 = orb.detectAndCompute(a, None)
-    k2, d2 = orb.detectAndCompute(b, None)
-    if d1 is None or d2 is None:
-        return pts, disp, ok
-    found = sorted(matcher.match(d1, d2), key=lambda m: m.distance)[:max_matches]
-    for i, m in enumerate(found):
-        pts[i] = k1[m.queryIdx].pt
-        disp[i] = np.subtract(k2[m.trainIdx].pt, k1[m.queryIdx].pt)
-        ok[i] = True
-    return pts, disp, ok
-
-
-def shift_clusters_px(disp: np.ndarray, radius_px: float = 10.0, min_shift_px: float = 8.0,
-                      max_candidates: int = 2) -> list[tuple[int, int]]:
-    """Whole-pixel global shifts (dx, dy): the means of the largest clusters of ``disp``.
-
-    Args:
-        disp: (T, 2) displacements, pixels (``template_matches``).
-        radius_px: displacements closer than this vote together.
-        min_shift_px: shorter shifts are left out (DIS finds them by itself).
-        max_candidates: clusters to return, largest first.
-
-    A hand or toy moving on its own forms its own cluster, so the caller tries each.
-    """
-    out: list[tuple[int, int]] = []
-    v = np.asarray(disp, dtype=np.float64).reshape(-1, 2)
-    while len(v) and len(out) < max_candidates:
-        near = np.linalg.norm(v[:, None] - v[None], axis=-1) < radius_px
-        i = int(near.sum(axis=1).argmax())
-        dx, dy = v[near[i]].mean(axis=0)
-        if np.hypot(dx, dy) >= min_shift_px:
-            out.append((int(round(dx)), int(round(dy))))
-        v = v[~near[i]]
-    return out
 
 
 @contextlib.contextmanager

@@ -15,8 +15,10 @@ from hmbench.errors import HmbenchError
 from hmbench.pair import Camera, Pair
 from hmbench.protocol import Protocol
 from hmbench_datasets.synthetic.dataset import SyntheticDataset
-from hmbench_estimators.kornia_rotation import (KorniaRotationEstimator, prealigned_flow, preferred_candidate,
-                                                warp_points_px)
+from hmbench_estimators import rotation_retry
+from hmbench_estimators.image_matching import prealigned_flow, warp_points_px
+from hmbench_estimators.kornia_rotation import KorniaRotationEstimator
+from hmbench_estimators.rotation_retry import preferred_candidate
 from tests.helpers_images import DT_S, RotatingScene, camera, random_pairs, textured_image
 
 CAM = camera()  # 128x128, 70 degrees
@@ -194,13 +196,13 @@ def test_template_check_retries_a_turn_whose_lost_flow_the_identity_explains(mon
     flow is zero and the templates see the turn's 50-70 px."""
     _flow_settled_on_no_motion(monkeypatch)
     retried = []
-    retry = KorniaRotationEstimator._retry
+    retry = rotation_retry.retry_pairs
 
-    def counting_retry(self, indices, *args):
+    def counting_retry(est, indices, *args):
         retried.extend(indices)
-        return retry(self, indices, *args)
+        return retry(est, indices, *args)
 
-    monkeypatch.setattr(KorniaRotationEstimator, "_retry", counting_retry)
+    monkeypatch.setattr(rotation_retry, "retry_pairs", counting_retry)
     turns = np.array([(0.0, 30.0, 0.0), (0.0, -40.0, 0.0), (32.0, 0.0, 0.0), (-10.0, 38.0, 6.0)]) * DEG
     # Each view half a turn off axis, so that both frames stay inside the scene's canvas.
     pairs = [RotatingScene(seed=k % 3).pair(r, base_rotvec_rad=-r / 2) for k, r in enumerate(turns)]

@@ -1,0 +1,232 @@
+"""Image matching for kornia-rotation's large-motion retry: coarse correspondences of any
+length between two grey frames, warps by a homography, and how well a warp aligns them.
+
+- ``template_matches`` and ``orb_matches``: sparse matches with no limit on their length
+  (DIS loses motion beyond ~25 px); ``shift_clusters_px``: the global shifts they vote
+  for; ``templates_agree``: whether matches contradict a motion.
+- ``warp_points_px`` and ``prealigned_flow``: a homography applied to pixels, and DIS
+  flow computed after pre-aligning the second frame by one.
+- ``texture_weight`` and ``photometric_agreement``: where a frame is matchable, and the
+  share of it a warp aligns.
+
+Frames are (H, W) uint8 grey (``hmbench.flow.grey``); homographies (3, 3) map first-frame
+pixels to second-frame pixels.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import cv2
+import numpy as np
+
+from hmbench import flow as hflow
+
+
+def template_matches(a: np.ndarray, b: np.ndarray, *, size: int = 32, template: int = 8, grid: int = 4,
+                     min_ncc: float = 0.6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Coarse correspondences with no limit on their length, for pre-alignment.
+
+    Both frames are reduced to ``size`` x ``size``, and a ``grid`` x ``grid`` lattice of
+    ``template``-pixel patches of ``a`` is matched over all of ``b`` (normalised
+    cross-correlation); a match counts when textured and above ``min_ncc``.
+
+    Args:
+        a, b: (H, W) uint8 grey frames.
+
+    Returns:
+        points: (T, 2) float32 patch centres in ``a``, pixels; displacements: (T, 2)
+        float32, pixels, to the match in ``b``; ok: (T,) bool. ``T = grid ** 2``.
+    """
+    height, width = a.shape
+    kx, ky = width / size, height / size
+    a2 = cv2.resize(a, (size, size), interpolation=cv2.INTER_AREA)
+    b2 = cv2.resize(b, (size, size), interpolation=cv2.INTER_AREA)
+    starts = np.linspace(0, size - template, grid).round().astype(int)
+    ys, xs = np.meshgrid(starts, starts, indexing="ij")
+    ys, xs = ys.ravel(), xs.ravel()
+    offs = np.arange(template)
+    patches = a2[(ys[:, None] + offs)[:, :, None], (xs[:, None] + offs)[:, None, :]]  # (T, t, t)
+    textured = patches.reshape(len(ys), -1).std(axis=1) >= 2.0  # a flat patch would match anywhere
+    pts = np.stack([(xs + template / 2) * kx - 0.5, (ys + template / 2) * ky - 0.5], axis=1).astype(np.float32)
+    disp = np.zeros((len(ys), 2), np.float32)
+    ok = np.zeros(len(ys), bool)
+    for i in np.flatnonzero(textured):
+        scores = cv2.matchTemplate(b2, np.ascontiguousarray(patches[i]), cv2.TM_CCOEFF_NORMED)
+        _, ncc, _, (x1, y1) = cv2.minMaxLoc(scores)
+        disp[i] = ((x1 - xs[i]) * kx, (y1 - ys[i]) * ky)
+        ok[i] = ncc >= min_ncc
+    return pts, disp, ok
+
+
+_orb = threading.local()
+ORB_PARAMS = {"nfeatures": 300, "scaleFactor": 1.2, "nlevels": 3, "edgeThreshold": 8, "patchSize": 15,
+              "fastThreshold": 10}
+
+
+def orb_matches(a: np.ndarray, b: np.ndarray, max_matches: int = 128) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ORB keypoint matches (cross-checked): rotation-invariant coarse correspondences.
+
+    Args:
+        a, b: (H, W) uint8 grey frames.
+
+    Returns:
+        points: (M, 2) float32 in ``a``; displacements: (M, 2) float32 to ``b``; ok: (M,)
+        bool. ``M = max_matches``; rows past the matches found are padding (ok False).
+    """
+    tools = getattr(_orb, "tools", None)
+    if tools is None:
+        tools = _orb.tools = (cv2.ORB_create(**ORB_PARAMS), cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True))
+    orb, matcher = tools
+    pts = np.zeros((max_matches, 2), np.float32)
+    disp = np.zeros((max_matches, 2), np.float32)
+    ok = np.zeros(max_matches, bool)
+    k1, d1 = orb.detectAndCompute(a, None)
+    k2, d2 = orb.detectAndCompute(b, None)
+    if d1 is None or d2 is None:
+        return pts, disp, ok
+    found = sorted(matcher.match(d1, d2), key=lambda m: m.distance)[:max_matches]
+    for i, m in enumerate(found):
+        pts[i] = k1[m.queryIdx].pt
+        disp[i] = np.subtract(k2[m.trainIdx].pt, k1[m.queryIdx].pt)
+        ok[i] = True
+    return pts, disp, ok
+
+
+def shift_clusters_px(disp: np.ndarray, radius_px: float = 10.0, min_shift_px: float = 8.0,
+                      max_candidates: int = 2) -> list[tuple[int, int]]:
+    """Whole-pixel global shifts (dx, dy): the means of the largest clusters of ``disp``.
+
+    Args:
+        disp: (T, 2) displacements, pixels (``template_matches``).
+        radius_px: displacements closer than this vote together.
+        min_shift_px: shorter shifts are left out (DIS finds them by itself).
+        max_candidates: clusters to return, largest first.
+
+    A hand or toy moving on its own forms its own cluster, so the caller tries each.
+    """
+    out: list[tuple[int, int]] = []
+    v = np.asarray(disp, dtype=np.float64).reshape(-1, 2)
+    while len(v) and len(out) < max_candidates:
+        near = np.linalg.norm(v[:, None] - v[None], axis=-1) < radius_px
+        i = int(near.sum(axis=1).argmax())
+        dx, dy = v[near[i]].mean(axis=0)
+        if np.hypot(dx, dy) >= min_shift_px:
+            out.append((int(round(dx)), int(round(dy))))
+        v = v[~near[i]]
+    return out
+
+
+def templates_agree(matches, H: np.ndarray | None, share: float, radius_px: float = 8.0) -> bool:
+    """True unless the template matches contradict the motion ``H`` (3, 3), a homography.
+
+    Contradict: at least 3 templates matched, and fewer than ``share`` of them lie within
+    ``radius_px`` of where ``H`` takes them (None, an unknown motion, always contradicts).
+    DIS loses motion beyond ~25 px and then often settles on a small wrong rotation that
+    explains its flow well; the templates see the large motion.
+    """
+    pts, disp, ok = matches
+    if H is None:
+        return False
+    if ok.sum() < 3:
+        return True
+    p = pts[ok].astype(np.float64)
+    predicted = np.stack(warp_points_px(H, p[:, 0], p[:, 1]), axis=1) - p
+    # A template the motion takes behind the camera (NaN) does not agree with it.
+    return bool(np.mean(np.linalg.norm(predicted - disp[ok], axis=1) < radius_px) >= share)
+
+
+def warp_points_px(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where the homography ``H`` (3, 3) takes the pixels ``(x, y)`` (arrays of one shape).
+
+    NaN where ``H`` takes a pixel to infinity or behind the camera (homogeneous ``z <= 0``;
+    a rotation's homography ``K M K^-1`` keeps ``z > 0`` in view): a warp that divides by
+    zero gives no position, which the fit then ignores (it drops non-finite vectors). A
+    non-finite pixel has no position either.
+    """
+    finite = np.isfinite(x) & np.isfinite(y)
+    x, y = np.where(finite, x, 0).astype(x.dtype, copy=False), np.where(finite, y, 0).astype(y.dtype, copy=False)
+    z = H[2, 0] * x + H[2, 1] * y + H[2, 2]
+    ahead = finite & (z > 1e-6)
+    zs = np.where(ahead, z, 1.0).astype(z.dtype)
+    nan = np.array(np.nan, dtype=z.dtype)
+    return (np.where(ahead, (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / zs, nan),
+            np.where(ahead, (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / zs, nan))
+
+
+def prealigned_flow(a: np.ndarray, b: np.ndarray, H: np.ndarray, method: str) -> np.ndarray:
+    """(H, W, 2) float32 flow a -> b, computed as DIS flow from ``a`` to ``b`` warped by ``H``.
+
+    Args:
+        a, b: (H, W) uint8 grey frames.
+        H: (3, 3) homography mapping ``a``'s pixels near where they appear in ``b``.
+        method: ``hmbench.flow`` method.
+
+    Returns:
+        ``H(p + residual(p)) - p``: the residual flow to the warped frame carried back to
+        ``b``'s pixels.
+    """
+    height, width = a.shape
+    shift = np.allclose(H[2], [0.0, 0.0, 1.0]) and np.allclose(H[:2, :2], np.eye(2))
+    if shift and np.allclose(H[:2, 2], np.round(H[:2, 2])):
+        flags = cv2.INTER_NEAREST  # a whole-pixel shift: no resampling blur
+    else:
+        flags = cv2.INTER_LINEAR
+    warped = cv2.warpPerspective(b, H, (width, height), flags=flags | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_REPLICATE)
+    res = hflow.dense_flow(a, warped, method)
+    u, v = np.meshgrid(np.arange(width, dtype=np.float32), np.arange(height, dtype=np.float32))
+    x, y = warp_points_px(H.astype(np.float32), u + res[..., 0], v + res[..., 1])
+    out = np.empty_like(res)
+    out[..., 0] = x - u
+    out[..., 1] = y - v
+    return out
+
+
+def texture_weight(grey: np.ndarray, min_texture: float = 1e-4) -> np.ndarray:
+    """(H, W) float32 in [0, 1]: ``min(1, lambda / min_texture)`` of (H, W) uint8 grey.
+
+    ``lambda`` is the smaller eigenvalue of the 5 x 5 structure tensor (OpenCV's
+    ``cornerMinEigenVal``, aperture 3): large at corners and texture, near 0 on flat
+    regions and along straight edges (where flow is ambiguous).
+    """
+    lam = cv2.cornerMinEigenVal(grey, 5, 3)
+    return np.clip(lam / min_texture, 0.0, 1.0).astype(np.float32)
+
+
+def photometric_agreement(a: np.ndarray, b: np.ndarray, tex: np.ndarray, H: np.ndarray | None,
+                          window: int = 7, min_ncc: float = 0.8) -> float:
+    """How well a motion aligns the frames: the texture-weighted share of matching pixels.
+
+    ``b`` is warped onto ``a`` by the motion's homography ``H``; a pixel matches when the
+    normalised cross-correlation of its ``window`` x ``window`` neighbourhoods exceeds
+    ``min_ncc`` (insensitive to exposure changes, and smooth regions that a misalignment
+    leaves similar do not pass for aligned).
+
+    Args:
+        a, b: (H, W) uint8 grey frames.
+        tex: (H, W) float32 texture weights of ``a`` (``texture_weight``).
+        H: (3, 3) first-frame pixels -> second-frame pixels, the motion's homography;
+            None (an unknown motion) scores -1.
+
+    Returns:
+        The weighted share of ``a``'s pixels inside the warped ``b`` that match; 0 when
+        less than a tenth of ``a``'s texture stays in view.
+    """
+    if H is None:
+        return -1.0
+    height, width = a.shape
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    warped = cv2.warpPerspective(b.astype(np.float32), H, (width, height), flags=flags, borderMode=cv2.BORDER_REPLICATE)
+    inside = cv2.warpPerspective(np.ones_like(b, np.float32), H, (width, height), flags=flags,
+                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.999
+    x = a.astype(np.float32)
+    box = lambda img: cv2.boxFilter(img, -1, (window, window), borderType=cv2.BORDER_REFLECT)
+    mx, my = box(x), box(warped)
+    cov = box(x * warped) - mx * my
+    var = (box(x * x) - mx * mx) * (box(warped * warped) - my * my)
+    ncc = cov / np.sqrt(np.maximum(var, 1e-6))
+    overlap = float((tex * inside).sum())
+    if overlap <= 0 or overlap < 0.1 * float(tex.sum()):
+        return 0.0
+    return float((tex * (inside & (ncc > min_ncc))).sum()) / overlap
