@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Sequence
 from typing import Any, ClassVar
 
@@ -13,9 +12,8 @@ from hmbench import flow, geometry, threads
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
+from hmbench_estimators.image_matching import orb_tools
 from hmbench_estimators.paper_table1 import TABLE1
-
-_local = threading.local()  # per-thread ORB detector and matcher, created once
 
 
 class HomographyEstimator(Estimator):
@@ -88,7 +86,7 @@ class HomographyEstimator(Estimator):
 
     def homography(self, pair: Pair) -> np.ndarray | None:
         """(3, 3) float64 homography, first-frame to second-frame pixels, or None if untrustworthy."""
-        orb, matcher = self._tools()
+        orb, matcher = orb_tools(self.orb_params)
         k1, d1 = orb.detectAndCompute(flow.grey(pair.first), None)
         k2, d2 = orb.detectAndCompute(flow.grey(pair.second), None)
         if d1 is None or d2 is None or len(k1) < self.min_matches or len(k2) < self.min_matches:
@@ -104,15 +102,6 @@ class HomographyEstimator(Estimator):
         if not is_rotation_homography(H, p1[inliers.ravel() > 0]):
             return None
         return H
-
-    def _tools(self) -> tuple["cv2.ORB", "cv2.BFMatcher"]:
-        key = tuple(sorted(self.orb_params.items()))
-        cache = getattr(_local, "tools", None)
-        if cache is None:
-            cache = _local.tools = {}
-        if key not in cache:
-            cache[key] = (cv2.ORB_create(**self.orb_params), cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True))
-        return cache[key]
 
 
 def is_rotation_homography(H: np.ndarray, points_px: np.ndarray) -> bool:

@@ -3,7 +3,8 @@ length between two grey frames, warps by a homography, and how well a warp align
 
 - ``template_matches`` and ``orb_matches``: sparse matches with no limit on their length
   (DIS loses motion beyond ~25 px); ``shift_clusters_px``: the global shifts they vote
-  for; ``templates_agree``: whether matches contradict a motion.
+  for; ``templates_agree``: whether matches contradict a motion. ``orb_tools``: the
+  per-thread ORB detector and matcher, shared with the homography baseline.
 - ``warp_points_px`` and ``prealigned_flow``: a homography applied to pixels, and DIS
   flow computed after pre-aligning the second frame by one.
 - ``texture_weight`` and ``photometric_agreement``: where a frame is matchable, and the
@@ -16,6 +17,7 @@ pixels to second-frame pixels.
 from __future__ import annotations
 
 import threading
+from typing import Any
 
 import cv2
 import numpy as np
@@ -59,9 +61,22 @@ def template_matches(a: np.ndarray, b: np.ndarray, *, size: int = 32, template: 
     return pts, disp, ok
 
 
-_orb = threading.local()
+_orb = threading.local()  # per-thread ORB detectors and matchers, created once per settings
 ORB_PARAMS = {"nfeatures": 300, "scaleFactor": 1.2, "nlevels": 3, "edgeThreshold": 8, "patchSize": 15,
               "fastThreshold": 10}
+
+
+def orb_tools(params: dict[str, Any]) -> tuple["cv2.ORB", "cv2.BFMatcher"]:
+    """This thread's ORB detector for ``params`` (``cv2.ORB_create`` keywords) and its
+    cross-checked Hamming brute-force matcher, created on a thread's first call with
+    those settings: OpenCV's objects are not safe to share between threads."""
+    key = tuple(sorted(params.items()))
+    cache = getattr(_orb, "tools", None)
+    if cache is None:
+        cache = _orb.tools = {}
+    if key not in cache:
+        cache[key] = (cv2.ORB_create(**params), cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True))
+    return cache[key]
 
 
 def orb_matches(a: np.ndarray, b: np.ndarray, max_matches: int = 128) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -74,10 +89,7 @@ def orb_matches(a: np.ndarray, b: np.ndarray, max_matches: int = 128) -> tuple[n
         points: (M, 2) float32 in ``a``; displacements: (M, 2) float32 to ``b``; ok: (M,)
         bool. ``M = max_matches``; rows past the matches found are padding (ok False).
     """
-    tools = getattr(_orb, "tools", None)
-    if tools is None:
-        tools = _orb.tools = (cv2.ORB_create(**ORB_PARAMS), cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True))
-    orb, matcher = tools
+    orb, matcher = orb_tools(ORB_PARAMS)
     pts = np.zeros((max_matches, 2), np.float32)
     disp = np.zeros((max_matches, 2), np.float32)
     ok = np.zeros(max_matches, bool)
