@@ -342,17 +342,13 @@ class KorniaRotationEstimator(Estimator):
 
     def _homography(self, K: np.ndarray, rotvec: np.ndarray) -> np.ndarray | None:
         """(3, 3) first-frame pixels -> second-frame pixels for the rotation ``rotvec`` (3,) rad
-        under the fit's model: ``K R_rel^T K^-1`` for a pure rotation, and with
-        ``scene_distance_m`` the plane at that distance seen from a camera turning about
-        ``pivot_m``, ``K (M + rho t e_z^T) K^-1``; None for a NaN rotation."""
+        under the fit's model (``hmbench.geometry.pivot_plane_homography``): ``K R_rel^T K^-1``
+        for a pure rotation, and with ``scene_distance_m`` the plane at that distance seen
+        from a camera turning about ``pivot_m``; None for a NaN rotation."""
         if not np.all(np.isfinite(rotvec)):
             return None
-        M = geometry.rotvec_to_matrix(rotvec).T
-        rho = self._scene_inverse_depth_m
-        if rho > 0:
-            pivot = np.asarray(self.opts["pivot_m"], dtype=float)
-            M = M + rho * np.outer(pivot - M @ pivot, [0.0, 0.0, 1.0])
-        return K @ M @ np.linalg.inv(K)
+        return geometry.pivot_plane_homography(K, geometry.rotvec_to_matrix(rotvec), self.opts["pivot_m"],
+                                               self._scene_inverse_depth_m)
 
     def _uniforms(self, n_hypotheses: int, dev: torch.device, dtype: torch.dtype) -> torch.Tensor:
         """(2 * n_hypotheses,) seeded numbers that pick RANSAC samples: the same for every pair."""

@@ -141,8 +141,9 @@ def _project(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torc
     epipolar line. Either the whole scene sits at one assumed inverse depth
     ``scene_inverse_depth_m`` (1/m; a fronto-parallel plane, so the model stays a
     homography: ``rho = scene_inverse_depth_m * z`` for a unit ray with forward component
-    ``z``), or each point gets the ``rho`` in ``[0, max_inverse_depth_m]`` (1/m) that best
-    explains its flow (one linearised step), so depth-dependent parallax is not an error.
+    ``z``; its numpy homography is ``hmbench.geometry.pivot_plane_homography``), or each
+    point gets the ``rho`` in ``[0, max_inverse_depth_m]`` (1/m) that best explains its
+    flow (one linearised step), so depth-dependent parallax is not an error.
 
     Returns:
         ru, rv: (B, N) residual px (model minus target); front: (B, N) bool, the ray lands

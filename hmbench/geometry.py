@@ -111,6 +111,25 @@ def rotation_homography(K: np.ndarray, R_rel: np.ndarray) -> np.ndarray:
     return K @ np.asarray(R_rel).T @ np.linalg.inv(K)
 
 
+def pivot_plane_homography(K: np.ndarray, R_rel: np.ndarray, pivot_m: np.ndarray | None,
+                           scene_inverse_depth_m: float) -> np.ndarray:
+    """(3, 3) homography mapping first-frame pixels to second-frame pixels for a camera that
+    turns by ``R_rel`` about ``pivot_m`` while viewing a fronto-parallel plane.
+
+    A head camera turns about the neck, ``pivot_m`` (3,) metres in the first camera's
+    frame, so it also translates: ``X_second = M X_first + t`` with ``M = R_rel^T`` and
+    ``t = (I - M) pivot_m``. For points on the plane ``z = 1 / scene_inverse_depth_m``
+    (1/m) that is ``x_second ~ K (M + scene_inverse_depth_m t e_z^T) K^-1 x_first``: the
+    numpy twin of ``hmbench_estimators.rotation_fit``'s model with one scene depth. With
+    no pivot or an inverse depth of 0 (a plane at infinity) it is ``rotation_homography``.
+    """
+    M = np.asarray(R_rel).T
+    if pivot_m is not None and scene_inverse_depth_m > 0:
+        pivot = np.asarray(pivot_m, dtype=float)
+        M = M + scene_inverse_depth_m * np.outer(pivot - M @ pivot, [0.0, 0.0, 1.0])
+    return K @ M @ np.linalg.inv(K)
+
+
 def rotation_flow(K: np.ndarray, R_rel: np.ndarray, height: int, width: int) -> np.ndarray:
     """(H, W, 2) float32 pixel flow first -> second induced by a pure camera rotation."""
     H = rotation_homography(K, R_rel)

@@ -108,6 +108,21 @@ def test_rotation_homography_maps_points():
     np.testing.assert_allclose(mapped[:, :2] / mapped[:, 2:], x2[:, :2] / x2[:, 2:], atol=1e-9)
 
 
+def test_pivot_plane_homography_maps_a_plane_seen_from_a_camera_turning_about_a_pivot():
+    K = Camera.from_fov(128, 96, 70.0).K
+    R_rel = g.rotvec_to_matrix(np.radians([-6.0, 12.0, 3.0]))
+    pivot_m, depth_m = np.array([0.0, 0.10, -0.09]), 2.5
+    rng = np.random.default_rng(5)
+    X_first = np.column_stack([rng.uniform(-1, 1, 20), rng.uniform(-1, 1, 20), np.full(20, depth_m)])
+    X_second = (X_first - pivot_m) @ R_rel + pivot_m  # R_rel^T (X - pivot) + pivot, row-wise
+    x2 = X_second @ K.T
+    mapped = (X_first @ K.T) @ g.pivot_plane_homography(K, R_rel, pivot_m, 1.0 / depth_m).T
+    np.testing.assert_allclose(mapped[:, :2] / mapped[:, 2:], x2[:, :2] / x2[:, 2:], atol=1e-9)
+    # No pivot, or a plane at infinity: the pure rotation's homography.
+    np.testing.assert_array_equal(g.pivot_plane_homography(K, R_rel, None, 0.4), g.rotation_homography(K, R_rel))
+    np.testing.assert_array_equal(g.pivot_plane_homography(K, R_rel, pivot_m, 0.0), g.rotation_homography(K, R_rel))
+
+
 def test_rotation_flow_matches_homography():
     cam = Camera.from_fov(64, 48, 70.0)
     R_rel = g.rotvec_to_matrix(np.radians([2.0, 5.0, -8.0]))

@@ -15,7 +15,7 @@ from hmbench.errors import HmbenchError
 from hmbench.pair import Camera, Pair
 from hmbench.protocol import Protocol
 from hmbench_datasets.synthetic.dataset import SyntheticDataset
-from hmbench_estimators import rotation_retry
+from hmbench_estimators import rotation_fit, rotation_retry
 from hmbench_estimators.image_matching import prealigned_flow, warp_points_px
 from hmbench_estimators.kornia_rotation import KorniaRotationEstimator
 from hmbench_estimators.rotation_retry import preferred_candidate
@@ -390,6 +390,25 @@ def test_the_default_scene_distance_removes_the_parallax_of_a_camera_turning_abo
     for distance_m in (2.0, 6.0):
         wall = _pivot_flow(r, np.full((CAM.height, CAM.width), distance_m))
         assert err(KorniaRotationEstimator(), wall) < err(rotation_only(), wall)
+
+
+@pytest.mark.parametrize("pivot_m, scene_inverse_depth_m", [((0.0, 0.10, -0.09), 1 / 3.0), ((0.05, -0.2, 0.1), 2.0),
+                                                            (None, 0.0)])
+def test_the_numpy_pivot_homography_is_the_torch_fit_model(pivot_m, scene_inverse_depth_m):
+    """``geometry.pivot_plane_homography`` (the retry's warps) and the solver's model
+    (``rotation_fit``, one scene depth) must stay one model: points the homography maps
+    have no reprojection error under the fit."""
+    R_rel = geometry.rotvec_to_matrix(np.array([-8.0, 15.0, 4.0]) * DEG)
+    rng = np.random.default_rng(6)
+    x1 = rng.uniform(0, CAM.width - 1, (50, 2))
+    H = geometry.pivot_plane_homography(CAM.K, R_rel, pivot_m, scene_inverse_depth_m)
+    x2 = np.column_stack([x1, np.ones(50)]) @ H.T
+    K = torch.tensor(CAM.K)[None]
+    error_px = rotation_fit.reprojection_error_px(
+        torch.tensor(R_rel.T)[None], rotation_fit.bearings(torch.tensor(x1)[None], K),
+        torch.tensor(x2[:, :2] / x2[:, 2:])[None], K, None if pivot_m is None else torch.tensor(pivot_m, dtype=torch.float64)[None],
+        scene_inverse_depth_m=scene_inverse_depth_m)
+    assert error_px.max() < 1e-9
 
 
 def test_the_retry_keeps_the_best_score_unless_a_larger_rotation_is_within_the_margin():
