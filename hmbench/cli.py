@@ -79,6 +79,9 @@ _SHARED = (
                  "VALUE is read as JSON when it parses, else as text)"),
     _Option("--threads", type=click.IntRange(min=1), default=None, metavar="N",
             help="threads for torch, OpenCV and hmbench's own pool together  [default: the CPU cores]"),
+    _Option("--train-on", default=None, metavar="NAME[:ARG]",
+            help="learned estimators train on this dataset's train split, then are scored on each --datasets "
+                 "test split (e.g. --train-on synthetic -d gopro:clip.mp4)  [default: each dataset its own]"),
 )
 #: Options of ``run`` alone.
 _RUN_ONLY = (
@@ -136,7 +139,13 @@ def _plan(params: dict[str, Any], entries: list[Any], **run_fields: Any) -> Any:
             raise HmbenchError("--device cuda was given but torch sees no CUDA device",
                                hint="install a CUDA build of torch, or use --device cpu")
     protocol = from_command_line(params.pop("frame_step"), params.pop("resolution"))
-    seed, threads = params.pop("seed"), params.pop("threads")
+    seed, threads, train_on = params.pop("seed"), params.pop("threads"), params.pop("train_on")
+    if train_on is not None:
+        trains = _dataset_entries(train_on)
+        if len(trains) != 1:
+            raise HmbenchError(f"--train-on {train_on} names {len(trains)} datasets; training uses one",
+                               hint="e.g. --train-on synthetic")
+        run_fields["train_on"] = trains[0]
     estimator_options = options.from_command_line(
         entries, seed=seed, profile=params.pop("profile"), named=params.pop("estimator_option"),
         weights=params.pop("weights", ()), shared={o.keyword: params.pop(o.keyword) for o in _RUN_OPTIONS})
@@ -269,6 +278,12 @@ def train(names: str, **params: Any) -> None:
     from hmbench import plugins, runner
 
     entries = plugins.estimator_registry().select(names)
+    if params["train_on"] is not None:  # for train, the dataset to train on is --datasets' job
+        ctx = click.get_current_context()
+        if ctx.get_parameter_source("datasets") is not click.core.ParameterSource.DEFAULT:
+            raise HmbenchError("give hmbench train --datasets or --train-on, not both: both name where to train",
+                               hint=f"hmbench train {names} --datasets {params['train_on']}")
+        params["datasets"], params["train_on"] = params["train_on"], None
     plan = _plan(params, entries, out_dir=Path("."),
                  command=["hmbench", "train", names, *_given_arguments(click.get_current_context())])
     with progress() as bars:

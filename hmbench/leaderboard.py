@@ -279,6 +279,12 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
     notes += [f"‡ {_name(tag, job)}: {job.raised_pairs['count']} pair(s) raised an error and count as unanswered "
               f"(the first, {job.raised_pairs['first_pair_id']}: {_first_line(job.raised_pairs['first_error'])})."
               for tag, job, _ in ranked if job.raised_pairs]
+    elsewhere: dict[str, list[str]] = {}
+    for tag, job, _ in ranked:
+        if job.trained_on and job.trained_on != dataset:
+            elsewhere.setdefault(job.trained_on, []).append(_name(tag, job))
+    notes += [f"Trained on {source}'s train split (`--train-on`), not on {dataset}'s: "
+              f"{', '.join(f'`{n}`' for n in names)}." for source, names in elsewhere.items()]
     unranked = [(_name(tag, job), job.status, _first_line(job.error)) for tag, job in jobs if job.status != "ok"]
     return _Board(unit=unit, headers=headers, rows=rows, notes=notes, unranked=unranked)
 

@@ -67,6 +67,8 @@ class JobResult:
             ``resolved_config``, every option with the defaults applied.
         paper: the estimator's ``PaperResult.to_dict()``, when it re-implements a method of
             the reference paper.
+        trained_on: the label of the dataset a learned estimator trained on (its own, or
+            ``--train-on``'s); None for estimators that do not train.
         metrics: ``Scores.to_dict()`` of an ok job; split, dt_s: the split scored and its
             median Δt, seconds.
         timing: setup, fit and estimate times, throughput, thread counts.
@@ -83,6 +85,7 @@ class JobResult:
     plugin_version: str | None = None
     estimator_info: dict[str, Any] | None = None
     paper: dict[str, Any] | None = None
+    trained_on: str | None = None
     metrics: dict[str, Any] | None = None
     split: str | None = None
     dt_s: float | None = None

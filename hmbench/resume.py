@@ -44,12 +44,14 @@ def recorded_arguments(meta: dict[str, Any], run_file: Path) -> list[str]:
     return command[2:]
 
 
-def check_unchanged(plan: Any, meta: dict[str, Any], run_file: Path) -> dict[str, Dataset]:
+def check_unchanged(plan: Any, meta: dict[str, Any], run_file: Path,
+                    train_dataset: Dataset | None = None) -> dict[str, Dataset]:
     """Refuse to resume when what made the kept jobs' numbers has changed.
 
     Args:
         plan: the resumed ``runner.RunPlan`` (its estimators, datasets and options).
         meta: the run.json document being resumed; run_file: its path, for messages.
+        train_dataset: the opened ``--train-on`` dataset, if the run has one.
 
     Returns:
         The datasets opened for the check, by label, for the run to reuse.
@@ -76,6 +78,10 @@ def check_unchanged(plan: Any, meta: dict[str, Any], run_file: Path) -> dict[str
             if now.get(field) != then.get(field):
                 raise HmbenchError(f"{run_file}: {name}'s {field} was {then.get(field)!r} ('estimator_info.{field}'), "
                                    f"and is {now.get(field)!r} now", hint=_NEW_RUN)
+    trained = (meta.get("train_on") or {}).get("fingerprint")
+    if trained is not None and train_dataset is not None and train_dataset.fingerprint() != trained:
+        raise HmbenchError(f"{run_file}: the --train-on dataset's fingerprint was {trained} ('train_on.fingerprint') "
+                           f"and is {train_dataset.fingerprint()} now", hint=_NEW_RUN)
     opened: dict[str, Dataset] = {}
     kept_labels = {job.dataset for job in kept}
     for dataset_entry, arg in plan.datasets:

@@ -108,6 +108,9 @@ class RunPlan:
     threads: int | None = None
     #: Continue the run already in ``out_dir`` (``hmbench.resume``) instead of replacing it.
     resume: bool = False
+    #: Where learned estimators train (``--train-on``): this dataset's train split for
+    #: every dataset scored; None: each dataset's own.
+    train_on: tuple[Entry, str | None] | None = None
 
 
 class Reporter:
@@ -143,21 +146,28 @@ class JobSetUp:
     skip: str | None
 
 
-def set_up_job(entry: Entry, dataset: Dataset, plan: RunPlan) -> JobSetUp:
-    """Build ``entry``'s estimator for ``dataset`` (what ``run`` and ``train`` both do first)."""
+def set_up_job(entry: Entry, dataset: Dataset, plan: RunPlan, train_dataset: Dataset | None = None) -> JobSetUp:
+    """Build ``entry``'s estimator for ``dataset`` (what ``run`` and ``train`` both do first).
+
+    ``train_dataset``: where a learned estimator trains (``--train-on``; default ``dataset``),
+    which must then provide a train split and what the estimator needs too.
+    """
     t0 = time.perf_counter()
     factory, kwargs = options.estimator_recipe(entry, plan.estimator_options)
     estimator = factory(**kwargs)
     estimator.device = plan.device
     setup_s = time.perf_counter() - t0
-    missing = set(estimator.needs) - set(dataset.provides)
-    if missing:
-        skip: str | None = f"needs {', '.join(sorted(missing))}, which {dataset.label} does not provide"
-    elif estimator.trainable and TRAIN_SPLIT not in dataset.splits:
-        skip = f"needs training, and {dataset.label} has no {TRAIN_SPLIT} split"
-    else:
-        skip = None
+    train = train_dataset or dataset
+    skip = _unmet(estimator, dataset)
+    if skip is None and estimator.trainable:
+        skip = _unmet(estimator, train) or (None if TRAIN_SPLIT in train.splits else
+                                             f"needs training, and {train.label} has no {TRAIN_SPLIT} split")
     return JobSetUp(estimator, (factory, kwargs), setup_s, skip)
+
+
+def _unmet(estimator: Estimator, dataset: Dataset) -> str | None:
+    missing = set(estimator.needs) - set(dataset.provides)
+    return f"needs {', '.join(sorted(missing))}, which {dataset.label} does not provide" if missing else None
 
 
 def _fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporter) -> dict[str, Any]:
@@ -221,17 +231,18 @@ def train(plan: RunPlan, reporter: Reporter | None = None) -> list[dict[str, Any
 def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
             test_pairs: Iterable[Pair] | None = None, executor: Executor | None = None,
             dataset_factory: Callable[[str | None], Dataset] | None = None,
-            ) -> tuple[results.JobResult, pd.DataFrame | None]:
+            train_dataset: Dataset | None = None) -> tuple[results.JobResult, pd.DataFrame | None]:
     """One estimator on one dataset. Raises only KeyboardInterrupt; failures are returned.
 
     ``executor`` runs the estimate step's tasks (default: in this process); workers open
-    the dataset as ``dataset_factory(dataset.arg)`` (default: its class).
+    the dataset as ``dataset_factory(dataset.arg)`` (default: its class). A learned
+    estimator trains on ``train_dataset`` (default: ``dataset``).
     """
     result = results.JobResult(entry.name, dataset.label, plugin=entry.plugin,
                                plugin_version=_distribution_version(entry.plugin))
     executor = executor or executors.LocalExecutor()
     try:
-        setup = set_up_job(entry, dataset, plan)
+        setup = set_up_job(entry, dataset, plan, train_dataset)
         estimator = setup.estimator
         result.estimator_info = {**estimator.describe(), "resolved_config": estimator.resolved_config()}
         if estimator.paper is not None:  # the leaderboard's reference table is made of these
@@ -239,7 +250,10 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         if setup.skip:
             result.status, result.error = "skipped", setup.skip
             return result, None
-        fit_info = _fit(estimator, dataset, plan, reporter) if estimator.trainable else {"fit_s": 0.0}
+        fit_info = {"fit_s": 0.0}
+        if estimator.trainable:
+            result.trained_on = (train_dataset or dataset).label
+            fit_info = _fit(estimator, train_dataset or dataset, plan, reporter)
         total = dataset.count(TEST_SPLIT, plan.protocol, plan.limit)
         reporter.job_started(entry.name, dataset.label, "estimate", total)
         job = _Job(entry, dataset, dataset_factory or type(dataset), plan, estimator, setup.recipe, fit_info,
@@ -415,10 +429,11 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
     reporter = reporter or Reporter()
     if plan.threads is not None:
         threads.configure(plan.threads)
+    train_dataset = open_train_on(plan)
     opened: dict[str, Dataset] = {}
     if plan.resume:
         run_file = Path(plan.out_dir) / results.RUN_FILE
-        opened = resume.check_unchanged(plan, results.read_meta(plan.out_dir), run_file)
+        opened = resume.check_unchanged(plan, results.read_meta(plan.out_dir), run_file, train_dataset)
         writer = results.RunWriter.reopen(plan.out_dir, resume.KEPT_STATUSES, environment.environment())
     else:
         writer = results.RunWriter(plan.out_dir, {
@@ -428,6 +443,8 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
             "executor": {**executor.describe(), "retries": effective_retries(plan, executor),
                          "shard_size": plan.shard_size},
             "environment": environment.environment(), "datasets": {},
+            "train_on": None if train_dataset is None else {"label": train_dataset.label,
+                                                            "fingerprint": train_dataset.fingerprint()},
         })
     done = [results.JobResult.from_json(job) for job in writer.meta["results"]]  # a resumed run's kept jobs
     finished = {(job.estimator, job.dataset) for job in done}
@@ -456,7 +473,7 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
             test_pairs = TestPairs(dataset, plan.protocol, plan.limit, plan.pair_cache_mb)
             for entry in todo:
                 result, predictions = run_job(entry, dataset, plan, reporter, test_pairs, executor,
-                                              dataset_entry.load())
+                                              dataset_entry.load(), train_dataset)
                 if result.dt_s is not None:  # the leaderboard states Δt in seconds too
                     writer.meta["datasets"][dataset.label].setdefault("dt_s", result.dt_s)
                 writer.add_result(result, predictions)
@@ -473,6 +490,29 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
         status = "failed"
     writer.finish(status)
     return status, done
+
+
+def open_train_on(plan: RunPlan) -> Dataset | None:
+    """The dataset of ``--train-on``, opened once for the whole run (None without it).
+
+    Raises:
+        HmbenchError: it cannot be opened (before anything is written), or has no train split.
+    """
+    if plan.train_on is None:
+        return None
+    entry, arg = plan.train_on
+    label = entry.name if arg is None else f"{entry.name}:{arg}"
+    try:
+        dataset = entry.load()(arg)
+    except HmbenchError as exc:
+        raise HmbenchError(f"--train-on {label}: {exc}", hint=exc.hint) from exc
+    except Exception as exc:  # a dataset plugin's own failure, named as the user gave it
+        raise HmbenchError(f"--train-on {label} cannot be opened: {type(exc).__name__}: {exc}",
+                           hint="check the dataset's path and options") from exc
+    if TRAIN_SPLIT not in dataset.splits:
+        raise HmbenchError(f"--train-on {label} has no {TRAIN_SPLIT} split to train on",
+                           hint="name a dataset with training data, e.g. --train-on synthetic")
+    return dataset
 
 
 def parse_dataset_specs(spec: str) -> list[tuple[str, str | None]]:

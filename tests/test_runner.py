@@ -189,12 +189,13 @@ def test_an_unreadable_cache_entry_is_refitted(tmp_path):
     assert second[0].status == "ok" and second[0].timing["fit_cache"] == "miss"
 
 
-def test_a_trainable_estimator_is_skipped_on_a_dataset_without_a_train_split(tmp_path):
-    class TestOnly(fakes.TinyDataset):
-        name = "test-only"
-        splits = ("test",)
+class _TestOnly(fakes.TinyDataset):
+    name = "test-only"
+    splits = ("test",)
 
-    with _dataset_plugin(TestOnly):
+
+def test_a_trainable_estimator_is_skipped_on_a_dataset_without_a_train_split(tmp_path):
+    with _dataset_plugin(_TestOnly):
         status, results = runner.run(_plan(tmp_path, "counting-mean,zero", datasets="test-only"))
     assert status == "complete"
     assert results[0].status == "skipped" and "no train split" in results[0].error
@@ -242,3 +243,28 @@ def test_a_job_records_its_plugins_version_and_every_option_with_defaults_applie
 
     resolved = KorniaRotationEstimator(grid_step_px=8).resolved_config()
     assert set(resolved) == set(DEFAULTS) and resolved["grid_step_px"] == 8
+
+
+def test_train_on_fits_learned_estimators_once_on_another_dataset_and_scores_them_everywhere(tmp_path):
+    fakes.CountingMean.fits = 0
+    tiny = plugins.dataset_registry().get("tiny")
+    with _dataset_plugin(_TestOnly):
+        plan = _plan(tmp_path, "counting-mean,zero", datasets="test-only,tiny:30", train_on=(tiny, "40"))
+        status, (on_test_only, zero, on_tiny, _) = runner.run(plan)
+    assert status == "complete" and fakes.CountingMean.fits == 1  # one training, reused for both datasets
+    assert on_test_only.status == "ok" and on_test_only.trained_on == "tiny:40" and zero.trained_on is None
+    assert on_tiny.timing["fit_cache"] == "hit" and on_tiny.timing["fit_key"] == on_test_only.timing["fit_key"]
+    saved = _run_json(tmp_path)
+    assert saved["train_on"] == {"label": "tiny:40", "fingerprint": fakes.TinyDataset("40").fingerprint()}
+    from hmbench import leaderboard
+
+    assert "Trained on tiny:40's train split (`--train-on`), not on test-only's: `counting-mean`." in \
+        leaderboard.markdown_report(saved)
+
+
+def test_train_on_a_dataset_without_a_train_split_is_refused_before_anything_runs(tmp_path):
+    with _dataset_plugin(_TestOnly):
+        plan = _plan(tmp_path, "counting-mean", train_on=(plugins.dataset_registry().get("test-only"), None))
+        with pytest.raises(hmbench.HmbenchError, match="--train-on test-only has no train split"):
+            runner.run(plan)
+    assert not (tmp_path / "run").exists()
