@@ -24,14 +24,25 @@ import numpy as np
 
 from hmbench import flow as hflow
 
+#: Grey-level standard deviation below which a template patch is flat: it would match anywhere.
+MIN_PATCH_STD = 2.0
+#: ORB matches kept per pair, the best first (``orb_matches``).
+ORB_MAX_MATCHES = 128
+#: Fewer matched templates than this cannot contradict a motion (``templates_agree``).
+MIN_AGREEING_TEMPLATES = 3
+#: ``photometric_agreement`` scores 0 when less than this share of the first frame's
+#: texture stays in view: a warp that moves the frame out of view aligns nothing.
+MIN_OVERLAP_SHARE = 0.1
 
-def template_matches(a: np.ndarray, b: np.ndarray, *, size: int = 32, template: int = 8, grid: int = 4,
-                     min_ncc: float = 0.6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+
+def template_matches(a: np.ndarray, b: np.ndarray, *, frame_px: int, patch_px: int, grid: int,
+                     min_ncc: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Coarse correspondences with no limit on their length, for pre-alignment.
 
-    Both frames are reduced to ``size`` x ``size``, and a ``grid`` x ``grid`` lattice of
-    ``template``-pixel patches of ``a`` is matched over all of ``b`` (normalised
-    cross-correlation); a match counts when textured and above ``min_ncc``.
+    Both frames are reduced to ``frame_px`` x ``frame_px``, and a ``grid`` x ``grid``
+    lattice of ``patch_px``-pixel patches of ``a`` (pixels of the reduced frame) is matched
+    over all of ``b`` (normalised cross-correlation); a match counts when textured (grey
+    levels with a standard deviation of at least ``MIN_PATCH_STD``) and above ``min_ncc``.
 
     Args:
         a, b: (H, W) uint8 grey frames.
@@ -41,16 +52,16 @@ def template_matches(a: np.ndarray, b: np.ndarray, *, size: int = 32, template: 
         float32, pixels, to the match in ``b``; ok: (T,) bool. ``T = grid ** 2``.
     """
     height, width = a.shape
-    kx, ky = width / size, height / size
-    a2 = cv2.resize(a, (size, size), interpolation=cv2.INTER_AREA)
-    b2 = cv2.resize(b, (size, size), interpolation=cv2.INTER_AREA)
-    starts = np.linspace(0, size - template, grid).round().astype(int)
+    kx, ky = width / frame_px, height / frame_px
+    a2 = cv2.resize(a, (frame_px, frame_px), interpolation=cv2.INTER_AREA)
+    b2 = cv2.resize(b, (frame_px, frame_px), interpolation=cv2.INTER_AREA)
+    starts = np.linspace(0, frame_px - patch_px, grid).round().astype(int)
     ys, xs = np.meshgrid(starts, starts, indexing="ij")
     ys, xs = ys.ravel(), xs.ravel()
-    offs = np.arange(template)
+    offs = np.arange(patch_px)
     patches = a2[(ys[:, None] + offs)[:, :, None], (xs[:, None] + offs)[:, None, :]]  # (T, t, t)
-    textured = patches.reshape(len(ys), -1).std(axis=1) >= 2.0  # a flat patch would match anywhere
-    pts = np.stack([(xs + template / 2) * kx - 0.5, (ys + template / 2) * ky - 0.5], axis=1).astype(np.float32)
+    textured = patches.reshape(len(ys), -1).std(axis=1) >= MIN_PATCH_STD  # a flat patch would match anywhere
+    pts = np.stack([(xs + patch_px / 2) * kx - 0.5, (ys + patch_px / 2) * ky - 0.5], axis=1).astype(np.float32)
     disp = np.zeros((len(ys), 2), np.float32)
     ok = np.zeros(len(ys), bool)
     for i in np.flatnonzero(textured):
@@ -79,7 +90,8 @@ def orb_tools(params: dict[str, Any]) -> tuple["cv2.ORB", "cv2.BFMatcher"]:
     return cache[key]
 
 
-def orb_matches(a: np.ndarray, b: np.ndarray, max_matches: int = 128) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def orb_matches(a: np.ndarray, b: np.ndarray,
+                max_matches: int = ORB_MAX_MATCHES) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ORB keypoint matches (cross-checked): rotation-invariant coarse correspondences.
 
     Args:
@@ -105,8 +117,8 @@ def orb_matches(a: np.ndarray, b: np.ndarray, max_matches: int = 128) -> tuple[n
     return pts, disp, ok
 
 
-def shift_clusters_px(disp: np.ndarray, radius_px: float = 10.0, min_shift_px: float = 8.0,
-                      max_candidates: int = 2) -> list[tuple[int, int]]:
+def shift_clusters_px(disp: np.ndarray, *, radius_px: float, min_shift_px: float,
+                      max_candidates: int) -> list[tuple[int, int]]:
     """Whole-pixel global shifts (dx, dy): the means of the largest clusters of ``disp``.
 
     Args:
@@ -129,10 +141,11 @@ def shift_clusters_px(disp: np.ndarray, radius_px: float = 10.0, min_shift_px: f
     return out
 
 
-def templates_agree(matches, H: np.ndarray | None, share: float, radius_px: float = 8.0) -> bool:
+def templates_agree(matches, H: np.ndarray | None, *, share: float, radius_px: float) -> bool:
     """True unless the template matches contradict the motion ``H`` (3, 3), a homography.
 
-    Contradict: at least 3 templates matched, and fewer than ``share`` of them lie within
+    Contradict: at least ``MIN_AGREEING_TEMPLATES`` templates matched, and fewer than
+    ``share`` of them lie within
     ``radius_px`` of where ``H`` takes them (None, an unknown motion, always contradicts).
     DIS loses motion beyond ~25 px and then often settles on a small wrong rotation that
     explains its flow well; the templates see the large motion.
@@ -140,7 +153,7 @@ def templates_agree(matches, H: np.ndarray | None, share: float, radius_px: floa
     pts, disp, ok = matches
     if H is None:
         return False
-    if ok.sum() < 3:
+    if ok.sum() < MIN_AGREEING_TEMPLATES:
         return True
     p = pts[ok].astype(np.float64)
     predicted = np.stack(warp_points_px(H, p[:, 0], p[:, 1]), axis=1) - p
@@ -195,7 +208,7 @@ def prealigned_flow(a: np.ndarray, b: np.ndarray, H: np.ndarray, method: str) ->
     return out
 
 
-def texture_weight(grey: np.ndarray, min_texture: float = 1e-4) -> np.ndarray:
+def texture_weight(grey: np.ndarray, min_texture: float) -> np.ndarray:
     """(H, W) float32 in [0, 1]: ``min(1, lambda / min_texture)`` of (H, W) uint8 grey.
 
     ``lambda`` is the smaller eigenvalue of the 5 x 5 structure tensor (OpenCV's
@@ -206,12 +219,12 @@ def texture_weight(grey: np.ndarray, min_texture: float = 1e-4) -> np.ndarray:
     return np.clip(lam / min_texture, 0.0, 1.0).astype(np.float32)
 
 
-def photometric_agreement(a: np.ndarray, b: np.ndarray, tex: np.ndarray, H: np.ndarray | None,
-                          window: int = 7, min_ncc: float = 0.8) -> float:
+def photometric_agreement(a: np.ndarray, b: np.ndarray, tex: np.ndarray, H: np.ndarray | None, *,
+                          window_px: int, min_ncc: float) -> float:
     """How well a motion aligns the frames: the texture-weighted share of matching pixels.
 
     ``b`` is warped onto ``a`` by the motion's homography ``H``; a pixel matches when the
-    normalised cross-correlation of its ``window`` x ``window`` neighbourhoods exceeds
+    normalised cross-correlation of its ``window_px`` x ``window_px`` neighbourhoods exceeds
     ``min_ncc`` (insensitive to exposure changes, and smooth regions that a misalignment
     leaves similar do not pass for aligned).
 
@@ -223,7 +236,7 @@ def photometric_agreement(a: np.ndarray, b: np.ndarray, tex: np.ndarray, H: np.n
 
     Returns:
         The weighted share of ``a``'s pixels inside the warped ``b`` that match; 0 when
-        less than a tenth of ``a``'s texture stays in view.
+        less than ``MIN_OVERLAP_SHARE`` of ``a``'s texture stays in view.
     """
     if H is None:
         return -1.0
@@ -233,12 +246,12 @@ def photometric_agreement(a: np.ndarray, b: np.ndarray, tex: np.ndarray, H: np.n
     inside = cv2.warpPerspective(np.ones_like(b, np.float32), H, (width, height), flags=flags,
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.999
     x = a.astype(np.float32)
-    box = lambda img: cv2.boxFilter(img, -1, (window, window), borderType=cv2.BORDER_REFLECT)
+    box = lambda img: cv2.boxFilter(img, -1, (window_px, window_px), borderType=cv2.BORDER_REFLECT)
     mx, my = box(x), box(warped)
     cov = box(x * warped) - mx * my
     var = (box(x * x) - mx * mx) * (box(warped * warped) - my * my)
     ncc = cov / np.sqrt(np.maximum(var, 1e-6))
     overlap = float((tex * inside).sum())
-    if overlap <= 0 or overlap < 0.1 * float(tex.sum()):
+    if overlap <= 0 or overlap < MIN_OVERLAP_SHARE * float(tex.sum()):
         return 0.0
     return float((tex * (inside & (ncc > min_ncc))).sum()) / overlap

@@ -22,23 +22,32 @@ Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
    moving on their own, get weight 0).
 4. **Large motion** (``hmbench_estimators.rotation_retry``, its matching in
    ``image_matching``). DIS loses motion beyond ~25 px (about 15 degrees per ``Δt`` at a 70
-   degree field of view) and then often settles on a small wrong rotation. So 16 coarse
-   template matches (normalised cross-correlation at 32 x 32, any length) are made for
-   every pair, and a pair is tried again when the fit explains less than ``retry_below`` =
-   60 % of its trusted flow or fewer than 60 % of the matched templates agree with it
-   within 8 px (``check_templates``; off, only the first test is made, and templates only
-   for the pairs it sends back: ~1.4x the pairs per second, but a pair whose flow DIS lost
-   with a wrong rotation that explains it well is no longer caught; 1 of 380 textured
-   dev pairs). The retry computes DIS again after pre-aligning the second frame by each
-   candidate: the global shifts of the two largest clusters of template displacements, and
-   the rotations fitted to the template and to ORB matches (rotation invariant, for fast
-   roll). Each candidate is then refined ``retry_iterations`` = 2 times (warp by it,
-   DIS again with ``retry_flow_method``, refit): DIS recovers only part of a residual
-   over ~10 px, and the lab's periodic drapes hold it ~25 % short. The candidate whose rotation best aligns the
-   frames (texture-weighted share of pixels whose 7 x 7 normalised cross-correlation
-   exceeds 0.8) wins, except that a larger rotation within ``prefer_motion_margin`` = 0.1
-   of that score is preferred: a region that stays put while the view streams by is more
-   likely the wearer's hand than the world.
+   degree field of view) and then often settles on a small wrong rotation. So
+   ``template_grid`` ** 2 = 16 coarse template matches (normalised cross-correlation of
+   ``template_patch_px`` = 8 pixel patches, the frames reduced to ``template_frame_px`` =
+   32 pixels square; any length; a match counts above ``template_min_ncc`` = 0.6) are
+   made for every pair, and a pair is tried again when the fit explains less than
+   ``retry_below`` = 60 % of its trusted flow or fewer than 60 % of the matched templates
+   agree with it within ``template_agree_px`` = 8 px (``check_templates``; off, only the
+   first test is made, and templates only for the pairs it sends back: ~1.4x the pairs
+   per second, but a pair whose flow DIS lost with a wrong rotation that explains it well
+   is no longer caught; 1 of 380 textured dev pairs). The retry computes DIS again after
+   pre-aligning the second frame by each candidate: the global shifts of the two largest
+   clusters of template displacements (displacements within ``shift_cluster_px`` = 10 px
+   vote together; shifts under ``min_shift_px`` = 8 px are left to DIS), and the
+   rotations over ``min_candidate_deg`` = 2 degrees fitted to the template and to ORB
+   matches (rotation invariant, for fast roll; RANSAC threshold
+   ``match_ransac_threshold_px`` = 6 px, Tukey ``match_tukey_c_px`` = 8 px, and ORB needs
+   ``orb_min_inliers`` = 8 inliers). A candidate that moves the frame's corners and centre
+   within ``same_warp_px`` = 4 px of where the first fit or an earlier candidate moves
+   them is skipped. Each candidate is then refined ``retry_iterations`` = 2 times (warp by
+   it, DIS again with ``retry_flow_method``, refit): DIS recovers only part of a residual
+   over ~10 px, and the lab's periodic drapes hold it ~25 % short. The candidate whose
+   rotation best aligns the frames (texture-weighted share of pixels whose
+   ``photometric_window_px`` = 7 pixel square normalised cross-correlation exceeds
+   ``photometric_min_ncc`` = 0.8) wins, except that a larger rotation within
+   ``prefer_motion_margin`` = 0.1 of that score is preferred: a region that stays put
+   while the view streams by is more likely the wearer's hand than the world.
 5. **Roll refinement.** DIS's smoothness term shrinks flow gradients, so a roll of 4
    degrees per pair comes out ~3 % short. Pairs with more than ``refine_roll_deg`` = 1.5
    degrees of roll are fitted again (IRLS from the first estimate) on the flow computed
@@ -119,6 +128,20 @@ DEFAULTS: dict[str, Any] = {
     "check_templates": True,
     "retry_iterations": 2,
     "prefer_motion_margin": 0.1,
+    "template_grid": 4,
+    "template_frame_px": 32,
+    "template_patch_px": 8,
+    "template_min_ncc": 0.6,
+    "template_agree_px": 8.0,
+    "shift_cluster_px": 10.0,
+    "min_shift_px": 8.0,
+    "match_ransac_threshold_px": 6.0,
+    "match_tukey_c_px": 8.0,
+    "orb_min_inliers": 8,
+    "min_candidate_deg": 2.0,
+    "same_warp_px": 4.0,
+    "photometric_window_px": 7,
+    "photometric_min_ncc": 0.8,
     "refine_roll_deg": 1.5,
     "refine_flow_method": "dis-fast",
     "retry_flow_method": "dis",
@@ -139,7 +162,12 @@ class KorniaRotationEstimator(Estimator):
     ``ransac_threshold_px``, ``irls_iterations``, ``tukey_c_px``, ``blocks``,
     ``block_cap``, ``prealign`` (False: no large-motion retry), ``retry_below``,
     ``check_templates``, ``retry_iterations``, ``retry_flow_method``,
-    ``prefer_motion_margin``, ``pivot_m``, ``scene_distance_m`` (metres, or None for the
+    ``prefer_motion_margin``, the retry's thresholds (``template_grid``,
+    ``template_frame_px``, ``template_patch_px``, ``template_min_ncc``,
+    ``template_agree_px``, ``shift_cluster_px``, ``min_shift_px``,
+    ``match_ransac_threshold_px``, ``match_tukey_c_px``, ``orb_min_inliers``,
+    ``min_candidate_deg``, ``same_warp_px``, ``photometric_window_px``,
+    ``photometric_min_ncc``: step 4), ``pivot_m``, ``scene_distance_m`` (metres, or None for the
     rotation-only model) and ``max_inverse_depth_m``, ``refine_roll_deg``,
     ``refine_flow_method``, ``min_support``, ``assume_hfov_deg`` (horizontal field of
     view, degrees, of the centred camera assumed for pairs without intrinsics) and

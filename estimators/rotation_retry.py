@@ -20,9 +20,10 @@ and then often settles on a small wrong rotation. Per group of pairs:
    rotation best aligns the frames (``image_matching.photometric_agreement``) wins, except
    that a larger rotation within ``prefer_motion_margin`` of that score is preferred.
 
-This module is the estimator's own: it takes the ``KorniaRotationEstimator`` and uses its
-options (``opts``), its flow fit (``_fit``), its motion model (``_homography``), its
-device and its seeded RANSAC samples (``_uniforms``).
+The thresholds are the estimator's options (``kornia_rotation.DEFAULTS``, step 4 of its
+docstring). This module is the estimator's own: it takes the ``KorniaRotationEstimator``
+and uses its options (``opts``), its flow fit (``_fit``), its motion model
+(``_homography``), its device and its seeded RANSAC samples (``_uniforms``).
 """
 
 from __future__ import annotations
@@ -42,6 +43,15 @@ from hmbench_estimators.rotation_fit import fit_rotation
 if TYPE_CHECKING:
     from hmbench_estimators.kornia_rotation import KorniaRotationEstimator
 
+#: Pre-alignment shifts per pair: the largest clusters of template displacements (the
+#: view's motion, and a hand or toy moving on its own).
+SHIFT_CANDIDATES = 2
+#: The rotation fits to sparse matches: RANSAC hypotheses and IRLS steps (a few dozen
+#: matches at most: cheap), and the inliers a fit to templates needs (the fit's minimum).
+MATCH_HYPOTHESES = 64
+MATCH_IRLS_ITERATIONS = 3
+TEMPLATE_MIN_INLIERS = 3
+
 
 def retry_doubtful_pairs(est: KorniaRotationEstimator, omega: np.ndarray, explained: np.ndarray, prep: list,
                          K: np.ndarray, dt: np.ndarray) -> None:
@@ -58,9 +68,12 @@ def retry_doubtful_pairs(est: KorniaRotationEstimator, omega: np.ndarray, explai
     o = est.opts
     low = [not explained[j] >= float(o["retry_below"]) for j in range(len(omega))]
     need = [j for j in range(len(omega)) if o["check_templates"] or low[j]]
-    tmpl = dict(zip(need, threads.thread_map(lambda j: template_matches(*prep[j][0]), need)))
+    tmpl = dict(zip(need, threads.thread_map(lambda j: template_matches(
+        *prep[j][0], frame_px=int(o["template_frame_px"]), patch_px=int(o["template_patch_px"]),
+        grid=int(o["template_grid"]), min_ncc=float(o["template_min_ncc"])), need)))
     retry = [j for j in need if low[j] or not templates_agree(
-        tmpl[j], est._homography(K[j], omega[j] * dt[j]), float(o["retry_below"]))]
+        tmpl[j], est._homography(K[j], omega[j] * dt[j]), share=float(o["retry_below"]),
+        radius_px=float(o["template_agree_px"]))]
     if retry:
         retry_pairs(est, retry, omega, prep, K, dt, tmpl)
 
@@ -77,12 +90,13 @@ def retry_pairs(est: KorniaRotationEstimator, retry: list[int], omega: np.ndarra
     by ``photometric_agreement``: coverage would favour the pre-alignment itself
     (where DIS finds no residual, the flow is the pre-alignment's).
     """
+    o = est.opts
     greys = {j: prep[j][0] for j in retry}
     tex = {j: prep[j][2] for j in retry}
     tmpl = [templates[j] for j in retry]
     orbs = threads.thread_map(lambda j: orb_matches(*greys[j]), retry)
-    rot_t = fit_matches(est, tmpl, K[retry])
-    rot_o = fit_matches(est, orbs, K[retry], min_inliers=8)
+    rot_t = fit_matches(est, tmpl, K[retry], min_inliers=TEMPLATE_MIN_INLIERS)
+    rot_o = fit_matches(est, orbs, K[retry], min_inliers=int(o["orb_min_inliers"]))
     extra = threads.thread_map(
         lambda r: _candidate_flows(est, *greys[retry[r]], K[retry[r]], tmpl[r][1][tmpl[r][2]],
                                    [rot_t[r], rot_o[r]], omega[retry[r]] * dt[retry[r]]),
@@ -92,7 +106,7 @@ def retry_pairs(est: KorniaRotationEstimator, retry: list[int], omega: np.ndarra
         return
     om2, _, _ = est._fit(np.stack([f for flows in extra for f in flows]), np.stack([tex[j] for j in owner]),
                          K[owner], dt[owner])
-    for _ in range(int(est.opts["retry_iterations"])):
+    for _ in range(int(o["retry_iterations"])):
         # DIS recovers only part of a residual motion of ~10 px or more (and periodic
         # texture such as drapes holds it there): warp by each candidate, compute the
         # flow again and refit, so that candidates converge before they are compared.
@@ -101,7 +115,7 @@ def retry_pairs(est: KorniaRotationEstimator, retry: list[int], omega: np.ndarra
             break
         flows = threads.thread_map(lambda r: prealigned_flow(
             *greys[owner[r]], est._homography(K[owner[r]], om2[r] * dt[owner[r]]),
-            est.opts["retry_flow_method"]), live)
+            o["retry_flow_method"]), live)
         js = [owner[r] for r in live]
         om3, _, _ = est._fit(np.stack(flows), np.stack([tex[j] for j in js]), K[js], dt[js])
         for q, r in enumerate(live):
@@ -111,9 +125,11 @@ def retry_pairs(est: KorniaRotationEstimator, retry: list[int], omega: np.ndarra
     for r, j in enumerate(owner):
         cands[j].append(om2[r])
     scores = threads.thread_map(
-        lambda j: [photometric_agreement(*greys[j], tex[j], est._homography(K[j], w * dt[j])) for w in cands[j]],
+        lambda j: [photometric_agreement(*greys[j], tex[j], est._homography(K[j], w * dt[j]),
+                                         window_px=int(o["photometric_window_px"]),
+                                         min_ncc=float(o["photometric_min_ncc"])) for w in cands[j]],
         retry)
-    margin = float(est.opts["prefer_motion_margin"])
+    margin = float(o["prefer_motion_margin"])
     for j, sc in zip(retry, scores):
         size = [np.linalg.norm(c) if np.all(np.isfinite(c)) else -1.0 for c in cands[j]]
         omega[j] = cands[j][preferred_candidate(sc, size, margin)]
@@ -139,21 +155,26 @@ def preferred_candidate(scores: Sequence[float], sizes: Sequence[float], margin:
     return best
 
 
-def fit_matches(est: KorniaRotationEstimator, matches: list, K: np.ndarray, min_inliers: int = 3) -> np.ndarray:
+def fit_matches(est: KorniaRotationEstimator, matches: list, K: np.ndarray, min_inliers: int) -> np.ndarray:
     """(R, 3) rad: rotation fitted to each pair's sparse matches; NaN where too few agree.
 
     Args:
         matches: R tuples ``(points (T, 2), displacements (T, 2), ok (T,))``, one T.
         K: (R, 3, 3) intrinsics.
+        min_inliers: fewer inliers leave a pair's rotation unknown.
+
+    Coarse matches are a few pixels off, so RANSAC's threshold and Tukey's ``c`` are wider
+    than the dense fit's (``match_ransac_threshold_px``, ``match_tukey_c_px``).
     """
     dev = torch.device(est.device)
     pts = torch.from_numpy(np.stack([m[0] for m in matches])).to(dev, torch.float32)
     disp = torch.from_numpy(np.stack([m[1] for m in matches])).to(dev, torch.float32)
     ok = torch.from_numpy(np.stack([m[2] for m in matches])).to(dev, torch.float32)
     with torch.no_grad():
-        fit = fit_rotation(pts, disp, ok, torch.from_numpy(K).to(dev, torch.float32), n_hypotheses=64,
-                           ransac_threshold_px=6.0, irls_iterations=3, tukey_c_px=8.0,
-                           uniforms=est._uniforms(64, dev, torch.float32), min_inliers=min_inliers)
+        fit = fit_rotation(pts, disp, ok, torch.from_numpy(K).to(dev, torch.float32), n_hypotheses=MATCH_HYPOTHESES,
+                           ransac_threshold_px=float(est.opts["match_ransac_threshold_px"]),
+                           irls_iterations=MATCH_IRLS_ITERATIONS, tukey_c_px=float(est.opts["match_tukey_c_px"]),
+                           uniforms=est._uniforms(MATCH_HYPOTHESES, dev, torch.float32), min_inliers=min_inliers)
     rotvec = fit.rotvec.double().cpu().numpy()
     rotvec[~fit.determined.cpu().numpy()] = np.nan
     return rotvec
@@ -165,12 +186,16 @@ def _candidate_flows(est: KorniaRotationEstimator, a: np.ndarray, b: np.ndarray,
 
     Pre-alignments: the global shifts of the largest clusters of the coarse
     displacements ``disp`` (T, 2), and each rotation in ``rotvecs`` ((3,) rad) that is
-    finite and over 2 degrees, as its homography; those that move the frame within
-    4 px of the first fit ``first`` (3,) rad, or of an earlier candidate, are skipped.
+    finite and over ``min_candidate_deg``, as its homography; those that move the frame's
+    corners and centre within ``same_warp_px`` of the first fit ``first`` (3,) rad, or of
+    an earlier candidate, are skipped.
     """
-    warps = [np.array([[1.0, 0.0, sx], [0.0, 1.0, sy], [0.0, 0.0, 1.0]]) for sx, sy in shift_clusters_px(disp)]
+    o = est.opts
+    shifts = shift_clusters_px(disp, radius_px=float(o["shift_cluster_px"]), min_shift_px=float(o["min_shift_px"]),
+                               max_candidates=SHIFT_CANDIDATES)
+    warps = [np.array([[1.0, 0.0, sx], [0.0, 1.0, sy], [0.0, 0.0, 1.0]]) for sx, sy in shifts]
     for r in rotvecs:
-        if np.all(np.isfinite(r)) and np.linalg.norm(r) > np.radians(2.0):
+        if np.all(np.isfinite(r)) and np.linalg.norm(r) > np.radians(float(o["min_candidate_deg"])):
             warps.append(est._homography(K, r))
     height, width = a.shape
     probe_x = np.array([0.0, width - 1, 0.0, width - 1, (width - 1) / 2])
@@ -185,8 +210,8 @@ def _candidate_flows(est: KorniaRotationEstimator, a: np.ndarray, b: np.ndarray,
     out = []
     for Hm in warps:
         w = where(Hm)
-        if any(np.abs(w - s).max() < 4.0 for s in seen):
+        if any(np.abs(w - s).max() < float(o["same_warp_px"]) for s in seen):
             continue
         seen.append(w)
-        out.append(prealigned_flow(a, b, Hm, est.opts["flow_method"]))
+        out.append(prealigned_flow(a, b, Hm, o["flow_method"]))
     return out
