@@ -1,9 +1,10 @@
 """The ``hmbench`` command line: the group, ``run``, ``train``, ``list`` and ``plugins``.
 
-``report`` and ``compare`` are in ``cli_results``, ``cache`` in ``cli_cache``; plugins add
-their own commands (``hookspecs.register_commands``) and run options. Data (tables, JSON)
-goes to stdout; progress and messages to stderr (``cli_output``). User errors print one
-line plus a hint and exit 2; a run with a failed job exits 1.
+``report`` and ``compare`` are in ``cli_results``, ``cache`` in ``cli_cache``, ``predict`` in
+``cli_predict``; plugins add their own commands (``hookspecs.register_commands``) and run
+options. Data (tables, JSON) goes to stdout; progress and messages to stderr
+(``cli_output``). User errors print one line plus a hint and exit 2; a run with a failed
+job exits 1.
 """
 
 from __future__ import annotations
@@ -125,9 +126,11 @@ def _with(options: Any) -> Any:
     return decorate
 
 
-def _plan(params: dict[str, Any], entries: list[Any], **run_fields: Any) -> Any:
-    """The ``RunPlan`` of ``run``/``train`` from the shared options in ``params`` (consumed),
-    for the selected estimator ``entries``; ``run_fields`` are the run's own fields."""
+def _plan(params: dict[str, Any], entries: list[Any], datasets: list[tuple[Any, str | None]] | None = None,
+          **run_fields: Any) -> Any:
+    """The ``RunPlan`` of ``run``/``train``/``predict`` from the shared options in ``params``
+    (consumed), for the selected estimator ``entries``; ``run_fields`` are the run's own
+    fields. ``datasets``: (entry, ARG) pairs for a command without ``--datasets`` (predict's PATHs)."""
     from hmbench import options, runner
     from hmbench import threads as budget
 
@@ -149,7 +152,9 @@ def _plan(params: dict[str, Any], entries: list[Any], **run_fields: Any) -> Any:
     estimator_options = options.from_command_line(
         entries, seed=seed, profile=params.pop("profile"), named=params.pop("estimator_option"),
         weights=params.pop("weights", ()), shared={o.keyword: params.pop(o.keyword) for o in _RUN_OPTIONS})
-    return runner.RunPlan(estimators=entries, datasets=_dataset_entries(params.pop("datasets")), protocol=protocol,
+    if datasets is None:
+        datasets = _dataset_entries(params.pop("datasets"))
+    return runner.RunPlan(estimators=entries, datasets=datasets, protocol=protocol,
                           limit=params.pop("limit"), seed=seed, device=device, estimator_options=estimator_options,
                           threads=budget.usable_cores() if threads is None else threads, **run_fields)
 
@@ -227,13 +232,18 @@ def _resume(ctx: click.Context, run_dir: Path) -> None:
         os.chdir(before)
 
 
+def default_run_dir() -> Path:
+    """Where a run without ``--out`` writes: ``results/<timestamp>``."""
+    return Path("results") / datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
 def _run(params: dict[str, Any], resume: bool, command: list[str]) -> None:
     """The body of ``hmbench run`` (a new run, or a resumed one in ``out_dir``); ``command``
     is what run.json records (a resumed run keeps its own)."""
     from hmbench import executors, leaderboard, plugins, results, runner
 
     entries = plugins.estimator_registry().select(params.pop("estimators"))
-    out_dir = params.pop("out_dir") or Path("results") / datetime.now().strftime("%Y%m%d-%H%M%S")
+    out_dir = params.pop("out_dir") or default_run_dir()
     executor, workers, scheduler = params.pop("executor"), params.pop("workers"), params.pop("scheduler")
     run_fields = {name: params.pop(name) for name in ("batch_size", "pair_cache_mb", "retries", "shard_size")}
     plan = _plan(params, entries, out_dir=out_dir, command=command, resume=resume, executor=executor,
@@ -275,7 +285,7 @@ def train(names: str, **params: Any) -> None:
     uses the cached state instead of training. An interrupted training resumes from its
     last finished epoch.
     """
-    from hmbench import plugins, runner
+    from hmbench import fitting, plugins
 
     entries = plugins.estimator_registry().select(names)
     if params["train_on"] is not None:  # for train, the dataset to train on is --datasets' job
@@ -287,7 +297,7 @@ def train(names: str, **params: Any) -> None:
     plan = _plan(params, entries, out_dir=Path("."),
                  command=["hmbench", "train", names, *_given_arguments(click.get_current_context())])
     with progress() as bars:
-        rows = runner.train(plan, RichReporter(bars))
+        rows = fitting.train(plan, RichReporter(bars))
     table = Table(title="hmbench train")
     for col in ("estimator", "dataset", "status", "cache", "fit s", "fitted state"):
         table.add_column(col)
@@ -362,6 +372,7 @@ def plugins_(as_json: bool) -> None:
 
 def _add_commands() -> None:
     from hmbench import plugins
+    import hmbench.cli_predict  # noqa: F401 (it adds predict to main itself, so it may be imported first)
     from hmbench.cli_cache import cache_
     from hmbench.cli_results import compare, report
 

@@ -7,17 +7,17 @@ job is already on disk (``results.RunWriter`` rewrites run.json after each).
 
 The estimate step is cut into tasks, (estimator, dataset, shard of pairs), that an
 executor runs (``executors``: in this process, a process pool, a Dask cluster; ``shards``:
-the task itself). Fitting stays here, once per job; the fitted state travels to the
-workers. ``local`` without ``shard_size`` runs the whole split as one in-process task.
+the task itself). Fitting (``fitting``) happens here, once per job; the fitted state
+travels to the workers. ``local`` without ``shard_size`` runs the whole split as one
+in-process task.
 """
 
 from __future__ import annotations
 
 import importlib.metadata
-import shutil
 import time
 import uuid
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from hmbench import cache, environment, executors, metrics, options, resume, results, threads
+from hmbench import cache, environment, executors, fitting, metrics, resume, results, threads
 from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
@@ -38,7 +38,6 @@ from hmbench.replay import TEST_SPLIT, Stream, TestPairs
 from hmbench.shards import (FittedState, Shard, ShardStore, ShardTask, auto_shard_size, evaluate_in_process,
                             failure_text, plan_shards, run_shard)
 
-TRAIN_SPLIT = "train"
 BOOTSTRAP_RESAMPLES = 1000
 
 
@@ -123,111 +122,6 @@ class Reporter:
     def message(self, text: str) -> None: ...
 
 
-def _fit_key(estimator: Estimator, dataset: Dataset, protocol: Protocol, limit: int | None) -> str:
-    return cache.cache_key({"estimator": estimator.describe(), "dataset": dataset.fingerprint(),
-                            "protocol": protocol.to_dict(), "train_limit": limit})
-
-
-@dataclass
-class JobSetUp:
-    """An estimator built for one job, and whether it can run on the job's dataset.
-
-    Attributes:
-        estimator: built with the plan's options, on the plan's device.
-        recipe: the factory and keyword arguments it was built with (what workers call).
-        setup_s: seconds the construction took.
-        skip: why it cannot run on this dataset (an unmet need, no train split to learn
-            from), or None.
-    """
-
-    estimator: Estimator
-    recipe: tuple[Callable[..., Estimator], dict[str, Any]]
-    setup_s: float
-    skip: str | None
-
-
-def set_up_job(entry: Entry, dataset: Dataset, plan: RunPlan, train_dataset: Dataset | None = None) -> JobSetUp:
-    """Build ``entry``'s estimator for ``dataset`` (what ``run`` and ``train`` both do first).
-
-    ``train_dataset``: where a learned estimator trains (``--train-on``; default ``dataset``),
-    which must then provide a train split and what the estimator needs too.
-    """
-    t0 = time.perf_counter()
-    factory, kwargs = options.estimator_recipe(entry, plan.estimator_options)
-    estimator = factory(**kwargs)
-    estimator.device = plan.device
-    setup_s = time.perf_counter() - t0
-    train = train_dataset or dataset
-    skip = _unmet(estimator, dataset)
-    if skip is None and estimator.trainable:
-        skip = _unmet(estimator, train) or (None if TRAIN_SPLIT in train.splits else
-                                             f"needs training, and {train.label} has no {TRAIN_SPLIT} split")
-    return JobSetUp(estimator, (factory, kwargs), setup_s, skip)
-
-
-def _unmet(estimator: Estimator, dataset: Dataset) -> str | None:
-    missing = set(estimator.needs) - set(dataset.provides)
-    return f"needs {', '.join(sorted(missing))}, which {dataset.label} does not provide" if missing else None
-
-
-def _fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporter) -> dict[str, Any]:
-    """Fit on the train split, or restore the cached state; returns what to record."""
-    key = _fit_key(estimator, dataset, plan.protocol, plan.limit)
-    directory = cache.fitted_dir(estimator.name, key)
-    if directory.is_dir():
-        try:
-            estimator.load_fitted(directory)
-            return {"fit_s": 0.0, "fit_cache": "hit", "fit_key": key}
-        except Exception as exc:  # an unreadable entry is refitted, not fatal
-            reporter.message(f"cached state of {estimator.name} in {directory} unreadable ({exc}); refitting")
-            shutil.rmtree(directory, ignore_errors=True)
-    reporter.job_started(estimator.name, dataset.label, "fit", dataset.count(TRAIN_SPLIT, plan.protocol, plan.limit))
-
-    def counted(pairs: Iterable[Pair]) -> Iterator[Pair]:
-        for p in pairs:
-            yield p
-            reporter.advance(1)
-
-    estimator.prepare_fit(reporter=reporter, dataset_label=dataset.label, train_key=cache.cache_key(
-        {"dataset": dataset.fingerprint(), "protocol": plan.protocol.to_dict(), "train_limit": plan.limit}))
-    t0 = time.perf_counter()
-    estimator.fit(counted(dataset.pairs(TRAIN_SPLIT, plan.protocol, plan.limit)))
-    fit_s = time.perf_counter() - t0
-    cache.write_dir_atomically(directory, estimator.save_fitted)
-    return {"fit_s": fit_s, "fit_cache": "miss", "fit_key": key}
-
-
-def train(plan: RunPlan, reporter: Reporter | None = None) -> list[dict[str, Any]]:
-    """Fit every trainable estimator of the plan on each dataset's train split, into the cache.
-
-    What ``hmbench train`` does: the same fit (and cache key) as ``run``'s, without the test
-    split. Returns one row per estimator x dataset: ``status`` (ok, skipped or failed),
-    ``error``, and for ok rows ``fit_s``, ``fit_cache`` (hit or miss), ``fit_key``, ``fitted_dir``.
-    """
-    reporter = reporter or Reporter()
-    if plan.threads is not None:
-        threads.configure(plan.threads)
-    rows: list[dict[str, Any]] = []
-    for dataset_entry, arg in plan.datasets:
-        dataset = dataset_entry.load()(arg)
-        for entry in plan.estimators:
-            row: dict[str, Any] = {"estimator": entry.name, "dataset": dataset.label, "status": "ok", "error": None}
-            rows.append(row)
-            try:
-                job = set_up_job(entry, dataset, plan)
-                if not job.estimator.trainable:
-                    row.update(status="skipped", error="nothing to train (not a learned estimator, or given --weights)")
-                elif job.skip:
-                    row.update(status="skipped", error=job.skip)
-                else:
-                    info = _fit(job.estimator, dataset, plan, reporter)
-                    row.update(info, fitted_dir=str(cache.fitted_dir(entry.name, info["fit_key"])))
-            except Exception as exc:  # one broken estimator never takes down the others
-                error, trace = failure_text(exc)
-                row.update(status="failed", error=error, hint=getattr(exc, "hint", None), traceback=trace)
-    return rows
-
-
 def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
             test_pairs: Iterable[Pair] | None = None, executor: Executor | None = None,
             dataset_factory: Callable[[str | None], Dataset] | None = None,
@@ -242,7 +136,7 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
                                plugin_version=_distribution_version(entry.plugin))
     executor = executor or executors.LocalExecutor()
     try:
-        setup = set_up_job(entry, dataset, plan, train_dataset)
+        setup = fitting.set_up_job(entry, dataset, plan, train_dataset)
         estimator = setup.estimator
         result.estimator_info = {**estimator.describe(), "resolved_config": estimator.resolved_config()}
         if estimator.paper is not None:  # the leaderboard's reference table is made of these
@@ -253,7 +147,7 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         fit_info = {"fit_s": 0.0}
         if estimator.trainable:
             result.trained_on = (train_dataset or dataset).label
-            fit_info = _fit(estimator, train_dataset or dataset, plan, reporter)
+            fit_info = fitting.fit(estimator, train_dataset or dataset, plan, reporter)
         total = dataset.count(TEST_SPLIT, plan.protocol, plan.limit)
         reporter.job_started(entry.name, dataset.label, "estimate", total)
         job = _Job(entry, dataset, dataset_factory or type(dataset), plan, estimator, setup.recipe, fit_info,
@@ -334,7 +228,7 @@ class _Job:
             return [(s, evaluate_in_process, (self.estimator, pairs(s), plan.batch_size, reporter.advance))
                     for s in shards]
         fitted = None
-        if self.estimator.trainable:  # what _fit wrote or found in the cache, as the workers will load it
+        if self.estimator.trainable:  # what fitting.fit wrote or found in the cache, as the workers will load it
             fitted = FittedState.read(cache.fitted_dir(self.entry.name, self.fit_info["fit_key"]))
         shared = self.executor.share(fitted)
         factory, kwargs = self.recipe
@@ -429,7 +323,7 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
     reporter = reporter or Reporter()
     if plan.threads is not None:
         threads.configure(plan.threads)
-    train_dataset = open_train_on(plan)
+    train_dataset = fitting.open_train_on(plan)
     opened: dict[str, Dataset] = {}
     if plan.resume:
         run_file = Path(plan.out_dir) / results.RUN_FILE
@@ -490,29 +384,6 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
         status = "failed"
     writer.finish(status)
     return status, done
-
-
-def open_train_on(plan: RunPlan) -> Dataset | None:
-    """The dataset of ``--train-on``, opened once for the whole run (None without it).
-
-    Raises:
-        HmbenchError: it cannot be opened (before anything is written), or has no train split.
-    """
-    if plan.train_on is None:
-        return None
-    entry, arg = plan.train_on
-    label = entry.name if arg is None else f"{entry.name}:{arg}"
-    try:
-        dataset = entry.load()(arg)
-    except HmbenchError as exc:
-        raise HmbenchError(f"--train-on {label}: {exc}", hint=exc.hint) from exc
-    except Exception as exc:  # a dataset plugin's own failure, named as the user gave it
-        raise HmbenchError(f"--train-on {label} cannot be opened: {type(exc).__name__}: {exc}",
-                           hint="check the dataset's path and options") from exc
-    if TRAIN_SPLIT not in dataset.splits:
-        raise HmbenchError(f"--train-on {label} has no {TRAIN_SPLIT} split to train on",
-                           hint="name a dataset with training data, e.g. --train-on synthetic")
-    return dataset
 
 
 def parse_dataset_specs(spec: str) -> list[tuple[str, str | None]]:

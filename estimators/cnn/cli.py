@@ -74,7 +74,7 @@ def flow_difference_cmd(dataset_spec: str, profile: str, seed: int, limit: int |
     Uses the two estimators' cached fitted state (hmbench train flownet-last,flownet-only
     with the same options first).
     """
-    from hmbench import cache, plugins, runner
+    from hmbench import cache, fitting, plugins, runner
     from hmbench.errors import HmbenchError
     from hmbench.protocol import from_command_line
 
@@ -87,7 +87,7 @@ def flow_difference_cmd(dataset_spec: str, profile: str, seed: int, limit: int |
     models = []
     for cls in (FlowNetOnly, FlowNetLast):
         est = cls(profile=profile, seed=seed)
-        directory = cache.fitted_dir(est.name, runner._fit_key(est, dataset, protocol, train_limit))
+        directory = cache.fitted_dir(est.name, fitting.fit_key(est, dataset, protocol, train_limit))
         if not directory.is_dir():
             raise HmbenchError(f"{est.name} is not trained for {dataset.label} (profile {profile}, seed {seed})",
                                hint=f"run: hmbench train flownet-last,flownet-only --datasets {dataset_spec} "
