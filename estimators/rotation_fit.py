@@ -54,28 +54,22 @@ class RotationFit:
     """Result of ``fit_rotation`` for B pairs.
 
     Attributes:
-        R_rel: (B, 3, 3) relative rotation, first camera frame (``R_first^T R_second``).
-        rotvec: (B, 3) rotation vector of ``R_rel``, radians. Convention: camera axes x
-            right, y down, z forward; same as ``hmbench.geometry.matrix_to_rotvec``.
-        inliers: (B, N) bool, trusted vectors within ``tukey_c_px`` of the model.
-        inlier_fraction: (B,) fraction of the N points that are inliers.
-        coverage: (B,) in [0, 1], how well the weighted inliers cover the image blocks
-            (each block saturating at ``block_cap``); 1 for a fully explained image.
+        rotvec: (B, 3) rotation vector of the relative rotation ``R_rel = R_first^T
+            R_second``, radians. Convention: first camera frame, axes x right, y down, z
+            forward; same as ``hmbench.geometry.matrix_to_rotvec``.
+        coverage: (B,) in [0, 1], how well the weighted inliers (trusted vectors within
+            ``tukey_c_px`` of the model) cover the image blocks (each block saturating at
+            ``block_cap``); 1 for a fully explained image.
         evidence: (B,) the coverage all weighted vectors would give: the most any
             rotation could explain.
-        residual_px: (B, N) reprojection error of every vector under the fit, pixels.
         determined: (B,) bool, False where the data cannot fix the rotation: fewer than
             ``min_inliers`` inliers, or normal equations that are singular, ill-conditioned
             or not finite (one textured spot, non-finite input). Callers answer NaN there.
     """
 
-    R_rel: torch.Tensor
     rotvec: torch.Tensor
-    inliers: torch.Tensor
-    inlier_fraction: torch.Tensor
     coverage: torch.Tensor
     evidence: torch.Tensor
-    residual_px: torch.Tensor
     determined: torch.Tensor
 
 
@@ -381,16 +375,8 @@ def fit_rotation(
     eye = torch.eye(3, dtype=M.dtype, device=M.device).expand(B, 3, 3)
     M = torch.where(empty.view(B, 1, 1), eye, M)
     R_rel = M.transpose(-1, -2)
-    return RotationFit(
-        R_rel=R_rel,
-        rotvec=rotation_matrix_to_axis_angle(R_rel),
-        inliers=inliers,
-        inlier_fraction=inliers.to(M.dtype).mean(dim=1),
-        coverage=coverage,
-        evidence=evidence,
-        residual_px=e,
-        determined=determined,
-    )
+    return RotationFit(rotvec=rotation_matrix_to_axis_angle(R_rel), coverage=coverage, evidence=evidence,
+                       determined=determined)
 
 
 def _hypotheses_with_parallax(s1: torch.Tensor, s2: torch.Tensor, b1: torch.Tensor, b2: torch.Tensor,
