@@ -33,8 +33,8 @@ PER_FRAME_KEYS = {"CORI", "IORI", "GRAV"}
 # Firmware prefix (udta FIRM, e.g. "HD5.02.02.00.00") -> model name.
 MODELS = {
     "HD5": "HERO5 Black", "HD6": "HERO6 Black", "HD7": "HERO7 Black", "HD8": "HERO8 Black",
-    "H19": "HERO9 Black", "H21": "HERO10 Black", "H22": "HERO11 Black", "H23": "HERO12 Black",
-    "FS1": "Fusion",
+    "HD9": "HERO9 Black", "H19": "GoPro MAX",  # MAX firmware is H19.*; HERO9's is HD9.*
+    "H21": "HERO10 Black", "H22": "HERO11 Black", "H23": "HERO12 Black", "FS1": "Fusion",
 }
 # Documented GYRO/ACCL channel order of models without ORIN (GoPro's GPMF documentation);
 # compact form: a letter per channel naming GoPro's IMU axis, lower case = negated.
