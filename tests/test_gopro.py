@@ -271,6 +271,13 @@ def test_orin_sets_the_axis_order(tmp_path):
     np.testing.assert_allclose(rv / np.linalg.norm(rv), [0, 0, -1], atol=1e-6)
 
 
+@pytest.mark.parametrize("firmware,model", [("H19.03.02.00.00", "GoPro MAX"), ("HD9.01.01.60.00", "HERO9 Black"),
+                                            ("HD5.02.02.00.00", "HERO5 Black")])
+def test_the_firmware_names_the_model(tmp_path, firmware, model):
+    clip = build_gopro_mp4(tmp_path / "G.MP4", clip_frames(20), gyro_payloads(0.7, orin="ZXY"), firmware=firmware)
+    assert load_gopro(clip, "g").info["model"] == model
+
+
 def test_gpmf_without_gyro(tmp_path):
     clip = build_gopro_mp4(tmp_path / "G.MP4", clip_frames(40), gyro_payloads(1.3, with_gyro=False))
     with pytest.raises(HmbenchError, match="no GYRO samples") as info:
