@@ -7,7 +7,8 @@ wrong shape or sign are a broken estimator, not a hard pair: they fail the job.
 
 ``evaluate`` is what every executor runs, in-process or on a worker: the runner calls it on
 a whole test split or on one shard of it (``Evaluation.concat`` joins shards back in order),
-so predictions do not depend on where they were computed.
+so predictions do not depend on where they were computed. ``evaluate_batches`` yields the
+same evaluation batch by batch, for callers that stream their rows (``hmbench predict``).
 """
 
 from __future__ import annotations
@@ -79,6 +80,9 @@ class Evaluation:
     batch_cpu_s: list[float] = field(default_factory=list)
     batch_sizes: list[int] = field(default_factory=list)
     raised: RaisedPairs = field(default_factory=RaisedPairs)
+    #: (N, 2) float64 ``meta["t0_s"]``, ``meta["t1_s"]`` of each pair (seconds), or None
+    #: when a pair's dataset does not give them.
+    times_s: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -92,6 +96,7 @@ class Evaluation:
             return parts[0]
         omegas = [p.truth_omega_rad_s for p in parts]
         preds = [p.prediction_omega_rad_s for p in parts]
+        times = [p.times_s for p in parts]
         return cls(
             pair_ids=[i for p in parts for i in p.pair_ids],
             dt_s=np.concatenate([p.dt_s for p in parts]),
@@ -103,6 +108,7 @@ class Evaluation:
             batch_cpu_s=[s for p in parts for s in p.batch_cpu_s],
             batch_sizes=[s for p in parts for s in p.batch_sizes],
             raised=RaisedPairs.merge([p.raised for p in parts]),
+            times_s=np.concatenate(times) if all(t is not None for t in times) else None,
         )
 
     def timing(self) -> dict[str, Any]:
@@ -152,28 +158,33 @@ def _check_omegas(values: Any, n: int, estimator: str) -> np.ndarray:
 
 
 def evaluate(estimator: Estimator, pairs: Iterable[Pair], batch_size: int = 64,
-             on_batch: Callable[[int], None] | None = None) -> Evaluation:
+             on_batch: Callable[[int], None] | None = None, keep_unlabeled: bool = False) -> Evaluation:
     """Run ``estimator`` over ``pairs`` in batches, handing it pairs without ground truth.
 
-    Pairs whose ``truth`` is None are passed over (they cannot be scored). Only the
-    estimator's own call is timed; for a batch that raised, its pair-by-pair pass.
+    Pairs whose ``truth`` is None are passed over (they cannot be scored), unless
+    ``keep_unlabeled``: then they are estimated too, with NaN truth (what ``hmbench
+    predict`` needs). Only the estimator's own call is timed; for a batch that raised, its
+    pair-by-pair pass.
 
     Raises:
         InvalidPredictions: the estimator returned the wrong number or kind of values.
         KeyboardInterrupt: passed on at once, never recorded as a raised pair.
     """
-    ids: list[str] = []
-    dts: list[float] = []
-    truths: list[float] = []
-    preds: list[np.ndarray] = []
-    truth_omegas: list[np.ndarray | None] = []
-    pred_omegas: list[np.ndarray] = []
-    wall_s: list[float] = []
-    cpu_s: list[float] = []
-    sizes: list[int] = []
+    parts = []
+    for part in evaluate_batches(estimator, pairs, batch_size, keep_unlabeled):
+        parts.append(part)
+        if on_batch is not None:
+            on_batch(part.n)
+    return Evaluation.concat(parts) if parts else Evaluation([], *(np.zeros(0),) * 3, None, None)
+
+
+def evaluate_batches(estimator: Estimator, pairs: Iterable[Pair], batch_size: int = 64,
+                     keep_unlabeled: bool = False) -> Iterator[Evaluation]:
+    """``evaluate``, one ``Evaluation`` per batch as each finishes (so callers can stream rows)."""
     with_direction = estimator.gives_direction
-    raised = RaisedPairs()
-    for batch in _batches((p for p in pairs if p.truth is not None), batch_size):
+    kept = pairs if keep_unlabeled else (p for p in pairs if p.truth is not None)
+    for batch in _batches(kept, batch_size):
+        raised = RaisedPairs()
         blind = [p.blind() for p in batch]
         wall0, cpu0 = time.perf_counter(), time.process_time()
         try:
@@ -184,34 +195,21 @@ def evaluate(estimator: Estimator, pairs: Iterable[Pair], batch_size: int = 64,
             wall0, cpu0 = time.perf_counter(), time.process_time()
             values = _estimate_one_by_one(estimator, blind, with_direction, raised)
         wall1, cpu1 = time.perf_counter(), time.process_time()
-        if with_direction:
-            pred_omegas.append(values)
-            preds.append(np.degrees(np.linalg.norm(values, axis=1)))
-        else:
-            preds.append(values)
-        wall_s.append(wall1 - wall0)
-        cpu_s.append(cpu1 - cpu0)
-        sizes.append(len(batch))
-        for p in batch:
-            ids.append(p.pair_id)
-            dts.append(p.dt)
-            truths.append(float(p.truth))
-            truth_omegas.append(p.angular_velocity)
-        if on_batch is not None:
-            on_batch(len(batch))
-    have_truth_omega = bool(truth_omegas) and all(w is not None for w in truth_omegas)
-    return Evaluation(
-        pair_ids=ids,
-        dt_s=np.asarray(dts, dtype=np.float64),
-        truth_deg_s=np.asarray(truths, dtype=np.float64),
-        prediction_deg_s=np.concatenate(preds) if preds else np.zeros(0),
-        truth_omega_rad_s=np.stack(truth_omegas) if have_truth_omega else None,
-        prediction_omega_rad_s=np.concatenate(pred_omegas) if pred_omegas else None,
-        batch_wall_s=wall_s,
-        batch_cpu_s=cpu_s,
-        batch_sizes=sizes,
-        raised=raised,
-    )
+        omegas = [p.angular_velocity for p in batch]
+        times = [(p.meta.get("t0_s"), p.meta.get("t1_s")) for p in batch]
+        yield Evaluation(
+            pair_ids=[p.pair_id for p in batch],
+            dt_s=np.asarray([p.dt for p in batch], dtype=np.float64),
+            truth_deg_s=np.asarray([np.nan if p.truth is None else float(p.truth) for p in batch], dtype=np.float64),
+            prediction_deg_s=np.degrees(np.linalg.norm(values, axis=1)) if with_direction else values,
+            truth_omega_rad_s=np.stack(omegas) if all(w is not None for w in omegas) else None,
+            prediction_omega_rad_s=values if with_direction else None,
+            batch_wall_s=[wall1 - wall0],
+            batch_cpu_s=[cpu1 - cpu0],
+            batch_sizes=[len(batch)],
+            raised=raised,
+            times_s=np.asarray(times, dtype=np.float64) if all(None not in t for t in times) else None,
+        )
 
 
 def _estimate(estimator: Estimator, blind: list[Pair], with_direction: bool) -> np.ndarray:

@@ -102,6 +102,7 @@ class ShardTask:
     Attributes:
         job: identifies the job's estimator and fitted state; a worker reuses the
             estimator it built for the same ``job``.
+        keep_unlabeled: estimate pairs without truth too (``evaluate``'s option; predict).
     """
 
     job: str
@@ -115,6 +116,7 @@ class ShardTask:
     limit: int | None
     batch_size: int
     shard: Shard
+    keep_unlabeled: bool = False
 
 
 @dataclass
@@ -187,7 +189,8 @@ def run_shard(task: ShardTask, fitted: FittedState | None) -> ShardResult:
         start, stop = task.shard.start, task.shard.stop
         pairs = (dataset.pairs(task.split, task.protocol, task.limit) if stop is None
                  else dataset.pairs_range(task.split, task.protocol, start, stop))
-        return ShardResult(evaluate(estimator, pairs, task.batch_size), f"{socket.gethostname()}:{os.getpid()}")
+        return ShardResult(evaluate(estimator, pairs, task.batch_size, keep_unlabeled=task.keep_unlabeled),
+                           f"{socket.gethostname()}:{os.getpid()}")
 
     return guarded(work)
 
