@@ -1,4 +1,9 @@
-"""Registers hmbench's built-in dataset adapters through the public ``hmbench`` entry-point group."""
+"""Registers hmbench's built-in dataset adapters through the public ``hmbench`` entry-point group.
+
+``hmbench predict`` asks each registered dataset whether it ``opens`` a path, so the order
+here does not decide which one reads a file: ``gopro`` and ``recording`` recognise their
+sources (answer 2), ``video`` reads any other footage (answers 1).
+"""
 
 import hmbench
 
@@ -11,6 +16,8 @@ def register_datasets(register):
              summary="Your recordings: video or frames with gyro or orientation (recording:DIR, see README)")
     register("hmbench_datasets.gopro.dataset:GoProDataset", name="gopro",
              summary="GoPro MP4 files, truth from their embedded GPMF gyro (gopro:FILE_OR_DIR)")
+    register("hmbench_datasets.video.dataset:VideoDataset", name="video",
+             summary="Footage without a sensor, for hmbench predict: a video file or a folder of frames (video:PATH)")
 
 
 @hmbench.hookimpl

@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any, ClassVar
 
 from hmbench.cache import cache_key
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
+
+#: The split ``hmbench predict`` reads from a dataset that opened a bare path (``opens``):
+#: every pair of the source in time order, with truth where the source measured it (None
+#: elsewhere). Not listed in ``splits``, which are the benchmark's.
+PREDICT_SPLIT = "all"
 
 
 class Dataset:
@@ -23,6 +29,11 @@ class Dataset:
 
     A dataset is constructed from the text after the colon in ``--datasets NAME:ARG``
     (``None`` when there is no colon).
+
+    ``hmbench predict PATH`` opens PATH with the dataset whose ``opens(PATH)`` answers
+    highest, constructed with PATH as its ARG (plus ``?intrinsics=FILE``, ``?hfov=DEG`` or
+    ``?fps=N`` when the user gives ``--camera``, ``--hfov`` or ``--fps``), and reads its
+    ``PREDICT_SPLIT``.
     """
 
     name: ClassVar[str] = ""
@@ -32,6 +43,16 @@ class Dataset:
     #: True when ``pairs_range`` reads only what its pairs need; False when it falls back
     #: to streaming the split from its first pair (recorded in run.json).
     seekable: bool = False
+    #: False for sources that never carry truth (a bare video): ``hmbench predict`` then
+    #: writes no truth column for them.
+    has_truth: bool = True
+
+    @classmethod
+    def opens(cls, path: Path) -> int:
+        """How well this dataset reads ``path`` for ``hmbench predict``: 0 not at all (the
+        default), 1 as a generic reader (any video), 2 by recognising the source's own
+        metadata (a manifest, telemetry). The highest answer opens it."""
+        return 0
 
     def __init__(self, arg: str | None = None) -> None:
         self.arg = arg

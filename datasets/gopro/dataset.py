@@ -3,8 +3,10 @@
 ``--datasets gopro:FILE_OR_DIR[?OPTIONS]``: one MP4, or every MP4 in a folder (and below).
 Options as for ``recording`` (``train=``, ``test=``, ``train_fraction=``) plus
 ``lens=wide|medium|narrow|linear|superview`` (default intrinsics; a ``camera.json`` beside the
-file wins unless ``lens`` is given) and ``truth=gyro`` (use GYRO even when the file has
-CORI/IORI image orientations).
+file wins unless ``lens`` is given), ``truth=gyro`` (use GYRO even when the file has
+CORI/IORI image orientations), and ``intrinsics=FILE`` or ``hfov=DEG`` (intrinsics over all of
+these, as for ``recording``). ``hmbench predict FILE`` opens a GoPro file with telemetry as
+this dataset.
 
 Truth: from ``GYRO`` (integrated on SO(3)) for unstabilized clips. When the file carries
 ``CORI`` (camera orientation) and ``IORI`` (image orientation relative to the body), as
@@ -22,7 +24,8 @@ from pathlib import Path
 
 from hmbench.errors import HmbenchError
 from hmbench_datasets.gopro.lens import camera_for
-from hmbench_datasets.gopro.telemetry import IMU_TO_CAMERA, Telemetry, axis_order, channels_to_imu, read_telemetry
+from hmbench_datasets.gopro.telemetry import (IMU_TO_CAMERA, Telemetry, axis_order, channels_to_imu, has_telemetry,
+                                              read_telemetry)
 from hmbench_datasets.recording.dataset import RecordingDataset
 from hmbench_datasets.recording.frames import VideoFrames
 from hmbench_datasets.recording.problems import fail
@@ -101,7 +104,12 @@ class GoProDataset(RecordingDataset):
 
     name = "gopro"
     version = "1"
-    options = ("train", "test", "train_fraction", "lens", "truth")
+    options = ("train", "test", "train_fraction", "lens", "truth", "intrinsics", "hfov")
+
+    @classmethod
+    def opens(cls, path: Path) -> int:
+        """2 for an MP4 with a GPMF telemetry track (``Dataset.opens``); a plain video is ``video``'s."""
+        return 2 if path.is_file() and path.suffix in VIDEO_SUFFIXES and has_telemetry(path) else 0
 
     def _discover(self, root: Path) -> list[Recording]:
         lens, truth = self.opts.get("lens"), self.opts.get("truth")

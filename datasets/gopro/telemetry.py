@@ -155,6 +155,15 @@ def channels_to_imu(order: str) -> np.ndarray:
     return M
 
 
+def has_telemetry(path: str | Path) -> bool:
+    """True when ``path`` is an MP4 with a GPMF track (read from its index only; False for any unreadable file)."""
+    try:
+        tracks = mp4.read_tracks(Path(path))
+    except (HmbenchError, OSError):
+        return False
+    return any(t.sample_format == "gpmd" or (t.handler == "meta" and "MET" in t.handler_name) for t in tracks)
+
+
 def read_telemetry(path: str | Path, keys: tuple[str, ...] = ("GYRO", "CORI", "IORI")) -> Telemetry:
     """Read the GPMF streams ``keys`` of a GoPro MP4, with fitted sample times.
 

@@ -10,9 +10,16 @@
 - ``train_fraction=F``: split every recording in time instead: the first ``F`` of its
   duration is train, the rest test (pairs across the boundary are dropped and counted).
 
+- ``intrinsics=FILE`` (a camera.json) or ``hfov=DEG``: these intrinsics for every recording,
+  over the manifests' (``hmbench predict --camera``/``--hfov``).
+
 Without options a recording's split is its manifest's ``"split"``, else test. Trainable
 estimators need a train split; without one, ``pairs("train")`` raises an error that says
 how to get one, and the runner records the job as failed with that message.
+
+For ``hmbench predict`` a recording directory (or its recording.json) opens as this
+dataset; its ``PREDICT_SPLIT`` holds every pair of every recording, with truth where the
+sensor covers it.
 """
 
 from __future__ import annotations
@@ -24,11 +31,12 @@ from typing import Any
 
 import numpy as np
 
-from hmbench.dataset import Dataset
+from hmbench.dataset import PREDICT_SPLIT, Dataset
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 from hmbench_datasets.recording.frames import ImageFrames
+from hmbench_datasets.recording.intrinsics import named_camera
 from hmbench_datasets.recording.manifest import MANIFEST
 from hmbench_datasets.recording.problems import note
 from hmbench_datasets.recording.recording import PairPlan, Recording, load_recording, plan_pairs
@@ -57,13 +65,22 @@ class RecordingDataset(Dataset):
 
     name = "recording"
     version = "1"
-    options: tuple[str, ...] = ("train", "test", "train_fraction")
+    options: tuple[str, ...] = ("train", "test", "train_fraction", "intrinsics", "hfov")
+
+    @classmethod
+    def opens(cls, path: Path) -> int:
+        """2 for a recording directory or its recording.json (``Dataset.opens``)."""
+        return 2 if (path.is_file() and path.name == MANIFEST) or (path / MANIFEST).is_file() else 0
 
     def __init__(self, arg: str | None = None) -> None:
         super().__init__(arg)
         self.root, self.opts = parse_arg(arg, self.name, self.options)
         self.train_fraction = self._fraction(self.opts.get("train_fraction"))
         self.recordings: list[Recording] = self._discover(self.root)
+        for rec in self.recordings:  # the user's camera wins over the source's own
+            camera, camera_from = named_camera(self.opts, rec.frames.size, self.name)
+            if camera is not None:
+                rec.camera, rec.info["camera_from"] = camera, camera_from
         self._assign_splits()
         self.skipped: dict[str, dict[str, int]] = {}
         self._warned: set[tuple[str, Protocol]] = set()
@@ -125,15 +142,15 @@ class RecordingDataset(Dataset):
                          f"{', '.join(r.name for r in self.recordings)})")
 
     def _in_split(self, split: str) -> list[Recording]:
-        if self.train_fraction is not None:
+        if self.train_fraction is not None or split == PREDICT_SPLIT:
             return list(self.recordings)
         return [r for r in self.recordings if r.split == split]
 
     # -- pairs -------------------------------------------------------------------------
 
     def _plan(self, rec: Recording, split: str, protocol: Protocol) -> PairPlan:
-        plan = plan_pairs(rec, protocol.frame_step, protocol.pair_stride)
-        if self.train_fraction is None:
+        plan = plan_pairs(rec, protocol.frame_step, protocol.pair_stride, every=split == PREDICT_SPLIT)
+        if self.train_fraction is None or split == PREDICT_SPLIT:
             return plan
         t = rec.frames.times_s
         boundary = t[0] + self.train_fraction * (t[-1] - t[0])
@@ -144,7 +161,7 @@ class RecordingDataset(Dataset):
         return out
 
     def _plans(self, split: str, protocol: Protocol) -> list[tuple[Recording, PairPlan]]:
-        if split not in SPLITS:
+        if split not in (*SPLITS, PREDICT_SPLIT):
             raise HmbenchError(f"{self.label} has no split {split!r}", hint="splits are train and test")
         plans = [(rec, self._plan(rec, split, protocol)) for rec in self._in_split(split)]
         total: dict[str, int] = {}
@@ -155,7 +172,7 @@ class RecordingDataset(Dataset):
         return plans
 
     def count(self, split: str, protocol: Protocol, limit: int | None = None) -> int | None:
-        if split not in SPLITS:
+        if split not in (*SPLITS, PREDICT_SPLIT):
             return None
         n = sum(p.n for _, p in self._plans(split, protocol))
         return n if limit is None else min(n, limit)
@@ -231,10 +248,12 @@ class RecordingDataset(Dataset):
               camera) -> Pair:
         i0, i1 = int(plan.i0[k]), int(plan.i1[k])
         t0, t1 = float(plan.t0_s[k]), float(plan.t1_s[k])
-        return Pair(first=first, second=second, dt=t1 - t0, camera=camera, truth=float(plan.truth_deg_s[k]),
-                    angular_velocity=plan.omega_rad_s[k].copy(),
+        known = bool(np.isfinite(plan.truth_deg_s[k]))  # False only in PREDICT_SPLIT
+        return Pair(first=first, second=second, dt=t1 - t0, camera=camera,
+                    truth=float(plan.truth_deg_s[k]) if known else None,
+                    angular_velocity=plan.omega_rad_s[k].copy() if known else None,
                     meta={"sequence": rec.name, "frame0": i0, "frame1": i1, "t0_s": t0, "t1_s": t1,
-                          "truth_source": rec.track.source},
+                          "truth_source": rec.track.source if rec.track is not None else None},
                     pair_id=f"{rec.name}:{i0:06d}-{i1:06d}")
 
     # -- description ---------------------------------------------------------------------

@@ -21,6 +21,8 @@ from hmbench_datasets.recording.problems import fail, note, warn
 from hmbench_datasets.recording.tables import read_frames
 
 MP4_SUFFIXES = {".mp4", ".mov", ".m4v", ".3gp"}
+#: Files a folder of frames without a times file is made of (``ImageFrames.at_rate``).
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
 
 
 def _to_rgb(bgr: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -139,7 +141,11 @@ class VideoFrames(FrameSource):
 
 
 class ImageFrames(FrameSource):
-    """A folder of images (anything OpenCV reads) listed with their times in a CSV (``t_s,file``)."""
+    """A folder of images (anything OpenCV reads) listed with their times in a CSV (``t_s,file``).
+
+    ``at_rate`` lists a folder without a times file instead: its images in name order, at a
+    frame rate the user gives (``hmbench predict FOLDER --fps N``).
+    """
 
     def __init__(self, times_csv: str | Path, folder: str | Path, named_by: str = '"frames" in recording.json'):
         self.path = Path(times_csv)
@@ -147,6 +153,21 @@ class ImageFrames(FrameSource):
         if not self.folder.is_dir():
             raise fail(self.folder, "image folder not found", f"create it, or correct {named_by}")
         t, files, line = read_frames(self.path, named_by)
+        self._open(t, files, line)
+
+    @classmethod
+    def at_rate(cls, folder: str | Path, fps: float) -> "ImageFrames":
+        """Every image file in ``folder`` (``IMAGE_SUFFIXES``), in name order, ``1 / fps`` s apart."""
+        self = cls.__new__(cls)
+        self.path = self.folder = Path(folder)
+        files = sorted(f.name for f in self.folder.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
+        if not (np.isfinite(fps) and fps > 0):
+            raise fail(self.folder, f"--fps {fps:g} is not a frame rate", "give frames per second, e.g. --fps 30")
+        self._open(np.arange(len(files)) / float(fps), files, None)
+        return self
+
+    def _open(self, t: np.ndarray, files: Sequence[str], line: np.ndarray | None) -> None:
+        """Times (N,) s, file names relative to ``folder`` and their CSV lines (None: no CSV)."""
         if t.size < 2:
             raise fail(self.path, f"lists {t.size} frame(s); a pair needs at least two", "list every frame, one per row")
         self.times_s = t
@@ -156,16 +177,19 @@ class ImageFrames(FrameSource):
         if missing:
             k = missing[0]
             raise fail(self.path, f"{len(missing)} listed image(s) do not exist, the first {self.files[k]}",
-                       f"check the file names, relative to {self.folder}", line=int(line[k]))
+                       f"check the file names, relative to {self.folder}", line=self._line(k))
         first = self._read(0)
         self.size = (first.shape[1], first.shape[0])
         self._bytes = int(sum(f.stat().st_size for f in self.files))
+
+    def _line(self, k: int) -> int | None:
+        return None if self.lines is None else int(self.lines[k])
 
     def _read(self, k: int) -> np.ndarray:
         bgr = cv2.imread(str(self.files[k]), cv2.IMREAD_COLOR)
         if bgr is None:
             raise fail(self.path, f"image {self.files[k]} cannot be read (not an image, or damaged)",
-                       "replace it, or delete its row (its pairs are then skipped)", line=int(self.lines[k]))
+                       "replace it, or delete its row (its pairs are then skipped)", line=self._line(k))
         return bgr
 
     def iter_frames(self, indices: Sequence[int], width: int, height: int) -> Iterator[tuple[int, np.ndarray]]:
@@ -176,9 +200,10 @@ class ImageFrames(FrameSource):
                 raise fail(self.path, f"image {self.files[k]} is {bgr.shape[1]}x{bgr.shape[0]}, but {self.files[0]} is "
                            f"{self.size[0]}x{self.size[1]}; one recording needs one frame size",
                            "resize all frames to one size (the intrinsics assume it), or split the recording",
-                           line=int(self.lines[k]))
+                           line=self._line(k))
             yield k, _to_rgb(bgr, width, height)
 
     def info(self) -> dict[str, Any]:
-        return {"frames_csv": str(self.path), "folder": str(self.folder), "frames": int(self.times_s.size),
-                "size": list(self.size), "bytes": self._bytes}
+        return {"frames_csv": str(self.path) if self.lines is not None else None, "folder": str(self.folder),
+                "frames": int(self.times_s.size), "size": list(self.size), "bytes": self._bytes,
+                **({"fps": float(1.0 / (self.times_s[1] - self.times_s[0]))} if self.lines is None else {})}

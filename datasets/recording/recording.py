@@ -31,7 +31,7 @@ class Recording:
         name: unique within a dataset (the folder or file name); prefixes pair ids.
         frames: the picture source.
         track: orientations with times already on the video clock
-            (``t_video = t_sensor - time_offset_s``).
+            (``t_video = t_sensor - time_offset_s``); None for footage without a sensor.
         camera: intrinsics at ``camera.width x camera.height``, or None.
         split: ``"train"``, ``"test"`` or None (decided by the dataset).
         time_offset_s: the offset applied to the sensor times.
@@ -40,7 +40,7 @@ class Recording:
 
     name: str
     frames: FrameSource
-    track: OrientationTrack
+    track: OrientationTrack | None
     camera: Camera | None
     split: str | None = None
     time_offset_s: float = 0.0
@@ -49,11 +49,12 @@ class Recording:
     def describe(self) -> dict[str, Any]:
         """Protocol-independent summary: sources, coverage, gaps."""
         t = self.frames.times_s
-        outside = int(np.sum(self.track.segment(t) < 0))
-        return {"name": self.name, "split": self.split, "truth_source": self.track.source,
+        track = self.track
+        outside = int(t.size if track is None else np.sum(track.segment(t) < 0))
+        return {"name": self.name, "split": self.split, "truth_source": None if track is None else track.source,
                 "time_offset_s": self.time_offset_s, "frames": int(t.size),
                 "duration_s": round(float(t[-1] - t[0]), 6),
-                "frames_outside_sensor": outside, "sensor_gaps": int(len(self.track.gaps)),
+                "frames_outside_sensor": outside, "sensor_gaps": 0 if track is None else int(len(track.gaps)),
                 "camera": None if self.camera is None else [self.camera.fx, self.camera.fy, self.camera.cx,
                                                              self.camera.cy, self.camera.width, self.camera.height],
                 **self.frames.info(), **self.info}
@@ -63,7 +64,8 @@ class Recording:
 class PairPlan:
     """The pairs of one recording under one frame step and stride.
 
-    Arrays are (M,): frame indices ``i0``, ``i1``; times ``t0_s``, ``t1_s``; ``truth_deg_s``;
+    Arrays are (M,): frame indices ``i0``, ``i1``; times ``t0_s``, ``t1_s``; ``truth_deg_s``
+    (NaN where the sensor does not cover the pair, see ``plan_pairs``' ``every``);
     ``omega_rad_s`` is (M, 3) in the first camera's frame. ``skipped`` counts dropped
     candidates by reason (``SKIP_REASONS``).
     """
@@ -85,23 +87,34 @@ class PairPlan:
         return int(self.i0.size)
 
 
-def plan_pairs(rec: Recording, frame_step: int, stride: int) -> PairPlan:
-    """Candidate pairs ``(i, i + frame_step)`` every ``stride`` frames, kept where the sensor covers them."""
+def plan_pairs(rec: Recording, frame_step: int, stride: int, every: bool = False) -> PairPlan:
+    """Candidate pairs ``(i, i + frame_step)`` every ``stride`` frames, kept where the sensor covers them.
+
+    ``every`` keeps the others too, with NaN truth (what ``hmbench predict`` reads: truth is
+    never needed there); nothing is then counted as skipped.
+    """
     t = rec.frames.times_s
     i0 = np.arange(0, max(t.size - frame_step, 0), stride, dtype=np.int64)
     i1 = i0 + frame_step
     t0, t1 = t[i0], t[i1]
-    s0, s1 = rec.track.segment(t0), rec.track.segment(t1)
-    not_covered = (s0 < 0) | (s1 < 0)
-    gap = ~not_covered & (s0 != s1)
-    keep = ~not_covered & ~gap
-    i0, i1, t0, t1 = i0[keep], i1[keep], t0[keep], t1[keep]
-    rotvec = rec.track.relative_rotvec(t0, t1) if i0.size else np.zeros((0, 3))
+    if rec.track is None:
+        not_covered, gap = np.ones(i0.size, dtype=bool), np.zeros(i0.size, dtype=bool)
+    else:
+        s0, s1 = rec.track.segment(t0), rec.track.segment(t1)
+        not_covered = (s0 < 0) | (s1 < 0)
+        gap = ~not_covered & (s0 != s1)
+    known = ~not_covered & ~gap
+    keep = np.ones(i0.size, dtype=bool) if every else known
+    i0, i1, t0, t1, known = i0[keep], i1[keep], t0[keep], t1[keep], known[keep]
+    rotvec = np.full((i0.size, 3), np.nan)
+    if known.any():
+        rotvec[known] = rec.track.relative_rotvec(t0[known], t1[known])
     dt = t1 - t0
-    omega = rotvec / dt[:, None] if i0.size else rotvec
-    truth = np.degrees(np.linalg.norm(rotvec, axis=1)) / dt if i0.size else np.zeros(0)
-    return PairPlan(i0, i1, t0, t1, truth, omega,
-                    {"not_covered": int(not_covered.sum()), "sensor_gap": int(gap.sum())})
+    omega = rotvec / dt[:, None]
+    truth = np.degrees(np.linalg.norm(rotvec, axis=1)) / dt
+    skipped = {"not_covered": 0, "sensor_gap": 0} if every else \
+        {"not_covered": int(not_covered.sum()), "sensor_gap": int(gap.sum())}
+    return PairPlan(i0, i1, t0, t1, truth, omega, skipped)
 
 
 def _stat(path: Path) -> dict[str, Any]:

@@ -1,0 +1,54 @@
+"""The camera a user names in a dataset argument, over the source's own: ``intrinsics=FILE`` or ``hfov=DEG``.
+
+What ``hmbench predict --camera camera.json`` and ``--hfov DEG`` become (``?intrinsics=...``,
+``?hfov=...``), for any source read through ``RecordingDataset``: recordings, GoPro files
+and bare video. ``camera.json`` holds what a manifest's ``"camera"`` holds (see
+``manifest.read_camera``); ``hfov`` is a centred camera with square pixels at the frames'
+size. A ``camera.json`` beside a file, named after it or not, is the next choice.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from hmbench.errors import HmbenchError
+from hmbench.pair import Camera
+from hmbench_datasets.recording.manifest import read_camera
+
+
+def named_camera(opts: dict[str, str], size: tuple[int, int], dataset: str) -> tuple[Camera | None, str | None]:
+    """The camera ``opts`` name (``intrinsics=FILE`` or ``hfov=DEG``), at ``size`` (width, height) px for ``hfov``.
+
+    Returns the camera and where it came from (for the results), or (None, None).
+
+    Raises:
+        HmbenchError: both given, a missing or malformed camera file, or an hfov outside (0, 180).
+    """
+    file, hfov = opts.get("intrinsics"), opts.get("hfov")
+    if file is not None and hfov is not None:
+        raise HmbenchError(f"{dataset}: intrinsics={file} and hfov={hfov} both name the camera",
+                           hint="give one: --camera camera.json or --hfov DEG")
+    if file is not None:
+        path = Path(file).expanduser()
+        return read_camera(path.name, path, path.parent), str(path)
+    if hfov is not None:
+        try:
+            hfov_deg = float(hfov)
+        except ValueError:
+            hfov_deg = math.nan
+        if not 0.0 < hfov_deg < 180.0:
+            raise HmbenchError(f"{dataset}: hfov={hfov!r} is not a horizontal field of view in degrees",
+                               hint="give a number between 0 and 180, e.g. --hfov 90")
+        return Camera.from_fov(size[0], size[1], hfov_deg), f"hfov {hfov_deg:g} deg"
+    return None, None
+
+
+def camera_beside(path: Path) -> tuple[Camera | None, str | None]:
+    """``<name>.camera.json`` beside a file, or ``camera.json`` beside it (inside, for a folder)."""
+    folder = path if path.is_dir() else path.parent
+    candidates = ([] if path.is_dir() else [path.with_suffix(".camera.json")]) + [folder / "camera.json"]
+    for candidate in candidates:
+        if candidate.is_file():
+            return read_camera(candidate.name, candidate, candidate.parent), str(candidate)
+    return None, None
