@@ -1,0 +1,162 @@
+"""``hmbench predict PATH... --estimator NAME``: head speed of the user's own footage, as CSV.
+
+The command takes ``run``'s shared options (declared once in ``cli``: protocol, seed,
+device, ``--option``, ``--train-on``, ``--weights``, executors, plugins' run options) and
+builds the same ``RunPlan`` with ``cli._plan``; ``prediction`` does the work. Rows are
+streamed to stdout, or to a temporary file beside ``--out`` that is renamed into place
+only when every pair is done, so a failure leaves no half-written CSV. ``hmbench.predict``
+(``hmbench.api``) runs the same body from Python.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import IO, Any
+
+import click
+import pandas as pd
+
+from hmbench import results
+from hmbench.cli import _RUN_ONLY, _RUN_OPTIONS, _SHARED, _Option, _plan, _with, main
+from hmbench.cli_output import RichReporter, err, progress
+
+#: ``run``'s shared options that predict takes: all but --datasets (the PATHs say what to read).
+_FROM_SHARED = tuple(o for o in _SHARED if "--datasets" not in o.flags)
+_FROM_RUN = tuple(o for o in _RUN_ONLY if o.flags[0] in
+                  ("--weights", "--batch-size", "--executor", "--workers", "--scheduler", "--retries", "--shard-size"))
+#: Where run trains by default: the example a learned estimator's error gives for --train-on.
+_DEFAULT_DATASETS = next(o for o in _SHARED if "--datasets" in o.flags).attrs["default"]
+
+_PREDICT_ONLY = (
+    _Option("--estimator", "-e", required=True, metavar="NAME", help="the estimator to run (see hmbench list)"),
+    _Option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="FILE.csv",
+            help="write the CSV here, atomically  [default: stdout]"),
+    _Option("--plot", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="FILE.png",
+            help="also draw head speed over time (with the sensor's truth, where there is one)"),
+    _Option("--camera", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+            metavar="camera.json", help="intrinsics: width, height and fx, fy, cx, cy (or hfov_deg); over the "
+                                        "source's own"),
+    _Option("--hfov", type=click.FloatRange(0, 180, min_open=True, max_open=True), default=None, metavar="DEG",
+            help="horizontal field of view of a centred pinhole camera; over the source's own"),
+    _Option("--fps", type=click.FloatRange(0, min_open=True), default=None,
+            help="frame rate of a folder of frames that has no frames.csv"),
+    _Option("--stride", type=click.IntRange(min=1), default=1, show_default=True,
+            help="frames between the first frames of consecutive pairs (1: every frame starts a pair)"),
+)
+#: Plugins' run options, less any that would take one of predict's own flags.
+_PLUGIN_OPTIONS = [o for o in _RUN_OPTIONS if o.flag not in {f for opt in _PREDICT_ONLY for f in opt.flags}]
+
+
+@main.command("predict")
+@click.argument("paths", nargs=-1, required=True, metavar="PATH...")
+@_with(_PREDICT_ONLY)
+@_with(_FROM_RUN)
+@_with(_FROM_SHARED)
+@_with(_PLUGIN_OPTIONS)
+def predict(**params: Any) -> None:
+    """Estimate head speed for every pair of your own footage: no IMU needed.
+
+    PATH is a video file, a folder of frames (with frames.csv, or --fps), a recording
+    directory, a GoPro MP4, or NAME:ARG for a dataset. One CSV row per pair: source,
+    pair_id, t0_s, t1_s, speed_deg_s, the angular velocity where the estimator gives it
+    (wx_rad_s, wy_rad_s, wz_rad_s), truth_deg_s where the source has a sensor, and the
+    estimator and resolution. Pairs are --frame-step frames apart, one every --stride frames.
+    """
+    predict_rows(params, keep=False)
+
+
+def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
+    """The body of ``hmbench predict`` and ``hmbench.predict``, ``params`` as the command's (consumed).
+
+    ``keep``: return the rows as a DataFrame, and write a CSV only to ``out`` (never stdout).
+    """
+    from hmbench import executors, plugins, prediction, runner
+
+    paths, name = params.pop("paths"), params.pop("estimator")
+    out_path, plot = params.pop("out"), params.pop("plot")
+    camera = params.pop("camera")
+    query = {key: str(value) for key, value in (("intrinsics", camera and Path(camera).resolve()),
+                                                ("hfov", params.pop("hfov")), ("fps", params.pop("fps")))
+             if value is not None}
+    stride = params.pop("stride")
+    entry = plugins.estimator_registry().get(name)
+    registry = plugins.dataset_registry()
+    sources = [prediction.open_source(str(p), registry, query) for p in paths]
+    executor, workers, scheduler = params.pop("executor"), params.pop("workers"), params.pop("scheduler")
+    run_fields = {key: params.pop(key) for key in ("batch_size", "retries", "shard_size")}
+    plan = _plan(params, [entry], datasets=[(s.entry, s.arg) for s in sources], out_dir=Path("."),
+                 executor=executor, workers=workers, scheduler=scheduler, **run_fields)
+    runner.check_shard_size(plan)
+    train_hint = (f"give --weights PATH (a checkpoint), or --train-on DATASET to use the state `hmbench train "
+                  f"{name} --datasets DATASET` cached (it trains first when nothing is), e.g. --train-on "
+                  f"{_DEFAULT_DATASETS}")
+    kept: list[pd.DataFrame] | None = [] if keep or plot else None
+    with executors.create(executor, workers, scheduler) as pool, \
+            _CsvOut(out_path, to_stdout=not keep) as csv, progress() as bars:
+        def write(frame: pd.DataFrame) -> None:
+            csv.write(frame)
+            if kept is not None:
+                kept.append(frame)
+
+        n = prediction.predict(plan, sources, write, header=csv.set_header, stride=stride,
+                               reporter=RichReporter(bars), executor=pool, train_hint=train_hint)
+    frame = pd.concat(kept, ignore_index=True) if kept else pd.DataFrame(columns=csv.columns)
+    if plot is not None:
+        from hmbench import predict_figure
+
+        plot.parent.mkdir(parents=True, exist_ok=True)
+        predict_figure.write_plot(frame, name, plot)
+    written = [str(p) for p in (out_path, plot) if p is not None] or ([] if keep else ["stdout"])
+    err.print(f"hmbench predict: {n} pairs of {len(sources)} source(s) with {name}"
+              + (f" -> {', '.join(written)}" if written else ""), highlight=False)
+    return frame if keep else None
+
+
+class _CsvOut:
+    """CSV rows to ``path`` through a temporary file beside it, renamed into place on success
+    (removed on failure); or to stdout when ``path`` is None and ``to_stdout``; else nowhere."""
+
+    def __init__(self, path: Path | None, to_stdout: bool):
+        self.path, self.to_stdout = path, to_stdout
+        self.columns: list[str] = []
+        self._file: IO[str] | None = None
+        self._tmp: str | None = None
+        self._started = False
+
+    def __enter__(self) -> "_CsvOut":
+        if self.path is not None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd, self._tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
+            self._file = os.fdopen(fd, "w", newline="", encoding="utf-8")
+        elif self.to_stdout:
+            self._file = sys.stdout
+        return self
+
+    def set_header(self, columns: list[str]) -> None:
+        self.columns = list(columns)
+
+    def write(self, frame: pd.DataFrame) -> None:
+        if self._file is not None:
+            frame.to_csv(self._file, header=not self._started, index=False, lineterminator="\n")
+            self._started = True
+
+    def __exit__(self, exc_type: Any, *exc: Any) -> None:
+        if self._file is None:
+            return
+        if not self._started and exc_type is None:  # no pairs: the header alone
+            pd.DataFrame(columns=self.columns).to_csv(self._file, index=False, lineterminator="\n")
+        self._file.flush()
+        if self._tmp is None:
+            return
+        try:
+            os.fsync(self._file.fileno())
+        finally:
+            self._file.close()
+        if exc_type is None:
+            os.chmod(self._tmp, 0o666 & ~results._umask())  # mkstemp makes 0600; results are for sharing
+            os.replace(self._tmp, self.path)
+        else:
+            Path(self._tmp).unlink(missing_ok=True)
