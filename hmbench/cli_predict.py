@@ -41,7 +41,7 @@ _PREDICT_ONLY = (
                                         "source's own"),
     _Option("--hfov", type=click.FloatRange(0, 180, min_open=True, max_open=True), default=None, metavar="DEG",
             help="horizontal field of view of a centred pinhole camera; over the source's own"),
-    _Option("--fps", type=click.FloatRange(0, min_open=True), default=None,
+    _Option("--fps", type=click.FloatRange(0, min_open=True), default=None, metavar="N",
             help="frame rate of a folder of frames that has no frames.csv"),
     _Option("--stride", type=click.IntRange(min=1), default=1, show_default=True,
             help="frames between the first frames of consecutive pairs (1: every frame starts a pair)"),
