@@ -5,16 +5,22 @@ BIN := $(VENV)/bin
 # The CPU wheel on this machine's disk; an unpinned torch would pull a CUDA build of several GB.
 TORCH := torch==2.13.0
 STAMP := $(VENV)/.installed
+# The Aria VRS reader for the aria: dataset and its tests, installed without its declared
+# dependencies: those (jupyter, rerun-sdk, pyarrow, moviepy, plotly) add about 1.2 GB for the
+# library's viewers and notebooks, while the reader hmbench uses needs only numpy (13 MB
+# wheel, 47 MB installed). A user who wants the whole package: pip install 'hmbench[aria]'.
+ARIA := projectaria-tools==2.3.0
 
 .PHONY: setup run test bench clean
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml Makefile
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet $(TORCH)
 	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet --no-deps $(ARIA)
 	touch $(STAMP)
 
 # The main job: every registered estimator on the embedded synthetic dataset, then the

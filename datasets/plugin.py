@@ -16,6 +16,8 @@ def register_datasets(register):
              summary="Your recordings: video or frames with gyro or orientation (recording:DIR, see README)")
     register("hmbench_datasets.gopro.dataset:GoProDataset", name="gopro",
              summary="GoPro MP4 files, truth from their embedded GPMF gyro (gopro:FILE_OR_DIR)")
+    register("hmbench_datasets.aria.dataset:AriaDataset", name="aria",
+             summary="Project Aria VRS files (AEA, ADT, Ego-Exo4D, HOT3D, Nymeria); truth from MPS or the gyro (aria:FILE_OR_DIR)")
     register("hmbench_datasets.video.dataset:VideoDataset", name="video",
              summary="Footage without a sensor, for hmbench predict: a video file or a folder of frames (video:PATH)")
 
