@@ -222,7 +222,7 @@ def test_gyro_truth_timing_axes_and_defaults_on_a_hand_made_clip(clip):
         np.testing.assert_allclose(p.angular_velocity / np.linalg.norm(p.angular_velocity), [0, -1, 0], atol=1e-6)
     rec = ds.config()["recordings"][0]
     assert rec["truth_source"] == "gopro-gyro" and rec["axis_order"] == "ZXY"
-    assert rec["camera_from"] == "default for lens mode 'wide'"
+    assert rec["camera_from"] == "default for lens mode 'wide'" and rec["intrinsics"] == "lens default"
     assert pairs[0].camera.fx == pytest.approx(default_camera(64, 36).fx)
     assert pairs[0].pair_id == "GOPR0001:000000-000005"
 
@@ -231,6 +231,12 @@ def test_camera_json_beside_the_file_and_the_lens_option(clip):
     (clip.parent / "camera.json").write_text(json.dumps({"width": 64, "height": 36, "fx": 50, "fy": 50, "cx": 31.5, "cy": 17.5}))
     rec = load_gopro(clip, "c")
     assert rec.camera.fx == 50 and rec.info["camera_from"].endswith("camera.json")
+    assert rec.info["intrinsics"] == "given"
+    fitted = {"width": 64, "height": 36, "fx": 52, "fy": 52, "cx": 31.5, "cy": 17.5,
+              "source": "fitted from the gyro by hmbench sync --fit-camera (9 pairs, 30 degrees of pitch and yaw)"}
+    clip.with_suffix(".camera.json").write_text(json.dumps(fitted))  # the file's own wins over the folder's
+    rec = load_gopro(clip, "c")
+    assert rec.camera.fx == 52 and rec.info["intrinsics"] == "fitted"
     linear = GoProDataset(f"{clip}?lens=linear").recordings[0]
     assert linear.camera.hfov_deg == pytest.approx(86.0)
     with pytest.raises(HmbenchError, match="unknown lens mode"):

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from hmbench.errors import HmbenchError
 from hmbench.pair import Camera
-from hmbench_datasets.recording.manifest import read_camera
+from hmbench_datasets.recording.intrinsics import Provenance, camera_beside
 
 # mode -> (horizontal field of view in degrees at 16:9, projection)
 LENS_MODES = {
@@ -39,13 +39,16 @@ def default_camera(width: int, height: int, lens: str = DEFAULT_LENS) -> Camera:
     return Camera(fx=f, fy=f, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0, width=width, height=height)
 
 
-def camera_for(video: Path, width: int, height: int, lens: str | None) -> tuple[Camera, str]:
-    """Intrinsics for a GoPro file: ``<name>.camera.json`` or ``camera.json`` beside it, else the lens default.
+def camera_for(video: Path, width: int, height: int, lens: str | None) -> tuple[Camera, Provenance]:
+    """Intrinsics for a GoPro file: ``<name>.camera.json`` or ``camera.json`` beside it (given,
+    or fitted by ``hmbench sync --fit-camera``), else the lens default.
 
-    Returns the camera and where it came from (for the results).
+    Returns the camera and where it came from (``intrinsics.Provenance``, for the results).
     """
-    for candidate in (video.with_suffix(".camera.json"), video.parent / "camera.json"):
-        if candidate.is_file() and lens is None:
-            return read_camera(candidate.name, candidate, candidate.parent), str(candidate)
+    if lens is None:
+        camera, provenance = camera_beside(video)
+        if camera is not None:
+            return camera, provenance
     mode = lens or DEFAULT_LENS
-    return default_camera(width, height, mode), f"default for lens mode {mode!r}"
+    return default_camera(width, height, mode), {"camera_from": f"default for lens mode {mode!r}",
+                                                 "intrinsics": "lens default"}

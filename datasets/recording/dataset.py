@@ -78,9 +78,10 @@ class RecordingDataset(Dataset):
         self.train_fraction = self._fraction(self.opts.get("train_fraction"))
         self.recordings: list[Recording] = self._discover(self.root)
         for rec in self.recordings:  # the user's camera wins over the source's own
-            camera, camera_from = named_camera(self.opts, rec.frames.size, self.name)
+            camera, provenance = named_camera(self.opts, rec.frames.size, self.name)
             if camera is not None:
-                rec.camera, rec.info["camera_from"] = camera, camera_from
+                rec.camera = camera
+                rec.info.update(provenance)
         self._assign_splits()
         self.skipped: dict[str, dict[str, int]] = {}
         self._warned: set[tuple[str, Protocol]] = set()

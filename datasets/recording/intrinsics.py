@@ -14,13 +14,18 @@ from pathlib import Path
 
 from hmbench.errors import HmbenchError
 from hmbench.pair import Camera
-from hmbench_datasets.recording.manifest import read_camera
+from hmbench_datasets.recording.manifest import camera_kind, read_camera
 
 
-def named_camera(opts: dict[str, str], size: tuple[int, int], dataset: str) -> tuple[Camera | None, str | None]:
+#: Where a camera came from, for the results: ``camera_from`` (a file, or how it was made) and
+#: ``intrinsics``, one of "given", "fitted" (``hmbench sync --fit-camera``) or "lens default".
+Provenance = dict[str, str]
+
+
+def named_camera(opts: dict[str, str], size: tuple[int, int], dataset: str) -> tuple[Camera | None, Provenance]:
     """The camera ``opts`` name (``intrinsics=FILE`` or ``hfov=DEG``), at ``size`` (width, height) px for ``hfov``.
 
-    Returns the camera and where it came from (for the results), or (None, None).
+    Returns the camera and its ``Provenance``, or (None, {}).
 
     Raises:
         HmbenchError: both given, a missing or malformed camera file, or an hfov outside (0, 180).
@@ -30,8 +35,7 @@ def named_camera(opts: dict[str, str], size: tuple[int, int], dataset: str) -> t
         raise HmbenchError(f"{dataset}: intrinsics={file} and hfov={hfov} both name the camera",
                            hint="give one: --camera camera.json or --hfov DEG")
     if file is not None:
-        path = Path(file).expanduser()
-        return read_camera(path.name, path, path.parent), str(path)
+        return camera_file(Path(file).expanduser())
     if hfov is not None:
         try:
             hfov_deg = float(hfov)
@@ -40,15 +44,22 @@ def named_camera(opts: dict[str, str], size: tuple[int, int], dataset: str) -> t
         if not 0.0 < hfov_deg < 180.0:
             raise HmbenchError(f"{dataset}: hfov={hfov!r} is not a horizontal field of view in degrees",
                                hint="give a number between 0 and 180, e.g. --hfov 90")
-        return Camera.from_fov(size[0], size[1], hfov_deg), f"hfov {hfov_deg:g} deg"
-    return None, None
+        return Camera.from_fov(size[0], size[1], hfov_deg), {"camera_from": f"hfov {hfov_deg:g} deg",
+                                                             "intrinsics": "given"}
+    return None, {}
 
 
-def camera_beside(path: Path) -> tuple[Camera | None, str | None]:
+def camera_beside(path: Path) -> tuple[Camera | None, Provenance]:
     """``<name>.camera.json`` beside a file, or ``camera.json`` beside it (inside, for a folder)."""
     folder = path if path.is_dir() else path.parent
     candidates = ([] if path.is_dir() else [path.with_suffix(".camera.json")]) + [folder / "camera.json"]
     for candidate in candidates:
         if candidate.is_file():
-            return read_camera(candidate.name, candidate, candidate.parent), str(candidate)
-    return None, None
+            return camera_file(candidate)
+    return None, {}
+
+
+def camera_file(path: Path) -> tuple[Camera, Provenance]:
+    """The camera of a camera.json, and whether it was given or fitted."""
+    return read_camera(path.name, path, path.parent), {"camera_from": str(path),
+                                                       "intrinsics": camera_kind(path.name, path.parent)}

@@ -51,6 +51,7 @@ class Manifest:
     gyro: SensorSpec | None = None
     orientation: SensorSpec | None = None
     camera: Camera | None = None
+    camera_kind: str | None = None  # "given" or "fitted" (see camera_kind)
     time_offset_s: float = 0.0
     split: str | None = None
     truth_source: str | None = None
@@ -59,6 +60,22 @@ class Manifest:
     @property
     def root(self) -> Path:
         return self.path.parent
+
+
+#: The ``source`` of a camera.json that ``hmbench sync --fit-camera`` wrote starts with this.
+FITTED_SOURCE = "fitted from the gyro by hmbench sync --fit-camera"
+
+
+def camera_kind(value: Any, root: Path) -> str:
+    """How a manifest's ``camera`` value (an object, or a JSON file's name in ``root``) was made:
+    ``"fitted"`` (by ``hmbench sync --fit-camera``, its ``source`` says so) or ``"given"``."""
+    if isinstance(value, str):
+        try:
+            value = json.loads((root / value).read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return "given"
+    source = value.get("source") if isinstance(value, dict) else None
+    return "fitted" if isinstance(source, str) and source.startswith(FITTED_SOURCE) else "given"
 
 
 def read_camera(value: Any, where: Path, root: Path) -> Camera:
@@ -159,10 +176,10 @@ def load_manifest(path: str | Path, name: str | None = None) -> Manifest:
         m.gyro = _sensor(raw["gyro"], "gyro", path)
     if "orientation" in raw:
         m.orientation = _sensor(raw["orientation"], "orientation", path)
-    if "camera" in raw:
-        m.camera = read_camera(raw["camera"], path, root)
-    elif (root / "camera.json").is_file():
-        m.camera = read_camera("camera.json", path, root)
+    camera_value = raw["camera"] if "camera" in raw else "camera.json" if (root / "camera.json").is_file() else None
+    if camera_value is not None:
+        m.camera = read_camera(camera_value, path, root)
+        m.camera_kind = camera_kind(camera_value, root)
     offset = raw.get("time_offset_s", 0.0)
     if not isinstance(offset, (int, float)) or isinstance(offset, bool) or not np.isfinite(offset):
         raise fail(path, '"time_offset_s" must be a number of seconds', "t_video = t_sensor - time_offset_s; use 0 if in sync")

@@ -152,7 +152,8 @@ def load_recording(manifest_path: str | Path, name: str | None = None) -> Record
         track = track_from_quaternions(t - m.time_offset_s, q, max_gap_s=spec.max_gap_s, axes=spec.axes,
                                        source="orientation")
     rec = Recording(name=m.name, frames=frames, track=track, camera=m.camera, split=m.split,
-                    time_offset_s=m.time_offset_s, info={"manifest": str(m.path), "sensor": _stat(spec.file)})
+                    time_offset_s=m.time_offset_s, info={"manifest": str(m.path), "sensor": _stat(spec.file),
+                                                         **({"intrinsics": m.camera_kind} if m.camera else {})})
     ft = frames.times_s
     if track.t_s[-1] < ft[0] or track.t_s[0] > ft[-1]:
         raise fail(spec.file, f"sensor times {track.t_s[0]:.3f}..{track.t_s[-1]:.3f} s (after time_offset_s "

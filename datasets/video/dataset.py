@@ -57,8 +57,7 @@ class VideoDataset(RecordingDataset):
 
     def _discover(self, root: Path) -> list[Recording]:
         frames = self._frames(root)
-        camera, camera_from = camera_beside(root)
-        info = {"camera_from": camera_from} if camera_from else {}
+        camera, info = camera_beside(root)
         return [Recording(name=root.stem if root.is_file() else root.name, frames=frames, track=None,
                           camera=camera, info=info)]
 
