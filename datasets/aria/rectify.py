@@ -26,9 +26,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from hmbench.errors import HmbenchError
 from hmbench.pair import Camera
 from hmbench_datasets.aria.library import aria
+from hmbench_datasets.recording.intrinsics import field_of_view_deg
 
 DEFAULT_FOV_DEG = 90.0
 
@@ -41,14 +41,7 @@ def parse_fov_deg(text: str | None) -> float:
     """
     if text is None:
         return DEFAULT_FOV_DEG
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.0 < value < 170.0:
-        raise HmbenchError(f"aria: fov_deg={text!r} is not a pinhole field of view in degrees",
-                           hint="give a number between 0 and 170, e.g. fov_deg=90 (the default)")
-    return value
+    return field_of_view_deg(text, 170.0, "aria: fov_deg", "fov_deg=90 (the default)")
 
 
 @dataclass

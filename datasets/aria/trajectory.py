@@ -24,6 +24,7 @@ import pandas as pd
 
 from hmbench_datasets.recording.problems import fail, lines, warn
 from hmbench_datasets.recording.rotations import OrientationTrack, quat_normalize
+from hmbench_datasets.recording.tables import in_time_order
 
 TIME = "tracking_timestamp_us"
 QUATERNION = ("qw_world_device", "qx_world_device", "qy_world_device", "qz_world_device")
@@ -118,17 +119,8 @@ def read_trajectory(path: Path, axes: np.ndarray) -> TrajectoryTrack:
         warn(path, f"{int(bad.sum())} row(s) with missing or non-numeric values dropped ({lines(line[bad])})",
              "re-export the trajectory if this is unexpected")
         t_us, q, graph, line = t_us[~bad], q[~bad], graph[~bad], line[~bad]
-    order = np.argsort(t_us, kind="stable")
-    if np.any(order != np.arange(order.size)):
-        warn(path, f"rows are not in time order ({TIME}); sorted", "write the rows in time order")
-        t_us, q, graph, line = t_us[order], q[order], graph[order], line[order]
-    dup = np.nonzero(np.diff(t_us) == 0)[0] + 1
-    if dup.size:
-        warn(path, f"{dup.size} repeated time(s) ({lines(line[dup])}); the first row of each kept",
-             "remove the repeated rows")
-        keep = np.ones(t_us.size, dtype=bool)
-        keep[dup] = False
-        t_us, q, graph, line = t_us[keep], q[keep], graph[keep], line[keep]
+    rows = in_time_order({TIME: t_us, "q": q, "graph": graph, "line": line}, TIME, path)
+    t_us, q, graph, line = rows[TIME], rows["q"], rows["graph"], rows["line"]
     if t_us.size < 2:
         raise fail(path, f"has {t_us.size} usable pose(s); truth needs at least two",
                    "use the whole trajectory MPS wrote for this recording")

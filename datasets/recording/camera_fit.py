@@ -23,6 +23,7 @@ from hmbench.geometry import pivot_plane_homography, rotation_homography, rotvec
 from hmbench.pair import Camera
 from hmbench_datasets.recording.manifest import FITTED_SOURCE
 from hmbench_datasets.recording.recording import Recording
+from hmbench_datasets.recording.sync import frame_pairs
 
 #: Horizontal fields of view searched, degrees: from a long lens to a fisheye's pinhole part.
 HFOV_RANGE_DEG = (20.0, 170.0)
@@ -154,24 +155,15 @@ def _pairs(rec: Recording, width: int, height: int, step: int, start_s: float, d
     """
     if rec.track is None:
         raise ValueError(f"{rec.name} has no sensor track to fit a camera to")
-    t = rec.frames.times_s
-    end = np.inf if duration_s is None else start_s + duration_s
-    idx = np.nonzero((t >= start_s) & (t <= end))[0]
     flows, rotations, considered = [], [], []
-    previous: dict[int, np.ndarray] = {}
-    for i, rgb in rec.frames.iter_frames(idx, width, height):
-        previous[i] = rgb
-        j = i - step
-        if j not in previous:
-            continue
-        a, b = np.array([t[j] + offset_shift_s]), np.array([t[i] + offset_shift_s])
-        first = previous.pop(j)
+    for t0, t1, first, second in frame_pairs(rec, width, height, step, start_s, duration_s):
+        a, b = np.array([t0 + offset_shift_s]), np.array([t1 + offset_shift_s])
         if rec.track.segment(a)[0] < 0 or rec.track.segment(a)[0] != rec.track.segment(b)[0]:
             continue
         r = rec.track.relative_rotvec(a, b)[0]
         considered.append(r)
         if np.degrees(np.hypot(r[0], r[1])) >= MIN_PAIR_TURN_DEG:
-            flows.append(dense_flow(first, rgb))
+            flows.append(dense_flow(first, second))
             rotations.append(r)
     return flows, rotations, considered
 

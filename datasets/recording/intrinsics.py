@@ -37,16 +37,27 @@ def named_camera(opts: dict[str, str], size: tuple[int, int], dataset: str) -> t
     if file is not None:
         return camera_file(Path(file).expanduser())
     if hfov is not None:
-        try:
-            hfov_deg = float(hfov)
-        except ValueError:
-            hfov_deg = math.nan
-        if not 0.0 < hfov_deg < 180.0:
-            raise HmbenchError(f"{dataset}: hfov={hfov!r} is not a horizontal field of view in degrees",
-                               hint="give a number between 0 and 180, e.g. --hfov 90")
+        hfov_deg = field_of_view_deg(hfov, 180.0, f"{dataset}: hfov", "--hfov 90")
         return Camera.from_fov(size[0], size[1], hfov_deg), {"camera_from": f"hfov {hfov_deg:g} deg",
                                                              "intrinsics": "given"}
     return None, {}
+
+
+def field_of_view_deg(text: str, upper_deg: float, what: str, example: str) -> float:
+    """``text`` as a field of view in degrees, in (0, ``upper_deg``).
+
+    Raises:
+        HmbenchError: not such a number; the message starts with ``what`` (e.g.
+            ``"video: hfov"``), the hint shows ``example``.
+    """
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value < upper_deg:
+        raise HmbenchError(f"{what}={text!r} is not a field of view in degrees",
+                           hint=f"give a number between 0 and {upper_deg:g}, e.g. {example}")
+    return value
 
 
 def camera_beside(path: Path) -> tuple[Camera | None, Provenance]:

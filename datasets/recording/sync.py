@@ -12,6 +12,7 @@ Speeds, not vectors, are compared, so a wrong axis order cannot spoil the estima
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,25 +67,32 @@ def image_rotation_speeds(rec: Recording, *, width: int = 160, step: int = 1, st
     Returns:
         t0_s, t1_s: (M,) frame times (video clock); speed_rad_s: (M,) fitted rotation angle / dt.
     """
-    t = rec.frames.times_s
     w0, h0 = rec.frames.size
     height = max(8, int(round(width * h0 / w0)))
     camera = (rec.camera if rec.camera is not None else Camera.from_fov(w0, h0, 90.0)).scaled(width, height)
+    t0s, t1s, speeds = [], [], []
+    for t0, t1, first, second in frame_pairs(rec, width, height, step, start_s, duration_s):
+        t0s.append(t0)
+        t1s.append(t1)
+        speeds.append(np.linalg.norm(flow_rotation(dense_flow(first, second), camera)) / (t1 - t0))
+    return np.asarray(t0s), np.asarray(t1s), np.asarray(speeds)
+
+
+def frame_pairs(rec: Recording, width: int, height: int, step: int, start_s: float,
+                duration_s: float | None) -> Iterator[tuple[float, float, np.ndarray, np.ndarray]]:
+    """Frames ``step`` apart from ``start_s`` for ``duration_s`` (None: to the end), decoded once each.
+
+    Yields:
+        t0_s, t1_s (video clock) and the two (height, width, 3) uint8 RGB frames.
+    """
+    t = rec.frames.times_s
     end = np.inf if duration_s is None else start_s + duration_s
     idx = np.nonzero((t >= start_s) & (t <= end))[0]
-    t0s, t1s, speeds = [], [], []
-    prev: dict[int, np.ndarray] = {}
+    previous: dict[int, np.ndarray] = {}
     for i, rgb in rec.frames.iter_frames(idx, width, height):
-        prev[i] = rgb
-        j = i - step
-        if j in prev:
-            r = flow_rotation(dense_flow(prev[j], rgb), camera)
-            dt = t[i] - t[j]
-            t0s.append(t[j])
-            t1s.append(t[i])
-            speeds.append(np.linalg.norm(r) / dt)
-            del prev[j]
-    return np.asarray(t0s), np.asarray(t1s), np.asarray(speeds)
+        previous[i] = rgb
+        if i - step in previous:
+            yield float(t[i - step]), float(t[i]), previous.pop(i - step), rgb
 
 
 @dataclass

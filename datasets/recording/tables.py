@@ -79,24 +79,28 @@ def read_table(path: str | Path, columns: tuple[str, ...], *, named_by: str, tex
              "fill or delete those rows to silence this")
         data = {c: v[~bad] for c, v in data.items()}
         line = line[~bad]
-    t = data[columns[0]]
+    data["line"] = line
+    return in_time_order(data, columns[0], path)
+
+
+def in_time_order(data: dict[str, np.ndarray], time: str, path: Path) -> dict[str, np.ndarray]:
+    """The rows of ``data`` (columns of equal length, with ``line``, their line numbers) sorted
+    by the column ``time``, one row per time (the first kept); each fix is warned about."""
+    t = data[time]
     back = np.nonzero(np.diff(t) < 0)[0]
     if back.size:
-        warn(path, f"times are not increasing ({lines(line[back + 1])} go backwards); rows sorted by {columns[0]}",
+        warn(path, f"times are not increasing ({lines(data['line'][back + 1])} go backwards); rows sorted by {time}",
              "write the rows in time order")
         order = np.argsort(t, kind="stable")
         data = {c: v[order] for c, v in data.items()}
-        line = line[order]
-        t = data[columns[0]]
+        t = data[time]
     dup = np.nonzero(np.diff(t) == 0)[0] + 1
     if dup.size:
-        warn(path, f"{dup.size} duplicated time(s) ({lines(line[dup])}); the first row of each time kept",
+        warn(path, f"{dup.size} duplicated time(s) ({lines(data['line'][dup])}); the first row of each time kept",
              "remove the repeated rows")
         keep = np.ones(t.size, dtype=bool)
         keep[dup] = False
         data = {c: v[keep] for c, v in data.items()}
-        line = line[keep]
-    data["line"] = line
     return data
 
 
