@@ -40,6 +40,9 @@ def register_estimators(register):
     register("hmbench_estimators.kornia_rotation:KorniaRotationEstimator", name="kornia-rotation",
              needs={"camera"},
              summary="Robust rotation fit to DIS flow (RANSAC + Tukey IRLS on SO(3), torch/kornia); gives direction too")
+    register("hmbench_estimators.kornia_rotation_clip:KorniaRotationClipEstimator", name="kornia-rotation-clip",
+             needs={"camera", "clip"},
+             summary="Clip track: kornia-rotation between consecutive frames, rotations composed over the clip")
     for target, name, summary in LEARNED:
         register(target, name=name, needs=set(), summary=summary)
 

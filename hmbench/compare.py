@@ -166,7 +166,8 @@ def compare_runs(base: Run, new: Run, thresholds: Iterable[Threshold] = ()) -> C
         if thresholds and b is not None and n is not None:
             row.regressions = _judge(row, thresholds)
         rows.append(row)
-    return Comparison(rows=rows, warnings=environment_warnings(base.meta, new.meta), thresholds=thresholds)
+    warnings = environment_warnings(base.meta, new.meta) + track_warnings(base.meta, new.meta)
+    return Comparison(rows=rows, warnings=warnings, thresholds=thresholds)
 
 
 def _judge(row: Row, thresholds: list[Threshold]) -> list[str]:
@@ -196,6 +197,30 @@ def environment_warnings(base_meta: dict[str, Any], new_meta: dict[str, Any]) ->
             if k != "hmbench" and b_ver.get(k) != n_ver.get(k)]
     if libs:
         warnings.append(f"library versions differ ({'; '.join(libs)}): timings, and possibly errors, do not compare")
+    return warnings
+
+
+def track_warnings(base_meta: dict[str, Any], new_meta: dict[str, Any]) -> list[str]:
+    """A warning when the compared jobs span the two-frame and the clip track (``input_frames``)."""
+    frames: dict[str, set[int]] = {}
+    changed = []
+    seen: dict[tuple[str, str], int] = {}
+    for meta in (base_meta, new_meta):
+        for job in meta.get("results") or []:
+            n = int(job.get("input_frames") or 2)
+            frames.setdefault(str(job.get("estimator")), set()).add(n)
+            key = (str(job.get("dataset")), str(job.get("estimator")))
+            if key in seen and seen[key] != n:
+                changed.append(f"{key[1]} on {key[0]} ({seen[key]} vs {n} frames)")
+            seen.setdefault(key, n)
+    clip = sorted(name for name, ns in frames.items() if max(ns) > 2)
+    pair = sorted(name for name, ns in frames.items() if min(ns) <= 2)
+    warnings = []
+    if clip and pair:
+        warnings.append(f"the comparison spans both tracks: clip estimators ({', '.join(clip)}) see every frame of a "
+                        f"pair, more input than the two-frame estimators ({', '.join(pair)}) and the paper's methods")
+    if changed:
+        warnings.append(f"jobs changed track between the runs: {'; '.join(changed)}")
     return warnings
 
 

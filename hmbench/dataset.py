@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from hmbench.cache import cache_key
+from hmbench.clip import CLIP
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 
@@ -24,8 +25,12 @@ class Dataset:
         name: registry name (``"synthetic"``).
         version: bump when the same configuration would yield different pairs.
         splits: split names; the runner fits on ``"train"`` and scores ``"test"``.
-        provides: what every pair carries, from ``{"camera", "angular_velocity", "flow"}``;
-            compared with ``Estimator.needs``.
+        provides: what every pair carries, from ``{"camera", "angular_velocity", "flow",
+            "clip"}``; compared with ``Estimator.needs``. A dataset that provides
+            ``"clip"`` accepts the keyword ``with_clip=False`` on ``pairs`` and
+            ``pairs_range``: with True every pair carries ``Pair.clip``, its frames shared
+            between overlapping pairs (see ``hmbench.clip``). Callers go through
+            ``open_pairs``/``open_range``, which pass it only when True.
 
     A dataset is constructed from the text after the colon in ``--datasets NAME:ARG``
     (``None`` when there is no colon).
@@ -66,15 +71,15 @@ class Dataset:
         """
         raise NotImplementedError
 
-    def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int) -> Iterator[Pair]:
+    def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int, **options: Any) -> Iterator[Pair]:
         """Pairs ``start`` to ``stop - 1`` of ``pairs(split, protocol)``: the same pairs, in order.
 
         What one shard of a distributed run reads. The default streams ``pairs()`` from
         the first pair and drops those before ``start``, so a late shard decodes or renders
         everything before it; datasets that can go straight to a pair override this and
-        set ``seekable``.
+        set ``seekable``. ``options`` (``with_clip``) go to ``pairs``.
         """
-        return itertools.islice(self.pairs(split, protocol, stop), start, None)
+        return itertools.islice(self.pairs(split, protocol, stop, **options), start, None)
 
     def count(self, split: str, protocol: Protocol, limit: int | None = None) -> int | None:
         """How many pairs ``pairs()`` will yield, if known cheaply (for progress bars)."""
@@ -92,3 +97,25 @@ class Dataset:
     def fingerprint(self) -> str:
         """Short hash of name, version and configuration; keys caches and results."""
         return cache_key({"name": self.name, "version": self.version, "config": self.config()}, length=16)
+
+
+def wants_clip(dataset: Dataset, needs: frozenset[str] | set[str] | None) -> bool:
+    """True when an estimator with ``needs`` gets clips from ``dataset`` (it needs and it provides)."""
+    return CLIP in (needs or ()) and CLIP in dataset.provides
+
+
+def open_pairs(dataset: Dataset, split: str, protocol: Protocol, limit: int | None = None, *,
+               with_clip: bool = False) -> Iterator[Pair]:
+    """``dataset.pairs``, with clips when ``with_clip`` (the keyword is passed only then, so a
+    dataset that never provides clips needs no such parameter)."""
+    if with_clip:
+        return dataset.pairs(split, protocol, limit, with_clip=True)
+    return dataset.pairs(split, protocol, limit)
+
+
+def open_range(dataset: Dataset, split: str, protocol: Protocol, start: int, stop: int, *,
+               with_clip: bool = False) -> Iterator[Pair]:
+    """``dataset.pairs_range``, with clips when ``with_clip`` (as ``open_pairs``)."""
+    if with_clip:
+        return dataset.pairs_range(split, protocol, start, stop, with_clip=True)
+    return dataset.pairs_range(split, protocol, start, stop)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from hmbench import cache, options, threads
-from hmbench.dataset import Dataset
+from hmbench.dataset import Dataset, open_pairs, wants_clip
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
@@ -98,7 +98,8 @@ def fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporte
     estimator.prepare_fit(reporter=reporter, dataset_label=dataset.label, train_key=cache.cache_key(
         {"dataset": dataset.fingerprint(), "protocol": plan.protocol.to_dict(), "train_limit": plan.limit}))
     t0 = time.perf_counter()
-    estimator.fit(counted(dataset.pairs(TRAIN_SPLIT, plan.protocol, plan.limit)))
+    estimator.fit(counted(open_pairs(dataset, TRAIN_SPLIT, plan.protocol, plan.limit,
+                                     with_clip=wants_clip(dataset, estimator.needs))))
     fit_s = time.perf_counter() - t0
     cache.write_dir_atomically(directory, estimator.save_fitted)
     return {"fit_s": fit_s, "fit_cache": "miss", "fit_key": key}

@@ -267,7 +267,8 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
     else:
         bin_headers = list(labels)
     bin_headers[-1] += " †"
-    headers = ["Estimator", *bin_headers, "WME [95% CI]", "Bins used", "Coverage (%)", "ms/pair", "pairs/s"]
+    headers = ["Estimator", *bin_headers, "WME [95% CI]", "Bins used", "Input frames", "Coverage (%)", "ms/pair",
+               "pairs/s"]
     rows = [_row(_name(tag, job) + (" ‡" if job.raised_pairs else ""), job, scores) for tag, job, scores in ranked]
 
     dt_s = next((d for _, meta in sources if (d := _dataset_info(meta, dataset).get("dt_s"))), None)
@@ -276,6 +277,10 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
              "WME: mean of the per-bin mean errors over the non-empty bins (Bins used); 95% CI from a bootstrap "
              "stratified by bin. Coverage: share of pairs with an answer; the others are scored as 0. "
              "ms/pair: median over batches of wall time per pair; pairs/s: over the whole test split."]
+    if any((job.input_frames or 2) > 2 for _, job, _ in ranked):
+        notes.append(f"Input frames: frames an estimator sees per pair. The paper's methods see 2 (the two-frame "
+                     f"track); clip estimators see all {protocol.frame_step + 1} frames from the first to the "
+                     "second (the clip track): more input than the paper's methods had.")
     notes += [f"‡ {_name(tag, job)}: {job.raised_pairs['count']} pair(s) raised an error and count as unanswered "
               f"(the first, {job.raised_pairs['first_pair_id']}: {_first_line(job.raised_pairs['first_error'])})."
               for tag, job, _ in ranked if job.raised_pairs]
@@ -337,6 +342,7 @@ def _row(name: str, job: JobResult, scores: Scores) -> list[str]:
         *(_fmt_bin(b.count, b.mae_deg, b.std_deg) for b in [*scores.per_bin, scores.overflow]),
         wme,
         f"{scores.nonempty_bins}/{len(scores.per_bin)}",
+        str(job.input_frames or 2),
         _fmt_1dp(100.0 * scores.coverage),
         _fmt_quantity(timing.get("ms_per_pair_wall")),
         _fmt_quantity(timing.get("pairs_per_s")),

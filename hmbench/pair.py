@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from hmbench.clip import Clip
+
 
 @dataclass(frozen=True)
 class Camera:
@@ -85,6 +87,11 @@ class Pair:
         truth_extra: ground-truth arrays that only a dataset can know, e.g. ``flow``
             ((H, W, 2) float32 pixels, first -> second) and ``hand_mask`` ((H, W) bool).
             Removed, like ``truth``, before an estimator sees the pair.
+        clip: every frame from ``first`` to ``second`` inclusive (the clip track), or None:
+            a ``hmbench.clip.Clip`` of ``Δt + 1`` frames, each (H, W, 3) uint8 RGB,
+            read-only, resized like the pair, in time order (``clip[0]`` is ``first``,
+            ``clip[-1]`` is ``second``). Set only for estimators that need ``"clip"`` and
+            datasets that provide it; its frames are shared with overlapping pairs' clips.
     """
 
     first: np.ndarray
@@ -96,6 +103,7 @@ class Pair:
     meta: dict[str, Any] = field(default_factory=dict)
     pair_id: str = ""
     truth_extra: dict[str, np.ndarray] = field(default_factory=dict)
+    clip: Clip | None = None
 
     @property
     def shape(self) -> tuple[int, int]:

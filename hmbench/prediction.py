@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from hmbench import cache, executors, fitting, threads
-from hmbench.dataset import PREDICT_SPLIT, Dataset
+from hmbench.dataset import PREDICT_SPLIT, Dataset, open_pairs, wants_clip
 from hmbench.errors import HmbenchError
 from hmbench.evaluation import Evaluation, evaluate_batches
 from hmbench.executors import Executor
@@ -222,7 +222,8 @@ def predict(plan: RunPlan, sources: Sequence[Source], write: Callable[[pd.DataFr
 
 def _in_process(item: _Prepared, dataset: Dataset, protocol: Protocol, plan: RunPlan,
                 reporter: Reporter) -> Iterator[Evaluation]:
-    pairs = dataset.pairs(PREDICT_SPLIT, protocol, plan.limit)
+    pairs = open_pairs(dataset, PREDICT_SPLIT, protocol, plan.limit,
+                       with_clip=wants_clip(dataset, item.setup.estimator.needs))
     for ev in evaluate_batches(item.setup.estimator, pairs, plan.batch_size, keep_unlabeled=True):
         reporter.advance(ev.n)
         yield ev
@@ -236,7 +237,8 @@ def _on_workers(item: _Prepared, dataset: Dataset, protocol: Protocol, plan: Run
     factory, kwargs = item.setup.recipe
     shared, job = executor.share(item.fitted), uuid.uuid4().hex
     calls = [(s, run_shard, (ShardTask(job, factory, kwargs, plan.device, item.source.entry.load(), item.source.arg,
-                                       PREDICT_SPLIT, protocol, plan.limit, plan.batch_size, s, keep_unlabeled=True),
+                                       PREDICT_SPLIT, protocol, plan.limit, plan.batch_size, s, keep_unlabeled=True,
+                                       with_clip=wants_clip(dataset, item.setup.estimator.needs)),
                              shared)) for s in shards]
     done: dict[Any, Evaluation] = {}
     following = 0

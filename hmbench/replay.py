@@ -4,6 +4,9 @@ Rendering or decoding a split again for each estimator can cost more than the es
 themselves, so ``TestPairs`` keeps the pairs of the first full pass when they fit a memory
 budget and replays them to the estimators after it. A split larger than the budget simply
 streams every time (``Stream``), so long recordings still need no more memory than a batch.
+The replay keeps each frame once (``hmbench.clip.FrameStore``, keyed by sequence and frame
+index): overlapping pairs and clips share it, so clips cost no memory beyond the frames.
+With ``with_clip`` the pairs carry clips (some estimator of the run needs them).
 """
 
 from __future__ import annotations
@@ -11,7 +14,8 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterator
 
-from hmbench.dataset import Dataset
+from hmbench.clip import FrameStore, frame_keys, stored_clip
+from hmbench.dataset import Dataset, open_pairs
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 
@@ -21,35 +25,49 @@ TEST_SPLIT = "test"
 class Stream:
     """A dataset's test split as ``pairs()`` gives it, opened afresh on every iteration."""
 
-    def __init__(self, dataset: Dataset, protocol: Protocol, limit: int | None):
-        self.dataset, self.protocol, self.limit = dataset, protocol, limit
+    def __init__(self, dataset: Dataset, protocol: Protocol, limit: int | None, with_clip: bool = False):
+        self.dataset, self.protocol, self.limit, self.with_clip = dataset, protocol, limit, with_clip
 
     def __iter__(self) -> Iterator[Pair]:
-        return iter(self.dataset.pairs(TEST_SPLIT, self.protocol, self.limit))
+        return iter(open_pairs(self.dataset, TEST_SPLIT, self.protocol, self.limit, with_clip=self.with_clip))
 
 
 class TestPairs(Stream):
     """The test split, streamed, then replayed from memory once one pass has finished within
     ``budget_mb`` (0: always stream)."""
 
-    def __init__(self, dataset: Dataset, protocol: Protocol, limit: int | None, budget_mb: int):
-        super().__init__(dataset, protocol, limit)
+    def __init__(self, dataset: Dataset, protocol: Protocol, limit: int | None, budget_mb: int,
+                 with_clip: bool = False):
+        super().__init__(dataset, protocol, limit, with_clip)
         self.budget_bytes = budget_mb * 2**20
         self.kept: list[Pair] | None = None
+        self.store: FrameStore | None = None
 
     def __iter__(self) -> Iterator[Pair]:
         if self.kept is not None:
             yield from self.kept
             return
         kept: list[Pair] | None = [] if self.budget_bytes > 0 else None
-        size = 0
+        store = FrameStore() if kept is not None else None
+        loose = 0  # bytes of frames that no key identifies, copied per pair
         for pair in super().__iter__():
             if kept is not None:
-                size += pair.first.nbytes + pair.second.nbytes
-                if size > self.budget_bytes:
-                    kept = None
-                else:  # copies: a dataset may reuse its frame buffers; truth_extra is never scored
-                    kept.append(dataclasses.replace(pair, first=pair.first.copy(), second=pair.second.copy(),
-                                                    truth_extra={}))
+                kept.append(_kept(pair, store))
+                if frame_keys(pair) is None:
+                    loose += pair.first.nbytes + pair.second.nbytes
+                if store.nbytes + loose > self.budget_bytes:
+                    kept, store = None, None  # over budget: let the frames go now
             yield pair
         self.kept = kept  # only a pass that ran to the end is replayed
+        self.store = store  # the frames the replay holds, once each (None: it streams)
+
+
+def _kept(pair: Pair, store: FrameStore) -> Pair:
+    """``pair`` as the replay keeps it: frames from ``store`` (copies: a dataset may reuse its
+    frame buffers), no ``truth_extra`` (never scored)."""
+    keys = frame_keys(pair)
+    if keys is None:
+        return dataclasses.replace(pair, first=pair.first.copy(), second=pair.second.copy(), truth_extra={})
+    clip = None if pair.clip is None else stored_clip(pair.clip, store)
+    return dataclasses.replace(pair, first=store.keep(keys[0], pair.first), second=store.keep(keys[1], pair.second),
+                               truth_extra={}, clip=clip)

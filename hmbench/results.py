@@ -75,6 +75,9 @@ class JobResult:
         tasks: how the estimate step was cut into tasks and how they went.
         raised_pairs: ``RaisedPairs.to_dict()`` when pairs raised and count as NaN.
         traceback: of a failure that looks like a bug (None for user errors).
+        input_frames: frames the estimator sees per pair: 2 on the paper's two-frame track,
+            Δt + 1 for clip estimators (``needs`` ``"clip"``); None in runs made before it
+            was recorded (read as 2).
     """
 
     estimator: str
@@ -93,6 +96,7 @@ class JobResult:
     tasks: dict[str, Any] | None = None
     raised_pairs: dict[str, Any] | None = None
     traceback: str | None = None
+    input_frames: int | None = None
 
     def __post_init__(self) -> None:
         if self.status not in JOB_STATUSES:

@@ -26,7 +26,8 @@ import numpy as np
 import pandas as pd
 
 from hmbench import cache, environment, executors, fitting, metrics, resume, results, threads
-from hmbench.dataset import Dataset
+from hmbench.clip import input_frames
+from hmbench.dataset import Dataset, open_range, wants_clip
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.evaluation import Evaluation, InvalidPredictions, evaluate  # noqa: F401 (re-exported)
@@ -139,6 +140,7 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         setup = fitting.set_up_job(entry, dataset, plan, train_dataset)
         estimator = setup.estimator
         result.estimator_info = {**estimator.describe(), "resolved_config": estimator.resolved_config()}
+        result.input_frames = input_frames(estimator.needs, plan.protocol.frame_step)
         if estimator.paper is not None:  # the leaderboard's reference table is made of these
             result.paper = estimator.paper.to_dict()
         if setup.skip:
@@ -150,8 +152,11 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
             fit_info = fitting.fit(estimator, train_dataset or dataset, plan, reporter)
         total = dataset.count(TEST_SPLIT, plan.protocol, plan.limit)
         reporter.job_started(entry.name, dataset.label, "estimate", total)
+        clips = wants_clip(dataset, estimator.needs)
+        if test_pairs is None or (clips and not getattr(test_pairs, "with_clip", False)):
+            test_pairs = Stream(dataset, plan.protocol, plan.limit, clips)
         job = _Job(entry, dataset, dataset_factory or type(dataset), plan, estimator, setup.recipe, fit_info,
-                   executor, test_pairs if test_pairs is not None else Stream(dataset, plan.protocol, plan.limit))
+                   executor, test_pairs)
         ev, result.tasks = job.estimate(total, reporter)
         if ev.n == 0:
             raise HmbenchError(f"{dataset.label} has no scorable pairs in its {TEST_SPLIT} split")
@@ -220,11 +225,13 @@ class _Job:
     def calls(self, shards: list[Shard], reporter: Reporter) -> list[tuple[Shard, Callable[..., Any], tuple[Any, ...]]]:
         """``(shard, fn, args)`` per shard, for ``executors.run_tasks``."""
         plan, dataset = self.plan, self.dataset
+        clips = wants_clip(dataset, self.estimator.needs)
         if self.executor.in_process:  # the runner's own estimator; a whole split replays from memory
             def pairs(shard: Shard) -> Callable[[], Iterable[Pair]]:
                 if len(shards) == 1:
                     return lambda: self.test_pairs
-                return lambda: dataset.pairs_range(TEST_SPLIT, plan.protocol, shard.start, shard.stop)
+                return lambda: open_range(dataset, TEST_SPLIT, plan.protocol, shard.start, shard.stop,
+                                          with_clip=clips)
             return [(s, evaluate_in_process, (self.estimator, pairs(s), plan.batch_size, reporter.advance))
                     for s in shards]
         fitted = None
@@ -234,7 +241,8 @@ class _Job:
         factory, kwargs = self.recipe
         job = uuid.uuid4().hex  # workers keep the estimator they built for this job's later shards
         return [(s, run_shard, (ShardTask(job, factory, kwargs, plan.device, self.dataset_factory, dataset.arg,
-                                          TEST_SPLIT, plan.protocol, plan.limit, plan.batch_size, s), shared))
+                                          TEST_SPLIT, plan.protocol, plan.limit, plan.batch_size, s,
+                                          with_clip=clips), shared))
                 for s in shards]
 
     def estimate(self, total: int | None, reporter: Reporter) -> tuple[Evaluation, dict[str, Any]]:
@@ -364,7 +372,8 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
                     done.append(failed)
                     reporter.job_finished(failed)
                 continue
-            test_pairs = TestPairs(dataset, plan.protocol, plan.limit, plan.pair_cache_mb)
+            test_pairs = TestPairs(dataset, plan.protocol, plan.limit, plan.pair_cache_mb,
+                                   with_clip=any(wants_clip(dataset, entry.needs) for entry in todo))
             for entry in todo:
                 result, predictions = run_job(entry, dataset, plan, reporter, test_pairs, executor,
                                               dataset_entry.load(), train_dataset)

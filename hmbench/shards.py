@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from hmbench.dataset import Dataset
+from hmbench.dataset import Dataset, open_pairs, open_range
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.evaluation import Evaluation, InvalidPredictions, RaisedPairs, evaluate
@@ -103,6 +103,7 @@ class ShardTask:
         job: identifies the job's estimator and fitted state; a worker reuses the
             estimator it built for the same ``job``.
         keep_unlabeled: estimate pairs without truth too (``evaluate``'s option; predict).
+        with_clip: read the pairs with their clips (the estimator needs ``"clip"``).
     """
 
     job: str
@@ -117,6 +118,7 @@ class ShardTask:
     batch_size: int
     shard: Shard
     keep_unlabeled: bool = False
+    with_clip: bool = False
 
 
 @dataclass
@@ -187,8 +189,9 @@ def run_shard(task: ShardTask, fitted: FittedState | None) -> ShardResult:
         dataset = _kept(_cache.datasets, (f"{factory.__module__}.{factory.__qualname__}", task.dataset_arg),
                         lambda: factory(task.dataset_arg))
         start, stop = task.shard.start, task.shard.stop
-        pairs = (dataset.pairs(task.split, task.protocol, task.limit) if stop is None
-                 else dataset.pairs_range(task.split, task.protocol, start, stop))
+        pairs = (open_pairs(dataset, task.split, task.protocol, task.limit, with_clip=task.with_clip)
+                 if stop is None else
+                 open_range(dataset, task.split, task.protocol, start, stop, with_clip=task.with_clip))
         return ShardResult(evaluate(estimator, pairs, task.batch_size, keep_unlabeled=task.keep_unlabeled),
                            f"{socket.gethostname()}:{os.getpid()}")
 

@@ -147,7 +147,7 @@ def test_frames_with_gyro_give_exact_truth_axes_and_scaled_camera(tmp_path):
     np.testing.assert_allclose(p.angular_velocity, geometry.matrix_to_rotvec(rel) / p.dt, atol=2e-3)
     assert p.meta["frame0"] == 3 and p.meta["frame1"] == 8 and p.meta["truth_source"] == "gyro"
     assert p.pair_id == "r:000003-000008"
-    assert ds.provides == {"camera", "angular_velocity"}
+    assert ds.provides == {"camera", "angular_velocity", "clip"}
     assert ds.skipped["test"] == {"not_covered": 0, "sensor_gap": 0}
     # Frames arrive in RGB: the first frame is the rendered (BGR) image, converted and resized.
     expected = cv2.cvtColor(cv2.resize(render(orientation_at(0.0)), (48, 36), interpolation=cv2.INTER_AREA),
@@ -215,7 +215,7 @@ def test_pair_stride_and_limit(tmp_path):
 def test_camera_json_beside_the_manifest_and_no_camera(tmp_path):
     rec = make_recording(tmp_path / "r", camera=False)
     ds = RecordingDataset(str(rec))
-    assert ds.provides == {"angular_velocity"}
+    assert ds.provides == {"angular_velocity", "clip"}
     assert next(iter(ds.pairs("test", PROTOCOL))).camera is None
     (rec / "camera.json").write_text(json.dumps({"width": W, "height": H, "hfov_deg": 62.0}))
     cam = RecordingDataset(str(rec)).recordings[0].camera

@@ -20,7 +20,7 @@ def pairs():
 def test_class_contract():
     ds = SyntheticDataset()
     assert isinstance(ds, Dataset) and ds.name == "synthetic"
-    assert ds.provides == frozenset({"camera", "angular_velocity", "flow"})
+    assert ds.provides == frozenset({"camera", "angular_velocity", "flow", "clip"})
     assert ds.splits == ("train", "test")
     assert len(ds.fingerprint()) == 16 and ds.config()["preset"] == "lab"
 

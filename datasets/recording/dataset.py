@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from hmbench.clip import Clip
 from hmbench.dataset import PREDICT_SPLIT, Dataset
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
@@ -86,7 +87,7 @@ class RecordingDataset(Dataset):
         self.skipped: dict[str, dict[str, int]] = {}
         self._warned: set[tuple[str, Protocol]] = set()
         have_camera = all(r.camera is not None for r in self.recordings)
-        self.provides = frozenset({"angular_velocity"} | ({"camera"} if have_camera else set()))
+        self.provides = frozenset({"angular_velocity", "clip"} | ({"camera"} if have_camera else set()))
         self.splits = tuple(s for s in SPLITS if self._in_split(s))
         # A shard of image frames reads only its own files; a video is grabbed from its start.
         self.seekable = all(isinstance(r.frames, ImageFrames) for r in self.recordings)
@@ -178,11 +179,17 @@ class RecordingDataset(Dataset):
         n = sum(p.n for _, p in self._plans(split, protocol))
         return n if limit is None else min(n, limit)
 
-    def pairs(self, split: str, protocol: Protocol, limit: int | None = None) -> Iterator[Pair]:
-        """Stream the pairs of ``split``; raises at once when the split has no recordings."""
-        return self._stream(self._checked_plans(split, protocol), split, protocol, limit)
+    def pairs(self, split: str, protocol: Protocol, limit: int | None = None,
+              with_clip: bool = False) -> Iterator[Pair]:
+        """Stream the pairs of ``split``; raises at once when the split has no recordings.
 
-    def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int) -> Iterator[Pair]:
+        ``with_clip``: every pair also carries its ``clip`` (``hmbench.clip.Clip``), frames
+        ``frame0 .. frame1`` decoded once each and shared by the clips that show them.
+        """
+        return self._stream(self._checked_plans(split, protocol), split, protocol, limit, with_clip)
+
+    def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int,
+                    with_clip: bool = False) -> Iterator[Pair]:
         """Pairs ``start`` to ``stop - 1`` of the split's planned pairs, reading only their frames.
 
         A shard knows its pairs' frame indices before decoding anything. Frames stored as
@@ -199,7 +206,7 @@ class RecordingDataset(Dataset):
             keep = (index >= start) & (index < stop)
             if keep.any():
                 picked.append((rec, plan.select(keep)))
-        return self._stream(picked, split, protocol, None)
+        return self._stream(picked, split, protocol, None, with_clip)
 
     def _checked_plans(self, split: str, protocol: Protocol) -> list[tuple[Recording, PairPlan]]:
         """The split's pair plans; raises when it has no recordings, notes skipped pairs once."""
@@ -219,7 +226,7 @@ class RecordingDataset(Dataset):
         return plans
 
     def _stream(self, plans: list[tuple[Recording, PairPlan]], split: str, protocol: Protocol,
-                limit: int | None) -> Iterator[Pair]:
+                limit: int | None, with_clip: bool = False) -> Iterator[Pair]:
         emitted = 0
         w, h = protocol.width, protocol.height
         for rec, plan in plans:
@@ -230,13 +237,19 @@ class RecordingDataset(Dataset):
                 continue
             camera = rec.camera.scaled(w, h) if rec.camera is not None else None
             needed = np.union1d(plan.i0[:n], plan.i1[:n])
+            if with_clip:  # every frame between, too (i1 = i0 + step)
+                needed = np.unique(plan.i0[:n, None] + np.arange(protocol.frame_step + 1)[None, :])
             buffer: dict[int, np.ndarray] = {}
             k = 0  # next pair to emit; pairs are ordered by i1 (i1 = i0 + step)
             for idx, rgb in rec.frames.iter_frames(needed, w, h):
                 buffer[idx] = rgb
                 while k < n and plan.i1[k] <= idx:
                     if plan.i1[k] == idx and plan.i0[k] in buffer:
-                        yield self._pair(rec, plan, k, buffer[int(plan.i0[k])], rgb, camera)
+                        pair = self._pair(rec, plan, k, buffer[int(plan.i0[k])], rgb, camera)
+                        span = range(int(plan.i0[k]), idx + 1)
+                        if with_clip and all(j in buffer for j in span):
+                            pair.clip = Clip(rec.name, span, [buffer[j] for j in span])
+                        yield pair
                         emitted += 1
                     k += 1
                 low = int(plan.i0[k]) if k < n else idx + 1

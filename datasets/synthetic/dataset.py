@@ -14,6 +14,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from hmbench import geometry
+from hmbench.clip import Clip
 from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
@@ -42,7 +43,7 @@ class SyntheticDataset(Dataset):
     # 2: textures prefiltered instead of 2x supersampled frames, blended cut-out edges.
     version: ClassVar[str] = "2"
     splits: ClassVar[tuple[str, ...]] = ("train", "test")
-    provides: ClassVar[frozenset[str]] = frozenset({"camera", "angular_velocity", "flow"})
+    provides: ClassVar[frozenset[str]] = frozenset({"camera", "angular_velocity", "flow", "clip"})
     seekable = True  # any frame renders on its own
 
     def __init__(self, arg: str | None = None) -> None:
@@ -85,7 +86,7 @@ class SyntheticDataset(Dataset):
         return speeds if limit is None else speeds[:_check_limit(limit)]
 
     def pairs(self, split: str, protocol: Protocol, limit: int | None = None,
-              with_flow: bool = True) -> Iterator[Pair]:
+              with_flow: bool = True, with_clip: bool = False) -> Iterator[Pair]:
         """Stream the pairs of ``split``.
 
         Args:
@@ -99,6 +100,8 @@ class SyntheticDataset(Dataset):
                 ``groundtruth.LazyTruthExtra``), and so are the label images they come
                 from, so pairs whose truth is never read cost nothing for them; False
                 leaves ``truth_extra`` empty.
+            with_clip: give every pair its ``clip`` (``hmbench.clip.Clip``): frames
+                ``frame0 .. frame1``, each rendered once and shared by the clips that show it.
 
         Yields:
             ``Pair`` with frames (H, W, 3) uint8 RGB, ``dt = frame_step / fps``, exact
@@ -106,15 +109,15 @@ class SyntheticDataset(Dataset):
             frame), ``pair_id`` ``"{split}/s{k}/{frame0:06d}"`` and ``meta``.
         """
         stop = self.count(split, protocol) if limit is None else _check_limit(limit)
-        return self._pairs_between(split, protocol, 0, stop, with_flow)
+        return self._pairs_between(split, protocol, 0, stop, with_flow, with_clip)
 
     def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int,
-                    with_flow: bool = True) -> Iterator[Pair]:
+                    with_flow: bool = True, with_clip: bool = False) -> Iterator[Pair]:
         """Pairs ``start`` to ``stop - 1`` of ``pairs(split, protocol)``, rendering only their frames."""
-        return self._pairs_between(split, protocol, _check_limit(start), _check_limit(stop), with_flow)
+        return self._pairs_between(split, protocol, _check_limit(start), _check_limit(stop), with_flow, with_clip)
 
     def _pairs_between(self, split: str, protocol: Protocol, start: int, stop: int,
-                       with_flow: bool) -> Iterator[Pair]:
+                       with_flow: bool, with_clip: bool = False) -> Iterator[Pair]:
         stride = protocol.pair_stride
         offset = 0  # index of the sequence's first pair in the split
         for seq in self.sequences(split):
@@ -125,9 +128,10 @@ class SyntheticDataset(Dataset):
             offset += len(starts)
             if not mine.size:
                 continue
-            frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height), _needed(mine, protocol))
+            frames = _FrameSource(self, seq, seq.renderer(protocol.width, protocol.height),
+                                  _needed(mine, protocol, with_clip))
             for f0 in mine.tolist():
-                yield self._make_pair(seq, frames, f0, protocol, with_flow)
+                yield self._make_pair(seq, frames, f0, protocol, with_flow, with_clip)
                 frames.forget_before(f0 + stride)
 
     def pair(self, split: str, protocol: Protocol, index: int, with_flow: bool = True) -> Pair:
@@ -145,7 +149,7 @@ class SyntheticDataset(Dataset):
         raise AssertionError("unreachable")
 
     def _make_pair(self, seq: SyntheticSequence, frames: "_FrameSource", f0: int, protocol: Protocol,
-                   with_flow: bool) -> Pair:
+                   with_flow: bool, with_clip: bool = False) -> Pair:
         fps = self.settings.fps
         f1 = f0 + protocol.frame_step
         dt = protocol.frame_step / fps
@@ -167,6 +171,8 @@ class SyntheticDataset(Dataset):
             meta={"sequence": seq.name, "frame0": f0, "frame1": f1, "t0_s": f0 / fps, "t1_s": f1 / fps},
             pair_id=f"{seq.name}/{f0:06d}",
             truth_extra=extra,
+            clip=Clip(seq.name, range(f0, f1 + 1), [frames.get(f).image for f in range(f0, f1 + 1)])
+            if with_clip else None,
         )
 
     def _check_split(self, split: str) -> None:
@@ -240,8 +246,11 @@ class _FrameSource:
             self.window[f] = _Frame(image, labels, Gs[f], self.renderer)
 
 
-def _needed(starts: np.ndarray, protocol: Protocol) -> np.ndarray:
-    """(F,) sorted frames that the pairs starting at ``starts`` (P,) show."""
+def _needed(starts: np.ndarray, protocol: Protocol, with_clip: bool = False) -> np.ndarray:
+    """(F,) sorted frames that the pairs starting at ``starts`` (P,) show (every frame of
+    their clips with ``with_clip``)."""
+    if with_clip:
+        return np.unique(starts[:, None] + np.arange(protocol.frame_step + 1)[None, :])
     return np.union1d(starts, starts + protocol.frame_step)
 
 

@@ -53,7 +53,7 @@ class VideoDataset(RecordingDataset):
     def __init__(self, arg: str | None = None) -> None:
         super().__init__(arg)
         self.splits = ()  # nothing to score or train on
-        self.provides = frozenset({"camera"} if self.recordings[0].camera is not None else ())
+        self.provides = frozenset({"clip"} | ({"camera"} if self.recordings[0].camera is not None else set()))
 
     def _discover(self, root: Path) -> list[Recording]:
         frames = self._frames(root)
