@@ -23,6 +23,7 @@ from hmbench.cli_results import write_run_figures
 from hmbench.errors import HmbenchError, RunFailed
 from hmbench.protocol import from_command_line
 
+
 class _CLIGroup(click.Group):
     """Turns HmbenchError into one clear line, a hint and the error's exit code."""
 
