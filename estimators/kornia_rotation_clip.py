@@ -13,11 +13,20 @@ frame, within what DIS follows, where the two-frame fit of the pair often is not
    share are fitted twice, ~6 % more steps at a batch of 64): a pair's answer then depends
    only on its batch, which every executor cuts alike, so ``local``, ``process`` and
    ``dask`` agree.
-2. **Neighbours** (``neighbour_retry``): a step whose rotation is much smaller than both
-   of its neighbours' (below ``neighbour_ratio`` of the smaller one, and the neighbours
-   over ``neighbour_min_deg``), the typical failure during a fast turn (the fit locked on
-   to a hand or a blank wall), is fitted again with the neighbours' rotations as
-   pre-alignment candidates (``rotation_retry``'s refinement and photometric choice).
+2. **A second motion** (``second_motion``): during a fast turn the fit often locks on to
+   a hand (or a toy in it) that moves with the head, so stays put, while a pale, blurred
+   wall streams by: the step comes out near zero. So a second rotation is fitted to the
+   flow the first leaves unexplained (vectors more than ``second_outlier_px`` = 3 px from
+   it); it replaces the first when its inliers cover at least ``second_min_coverage`` =
+   15 % of the view (block coverage, as ``min_support``) and it turns more than the first
+   by ``second_min_gain_deg`` = 1 degree per frame: of two motions that each explain a
+   part of the view, the larger is taken for the world's (``kornia-rotation``'s
+   ``prefer_motion_margin`` argument, made per step). It fails where a hand moves on its
+   own over a static view (the hand's motion is then taken). The README has the figures.
+   Opt-in, ``neighbour_retry`` refits a step much smaller than a neighbouring step
+   (below ``neighbour_ratio`` of it, the neighbour over ``neighbour_min_deg`` degrees per
+   frame) from the neighbours' rotations and keeps the photometrically preferred
+   candidate; it did not help on the dev seed (4.30 against 4.24) and costs ~40 % speed.
 3. **Composition.** ``R = R_1 R_2 ... R_Δt`` (each step's relative rotation, in the
    earlier camera's frame, so the product is the pair's ``R_first^T R_second``). The
    angular velocity is ``rotvec(R) / dt`` (rad/s, first camera frame), the speed its norm.
@@ -36,22 +45,28 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+import torch
 
-from hmbench import geometry, threads
+from hmbench import geometry
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
-from hmbench_estimators import rotation_retry
 from hmbench_estimators.kornia_rotation import DEFAULTS as PAIR_DEFAULTS
-from hmbench_estimators.kornia_rotation import KorniaRotationEstimator
-from hmbench_estimators.image_matching import photometric_agreement, prealigned_flow
+from hmbench_estimators.kornia_rotation import KorniaRotationEstimator, _torch_threads
+from hmbench_estimators.rotation_retry import preferred_candidate
+from hmbench_estimators.image_matching import photometric_agreement, prealigned_flow, warp_points_px
 
 DEFAULTS: dict[str, Any] = {
     **PAIR_DEFAULTS,
-    "neighbour_retry": True,
+    "neighbour_retry": False,
     "neighbour_ratio": 0.5,
     "neighbour_min_deg": 1.0,
+    "second_motion": True,
+    "second_min_coverage": 0.15,
+    "second_min_gain_deg": 1.0,
+    "second_outlier_px": 3.0,
 }
-_CLIP_OPTIONS = ("neighbour_retry", "neighbour_ratio", "neighbour_min_deg")
+_CLIP_OPTIONS = ("neighbour_retry", "neighbour_ratio", "neighbour_min_deg", "second_motion", "second_min_coverage",
+                 "second_min_gain_deg", "second_outlier_px")
 
 StepKey = tuple[str, int, int, int, int]  # sequence, frame index, next frame index, H, W
 
@@ -60,8 +75,10 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
     """Angular velocity from the composed frame-to-frame rotations over the pair's clip.
 
     Config: every option of ``kornia-rotation`` (``kornia_rotation.DEFAULTS``), applied to
-    each step, and ``neighbour_retry`` (bool), ``neighbour_ratio``, ``neighbour_min_deg``
-    (degrees per frame): see the module docstring, step 2.
+    each step, and ``second_motion`` (bool), ``second_min_coverage``,
+    ``second_min_gain_deg`` (degrees per frame), ``second_outlier_px``,
+    ``neighbour_retry`` (bool), ``neighbour_ratio``, ``neighbour_min_deg`` (degrees per
+    frame): see the module docstring, step 2.
 
     Convention: as ``KorniaRotationEstimator``: ``rotvec(R_rel) / dt`` in the first camera's
     frame, x right, y down, z forward.
@@ -80,10 +97,12 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         super().__init__(**config)
         self.config = {**config, **clip_opts}
         self.opts = {**self.opts, **{k: DEFAULTS[k] for k in _CLIP_OPTIONS}, **clip_opts}
-        if not isinstance(self.opts["neighbour_retry"], bool):
-            raise HmbenchError(f"neighbour_retry must be true or false for {self.name}",
-                               hint=f"e.g. --option {self.name}.neighbour_retry=false")
+        for key in ("neighbour_retry", "second_motion"):
+            if not isinstance(self.opts[key], bool):
+                raise HmbenchError(f"{key} must be true or false for {self.name}, got {self.opts[key]!r}",
+                                   hint=f"e.g. --option {self.name}.{key}=false")
         self._steps: dict[StepKey, np.ndarray] = {}
+        self._prepared: dict[tuple[int, int], tuple] = {}
 
     def estimate_angular_velocity_batch(self, pairs: Sequence[Pair]) -> np.ndarray:
         """(B, 3) float64 rad/s in the first camera's frame; NaN rows where unknown.
@@ -125,11 +144,53 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         if not todo:
             return
         keys, steps = list(todo), list(todo.values())
+        self._prepared = {}
         omega = KorniaRotationEstimator.estimate_angular_velocity_batch(self, steps)
         rotvec = omega * np.array([s.dt for s in steps])[:, None]
-        if self.opts["neighbour_retry"]:
-            self._retry_against_neighbours(keys, steps, rotvec)
+        with _torch_threads(torch.device(self.device)):
+            if self.opts["second_motion"]:
+                self._second_motion(steps, rotvec)
+            if self.opts["neighbour_retry"]:
+                self._retry_against_neighbours(keys, steps, rotvec)
         self._steps.update(zip(keys, rotvec))
+        self._prepared = {}
+
+    def _prepare(self, first: np.ndarray, second: np.ndarray):
+        """The two-frame ``_prepare``, kept for this batch's later passes over the same step."""
+        key = (id(first), id(second))
+        got = self._prepared.get(key)
+        if got is None:
+            got = super()._prepare(first, second)
+            self._prepared[key] = got
+        return got
+
+    def _second_motion(self, steps: list[Pair], rotvec: np.ndarray) -> None:
+        """Fit a second rotation to the flow the first leaves unexplained; keep it when it
+        covers enough of the view and turns more (a hand that moves with the head stays put
+        while the world streams by). In place."""
+        o = self.opts
+        idx = [j for j in range(len(steps)) if np.all(np.isfinite(rotvec[j]))]
+        if not idx:
+            return
+        K = np.stack([self._camera(steps[j]).K for j in idx])
+        dt = np.array([steps[j].dt for j in idx])
+        prep = [self._prepare(steps[j].first, steps[j].second) for j in idx]
+        flows, weights = [], []
+        for r, j in enumerate(idx):
+            _, flow, tex = prep[r]
+            h, w = flow.shape[:2]
+            yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+            px, py = warp_points_px(self._homography(K[r], rotvec[j]), xx, yy)
+            resid = np.hypot(flow[..., 0] - (px - xx), flow[..., 1] - (py - yy))
+            weights.append((tex * ~(resid <= float(o["second_outlier_px"]))).astype(tex.dtype))
+            flows.append(flow)
+        om2, cov2, _ = self._fit(np.stack(flows), np.stack(weights), K, dt)
+        gain = np.radians(float(o["second_min_gain_deg"]))
+        for r, j in enumerate(idx):
+            r2 = om2[r] * dt[r]
+            if (np.all(np.isfinite(r2)) and cov2[r] >= float(o["second_min_coverage"])
+                    and np.linalg.norm(r2) > np.linalg.norm(rotvec[j]) + gain):
+                rotvec[j] = r2
 
     @staticmethod
     def _neighbour(keys: dict[StepKey, int], rotvec: np.ndarray, key: StepKey, shift: int) -> np.ndarray | None:
@@ -138,49 +199,47 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         return rotvec[keys[other]] if other in keys else None
 
     def _retry_against_neighbours(self, keys: list[StepKey], steps: list[Pair], rotvec: np.ndarray) -> None:
-        """Steps much smaller than both neighbours are fitted again, pre-aligned by the
-        neighbours' rotations; the photometrically preferred candidate wins. In place."""
+        """Steps much smaller than a neighbour (or NaN) are refitted from the neighbours'
+        rotations; in place. A forward then a backward sweep, so that a run of failed steps
+        is repaired from both of its ends."""
         o = self.opts
         index = {k: j for j, k in enumerate(keys)}
         ratio, floor = float(o["neighbour_ratio"]), np.radians(float(o["neighbour_min_deg"]))
-        doubtful: list[tuple[int, list[np.ndarray]]] = []
-        for j, key in enumerate(keys):
-            near = [self._neighbour(index, rotvec, key, s) for s in (-1, 1)]
-            if any(n is None or not np.all(np.isfinite(n)) for n in near):
-                continue
-            sizes = [float(np.linalg.norm(n)) for n in near]
-            own = float(np.linalg.norm(rotvec[j])) if np.all(np.isfinite(rotvec[j])) else 0.0
-            if min(sizes) > floor and own < ratio * min(sizes):
-                doubtful.append((j, [n.copy() for n in near]))
-        if doubtful:
-            chosen = threads.thread_map(lambda item: self._neighbour_candidates(steps[item[0]], rotvec[item[0]],
-                                                                                item[1]), doubtful)
-            for (j, _), r in zip(doubtful, chosen):
-                rotvec[j] = r
+        order = sorted(range(len(keys)), key=lambda j: keys[j])
+        for sweep in (order, order[::-1]):
+            for j in sweep:
+                near = [n for n in (self._neighbour(index, rotvec, keys[j], s) for s in (-1, 1))
+                        if n is not None and np.all(np.isfinite(n))]
+                big = max((float(np.linalg.norm(n)) for n in near), default=0.0)
+                own = float(np.linalg.norm(rotvec[j])) if np.all(np.isfinite(rotvec[j])) else 0.0
+                if big > floor and own < ratio * big:
+                    rotvec[j] = self._refit_from(steps[j], rotvec[j], near)
 
-    def _neighbour_candidates(self, step: Pair, own: np.ndarray, near: list[np.ndarray]) -> np.ndarray:
-        """(3,) rad: the step's rotation among its own and the ones refined from ``near``."""
+    def _refit_from(self, step: Pair, own: np.ndarray, near: list[np.ndarray]) -> np.ndarray:
+        """(3,) rad: the step refitted from each rotation of ``near`` (pre-aligned DIS, then
+        IRLS from it, ``1 + retry_iterations`` times); the candidate that best aligns the
+        frames wins, ``own`` when none converges."""
         o = self.opts
         K = self._camera(step).K
         (a, b), _, tex = self._prepare(step.first, step.second)
-        cands = [own]
-        for r in near:
-            guess = r
-            for _ in range(1 + int(o["retry_iterations"])):
+        dt = np.array([step.dt])
+        cands = [own] if np.all(np.isfinite(own)) else []
+        for guess in near:
+            for it in range(1 + int(o["retry_iterations"])):
                 flow = prealigned_flow(a, b, self._homography(K, guess), o["retry_flow_method"])
-                om, _, _ = self._fit(flow[None], tex[None], K[None], np.array([step.dt]))
+                om, _, _ = self._fit(flow[None], tex[None], K[None], dt, init=(guess / step.dt)[None] if it else None)
                 if not np.all(np.isfinite(om[0])):
+                    guess = None
                     break
                 guess = om[0] * step.dt
-            cands.append(guess)
-        scores, sizes = [], []
-        for c in cands:
-            finite = bool(np.all(np.isfinite(c)))
-            H = self._homography(K, c) if finite else None
-            scores.append(photometric_agreement(a, b, tex, H, window_px=int(o["photometric_window_px"]),
-                                                min_ncc=float(o["photometric_min_ncc"])) if finite else -1.0)
-            sizes.append(float(np.linalg.norm(c)) if finite else -1.0)
-        return cands[rotation_retry.preferred_candidate(scores, sizes, float(o["prefer_motion_margin"]))]
+            if guess is not None:
+                cands.append(guess)
+        if not cands:
+            return own
+        scores = [photometric_agreement(a, b, tex, self._homography(K, c), window_px=int(o["photometric_window_px"]),
+                                        min_ncc=float(o["photometric_min_ncc"])) for c in cands]
+        sizes = [float(np.linalg.norm(c)) for c in cands]
+        return cands[preferred_candidate(scores, sizes, float(o["prefer_motion_margin"]))]
 
     def _compose(self, pair: Pair) -> np.ndarray | None:
         """(3,) rad/s: the composed rotation over the pair's steps over ``dt``; None if a step is NaN."""
