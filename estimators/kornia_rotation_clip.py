@@ -19,7 +19,7 @@ frame, within what DIS follows, where the two-frame fit of the pair often is not
    flow the first leaves unexplained (vectors more than ``second_outlier_px`` = 3 px from
    it); it replaces the first when its inliers cover at least ``second_min_coverage`` =
    15 % of the view (block coverage, as ``min_support``) and it turns more than the first
-   by ``second_min_gain_deg`` = 1 degree per frame: of two motions that each explain a
+   by ``second_min_gain_deg`` = 2 degrees per frame: of two motions that each explain a
    part of the view, the larger is taken for the world's (``kornia-rotation``'s
    ``prefer_motion_margin`` argument, made per step). It fails where a hand moves on its
    own over a static view (the hand's motion is then taken). The README has the figures.
@@ -62,7 +62,7 @@ DEFAULTS: dict[str, Any] = {
     "neighbour_min_deg": 1.0,
     "second_motion": True,
     "second_min_coverage": 0.15,
-    "second_min_gain_deg": 1.0,
+    "second_min_gain_deg": 2.0,
     "second_outlier_px": 3.0,
 }
 _CLIP_OPTIONS = ("neighbour_retry", "neighbour_ratio", "neighbour_min_deg", "second_motion", "second_min_coverage",
