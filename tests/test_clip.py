@@ -175,3 +175,18 @@ def test_process_executor_gives_the_local_predictions_for_a_clip_estimator(tmp_p
     assert status == "complete" and jobs[0].tasks["count"] == 3
     read = lambda n: pd.read_csv(tmp_path / n / "predictions.csv", dtype={"pair_id": str})  # noqa: E731
     pd.testing.assert_frame_equal(read("process"), read("local"), check_exact=True)
+
+
+def test_kornia_rotation_clip_is_total_on_degenerate_clips():
+    rng = np.random.default_rng(3)
+    shape = (32, 32, 3)
+    clips = [
+        [np.zeros(shape, np.uint8)] * 6,                                         # blank
+        [rng.integers(0, 256, shape, dtype=np.uint8) for _ in range(6)],         # noise
+        [np.full(shape, 255, np.uint8), *[rng.integers(0, 256, shape, dtype=np.uint8) for _ in range(5)]],
+    ]
+    cam = RotatingScene().camera.scaled(32, 32)
+    pairs = [Pair(c[0], c[-1], DT_S, cam, clip=Clip(f"d{i}", range(6), c)) for i, c in enumerate(clips)]
+    out = KorniaRotationClipEstimator().estimate_angular_velocity_batch(pairs)
+    assert out.shape == (3, 3) and out.dtype == np.float64
+    assert np.all(np.isfinite(out) | np.isnan(out))
