@@ -184,7 +184,13 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
             resid = np.hypot(flow[..., 0] - (px - xx), flow[..., 1] - (py - yy))
             weights.append((tex * ~(resid <= float(o["second_outlier_px"]))).astype(tex.dtype))
             flows.append(flow)
-        om2, cov2, _ = self._fit(np.stack(flows), np.stack(weights), K, dt)
+        om2, cov2 = np.full((len(idx), 3), np.nan), np.zeros(len(idx))
+        by_shape: dict[tuple[int, ...], list[int]] = {}
+        for r, f in enumerate(flows):  # the torch fit takes one frame size at a time
+            by_shape.setdefault(f.shape, []).append(r)
+        for rows in by_shape.values():
+            om2[rows], cov2[rows], _ = self._fit(np.stack([flows[r] for r in rows]), np.stack([weights[r] for r in rows]),
+                                                 K[rows], dt[rows])
         gain = np.radians(float(o["second_min_gain_deg"]))
         for r, j in enumerate(idx):
             r2 = om2[r] * dt[r]

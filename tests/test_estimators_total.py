@@ -15,6 +15,7 @@ are fitted once on a few shifted pairs.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import inspect
 from collections.abc import Callable
@@ -25,6 +26,7 @@ import pytest
 import torch
 
 from hmbench import flow, plugins
+from hmbench.clip import Clip
 from hmbench.estimator import Estimator
 from hmbench.pair import Camera, Pair
 from hmbench_estimators.cnn import checkpoint
@@ -198,7 +200,7 @@ def ready(tmp_path_factory) -> Callable[[str], Estimator]:
         if name not in made:
             made[name] = _make_ready(name, tmp_path_factory.mktemp(f"fitted-{name}"))
         estimator = made[name]
-        missing = set(estimator.needs) - {"camera"}
+        missing = set(estimator.needs) - {"camera", "clip"}  # every fuzz pair has a camera and can get a clip
         if missing:
             pytest.skip(f"{name} needs {', '.join(sorted(missing))}, which these pairs do not provide")
         return estimator
@@ -206,8 +208,20 @@ def ready(tmp_path_factory) -> Callable[[str], Estimator]:
     return get
 
 
+def _with_clips(pairs: list[Pair]) -> list[Pair]:
+    """The pairs with a three-frame clip each: first, their 50/50 blend, second (the blend is
+    what a frame between two degenerate frames of these kinds looks like)."""
+    out = []
+    for i, p in enumerate(pairs):
+        middle = ((p.first.astype(np.uint16) + p.second) // 2).astype(np.uint8)
+        out.append(dataclasses.replace(p, clip=Clip(p.pair_id or f"fuzz-{i}", (0, 1, 2), (p.first, middle, p.second))))
+    return out
+
+
 def _assert_total(estimator: Estimator, pairs: list[Pair]) -> None:
     """Right shape, float, every speed non-negative or NaN, every angular velocity finite or NaN."""
+    if "clip" in estimator.needs:
+        pairs = _with_clips(pairs)
     speed = np.asarray(estimator.estimate_batch(pairs))
     assert speed.shape == (len(pairs),) and speed.dtype.kind == "f", (speed.shape, speed.dtype)
     good = np.isnan(speed) | (np.isfinite(speed) & (speed >= 0.0))
