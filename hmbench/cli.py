@@ -188,14 +188,17 @@ def run(**params: Any) -> None:
     _run(params, resume=False, command=["hmbench", "run", *_given_arguments(ctx)])
 
 
+def _given_options(ctx: click.Context) -> list[click.Option]:
+    """The options of this command the user gave (not left at their defaults)."""
+    return [p for p in ctx.command.params if isinstance(p, click.Option)
+            and ctx.get_parameter_source(p.name) is not click.core.ParameterSource.DEFAULT]
+
+
 def _given_arguments(ctx: click.Context) -> list[str]:
     """The options the user gave this command, as arguments that reproduce it (what run.json
     records, and ``--resume`` parses again; sys.argv is not the command when called from Python)."""
     args: list[str] = []
-    for param in ctx.command.params:
-        if not isinstance(param, click.Option) or ctx.get_parameter_source(param.name) is \
-                click.core.ParameterSource.DEFAULT:
-            continue
+    for param in _given_options(ctx):
         value = ctx.params[param.name]
         if param.is_flag:
             args += [param.opts[0]] if value else list(param.secondary_opts[:1])
@@ -212,8 +215,7 @@ def _resume(ctx: click.Context, run_dir: Path) -> None:
 
     from hmbench import results, resume
 
-    given = [p.opts[0] for p in ctx.command.params if p.name != "resume_dir"
-             and ctx.get_parameter_source(p.name) is not click.core.ParameterSource.DEFAULT]
+    given = [p.opts[0] for p in _given_options(ctx) if p.name != "resume_dir"]
     if given:
         raise HmbenchError(f"--resume runs the recorded command; {', '.join(given)} cannot change it",
                            hint=f"hmbench run --resume {run_dir}")

@@ -18,6 +18,12 @@ from hmbench.protocol import Protocol
 PREDICT_SPLIT = "all"
 
 
+def dataset_label(name: str, arg: str | None) -> str:
+    """How results name a dataset given as ``--datasets NAME[:ARG]``: ``name`` or ``name:arg``
+    (known before the dataset is opened, so a run can name one that fails to open)."""
+    return name if arg is None else f"{name}:{arg}"
+
+
 class Dataset:
     """A source of pairs with ground truth.
 
@@ -92,7 +98,7 @@ class Dataset:
     @property
     def label(self) -> str:
         """How results name this dataset: ``name`` or ``name:arg``."""
-        return self.name if self.arg is None else f"{self.name}:{self.arg}"
+        return dataset_label(self.name, self.arg)
 
     def fingerprint(self) -> str:
         """Short hash of name, version and configuration; keys caches and results."""

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from hmbench import cache, options, threads
-from hmbench.dataset import Dataset, open_pairs, wants_clip
+from hmbench.dataset import Dataset, dataset_label, open_pairs, wants_clip
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
@@ -147,7 +147,7 @@ def open_train_on(plan: RunPlan) -> Dataset | None:
     if plan.train_on is None:
         return None
     entry, arg = plan.train_on
-    label = entry.name if arg is None else f"{entry.name}:{arg}"
+    label = dataset_label(entry.name, arg)
     try:
         dataset = entry.load()(arg)
     except HmbenchError as exc:

@@ -15,7 +15,7 @@ from typing import Any
 
 import hmbench
 from hmbench import options, results
-from hmbench.dataset import Dataset
+from hmbench.dataset import Dataset, dataset_label
 from hmbench.errors import HmbenchError
 
 #: Job statuses a resumed run keeps; the others run again.
@@ -85,7 +85,7 @@ def check_unchanged(plan: Any, meta: dict[str, Any], run_file: Path,
     opened: dict[str, Dataset] = {}
     kept_labels = {job.dataset for job in kept}
     for dataset_entry, arg in plan.datasets:
-        label = dataset_entry.name if arg is None else f"{dataset_entry.name}:{arg}"
+        label = dataset_label(dataset_entry.name, arg)
         before = meta.get("datasets", {}).get(label, {}).get("fingerprint")
         if label not in kept_labels or before is None:
             continue

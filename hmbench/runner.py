@@ -27,7 +27,7 @@ import pandas as pd
 
 from hmbench import cache, environment, executors, fitting, metrics, resume, results, threads
 from hmbench.clip import input_frames
-from hmbench.dataset import Dataset, open_range, wants_clip
+from hmbench.dataset import Dataset, dataset_label, open_range, wants_clip
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.evaluation import Evaluation, InvalidPredictions, evaluate  # noqa: F401 (re-exported)
@@ -353,7 +353,7 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
     status = "complete"
     try:
         for dataset_entry, arg in plan.datasets:
-            label = dataset_entry.name if arg is None else f"{dataset_entry.name}:{arg}"
+            label = dataset_label(dataset_entry.name, arg)
             todo = [entry for entry in plan.estimators if (entry.name, label) not in finished]
             if not todo:
                 continue
