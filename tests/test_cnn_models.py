@@ -97,3 +97,22 @@ def test_folding_batch_norm_keeps_the_outputs():
     with torch.no_grad():
         assert torch.allclose(models.fused_for_inference(model)(x), model(x), atol=1e-5)
     assert model.features[0][1].__class__ is torch.nn.BatchNorm2d  # the original is left alone
+
+
+def test_folding_batch_norm_keeps_flownet_plus_outputs():
+    from hmbench_estimators.cnn.flownet import FlowNetPlus
+
+    torch.manual_seed(2)
+    model = FlowNetPlus(width=1 / 16, net_px=64, batch_norm=True)
+    model.train()
+    with torch.no_grad():
+        for _ in range(3):
+            model(torch.randn(4, 6, 64, 64) * 0.5)
+    model.eval()
+    x = torch.randn(3, 6, 64, 64) * 0.5
+    fused = models.fused_for_inference(model)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    with torch.no_grad():
+        assert torch.allclose(fused(x), model(x), atol=1e-5)
+        assert torch.allclose(fused.flow2(x), model.flow2(x), atol=1e-4)
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())  # the original is left alone

@@ -68,7 +68,7 @@ class VggEstimator(Estimator):
         self.training_summary: dict[str, Any] = {}
         self._progress: TrainingProgress | None = None
         self._train_key: str | None = None
-        self._fused: tuple[Any, torch.device, VggSpeedNet] | None = None
+        self._fused: tuple[Any, torch.device, torch.nn.Module] | None = None
         self._weights_sha256: str | None = None
         if self.weights_path is not None:
             self._load(self.weights_path)
@@ -195,7 +195,7 @@ class VggEstimator(Estimator):
         dt_s = np.array([p.dt for p in pairs], dtype=np.float64)
         return np.concatenate(out) * self.scale_deg_per_dt / dt_s
 
-    def _inference_model(self, device: torch.device) -> VggSpeedNet:
+    def _inference_model(self, device: torch.device) -> torch.nn.Module:
         """``self.model`` with batch norm folded in, on ``device``; rebuilt when the model changes."""
         cached = self._fused
         if cached is None or cached[0] is not self.model or cached[1] != device:

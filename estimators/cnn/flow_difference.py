@@ -23,6 +23,7 @@ from hmbench.pair import Pair
 
 from hmbench_estimators.cnn import inputs
 from hmbench_estimators.cnn.flownet import upsampled_flow_px
+from hmbench_estimators.cnn.models import fused_for_inference
 
 SUPPRESS_PX = 0.5
 
@@ -38,6 +39,7 @@ def flow_magnitudes_px(model: torch.nn.Module, pairs: list[Pair], size_px: int) 
 def flow_difference(only: torch.nn.Module, last: torch.nn.Module, pairs: Iterable[Pair], size_px: int,
                     batch: int = 32) -> dict[str, Any]:
     """Mean magnitude difference heatmap ((S, S) float64 px) and the hand statistics."""
+    only, last = fused_for_inference(only), fused_for_inference(last)
     total, n, supp, supp_hand, hand_px, all_px = None, 0, 0, 0, 0, 0
     chunk: list[Pair] = []
 

@@ -115,10 +115,6 @@ class FlowNetEstimator(VggEstimator):
             meta["flownets_pretraining"] = {k: v for k, v in self.pretrain_report.items() if k != "history"}
         return meta
 
-    def _inference_model(self, device: torch.device) -> FlowNetPlus:  # type: ignore[override]
-        assert self.model is not None
-        return self.model.to(device).eval()
-
     # -- training ------------------------------------------------------------------------
 
     def _flownets_state(self, progress: TrainingProgress) -> dict[str, torch.Tensor]:
