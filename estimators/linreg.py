@@ -61,7 +61,7 @@ class LinearRegressionEstimator(Estimator):
         modes = np.zeros(len(pairs), dtype=np.int64)
         for idx in _indices_by_frame_size(pairs):  # a batch of flows must share one size
             group = [pairs[i] for i in idx]
-            flows = flow.dense_flow_batch([p.first for p in group], [p.second for p in group], self.flow_method)
+            flows = flow.pair_flow_batch([p.first for p in group], [p.second for p in group], self.flow_method)
             modes[idx] = flow.flow_magnitude_modes(flows)
         return modes
 

@@ -94,7 +94,7 @@ _RUN_ONLY = (
             help="use this checkpoint instead of training; NAME=PATH for one estimator (repeatable)"),
     _Option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True),
     _Option("--pair-cache-mb", type=click.IntRange(min=0), default=2048, show_default=True,
-            help="keep a test split this small in memory after the first estimator (0: stream every time)"),
+            help="MB: keep a test split this small in memory after the first estimator, and up to as much of the flows the estimators share (0: stream every time, share nothing)"),
     _Option("--executor", type=click.Choice(["local", "process", "dask"]), default="local", show_default=True,
             help="where the estimate tasks run: this process, a local process pool, or a Dask cluster"),
     _Option("--workers", type=click.IntRange(min=1), default=None,

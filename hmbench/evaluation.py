@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from hmbench import flow
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
 
@@ -163,7 +164,8 @@ def evaluate(estimator: Estimator, pairs: Iterable[Pair], batch_size: int = 64,
 
     Pairs whose ``truth`` is None are passed over (they cannot be scored), unless
     ``keep_unlabeled``: then they are estimated too, with NaN truth (what ``hmbench
-    predict`` needs). Only the estimator's own call is timed; for a batch that raised, its
+    predict`` needs). Only the estimator's own call is timed (with the shared flows it read,
+    ``hmbench.flow.charged``); for a batch that raised, its
     pair-by-pair pass.
 
     Raises:
@@ -186,15 +188,15 @@ def evaluate_batches(estimator: Estimator, pairs: Iterable[Pair], batch_size: in
     for batch in _batches(kept, batch_size):
         raised = RaisedPairs()
         blind = [p.blind() for p in batch]
-        wall0, cpu0 = time.perf_counter(), time.process_time()
+        wall0, cpu0 = _clock()
         try:
             values = _estimate(estimator, blind, with_direction)
         except (KeyboardInterrupt, InvalidPredictions):
             raise
         except Exception:  # one pair the estimator cannot handle must not cost the batch
-            wall0, cpu0 = time.perf_counter(), time.process_time()
+            wall0, cpu0 = _clock()
             values = _estimate_one_by_one(estimator, blind, with_direction, raised)
-        wall1, cpu1 = time.perf_counter(), time.process_time()
+        wall1, cpu1 = _clock()
         omegas = [p.angular_velocity for p in batch]
         times = [(p.meta.get("t0_s"), p.meta.get("t1_s")) for p in batch]
         yield Evaluation(
@@ -210,6 +212,13 @@ def evaluate_batches(estimator: Estimator, pairs: Iterable[Pair], batch_size: in
             raised=raised,
             times_s=np.asarray(times, dtype=np.float64) if all(None not in t for t in times) else None,
         )
+
+
+def _clock() -> tuple[float, float]:
+    """(wall s, process CPU s) for timing a batch; the flows an estimator read from the run's
+    shared flows (``hmbench.flow.charged``) count as if it had computed them."""
+    shared_cpu_s, shared_wall_s = flow.charged()
+    return time.perf_counter() + shared_wall_s, time.process_time() + shared_cpu_s
 
 
 def _estimate(estimator: Estimator, blind: list[Pair], with_direction: bool) -> np.ndarray:

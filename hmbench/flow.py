@@ -22,17 +22,27 @@ coarsest pyramid level stops.
 
 Threads: the batch functions spread pairs over hmbench's thread pool
 (``hmbench.threads.thread_map``, which also says why OpenCV's own threads are off meanwhile).
+
+Shared flows: several estimators of a run compute the same flow between a test pair's two
+frames (``linreg``, the VGG flow networks, ``kornia-rotation``). They ask ``pair_flow``
+for it; while a run's estimate step has a ``SharedFlows`` active (``sharing``), each such
+flow is computed once and read by the others. An estimator that reads a flow is still
+charged what it cost (``charged``, which ``hmbench.evaluation`` adds to its timing), so its
+ms/pair does not depend on which estimators ran before it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import threading
-from collections.abc import Sequence
+import time
+from collections.abc import Iterator, Sequence
 
 import cv2
 import numpy as np
 
-from hmbench.threads import thread_map
+from hmbench.threads import pool_threads, thread_map
 
 _DIS_PRESETS = {
     "dis": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
@@ -127,3 +137,105 @@ def flow_magnitude_modes(flows: np.ndarray) -> np.ndarray:
     n_bins = int(mag.max(initial=0)) + 1
     counts = np.bincount((mag + n_bins * np.arange(b)[:, None]).ravel(), minlength=b * n_bins)
     return counts.reshape(b, n_bins).argmax(axis=1)
+
+
+# ------------------------------------------------------------ flows shared within a run
+
+
+class SharedFlows:
+    """Flows between test pairs' own frames, computed once for all the estimators of a run.
+
+    Entries are keyed by the grey frames' bytes and the method, so a pair that is rendered
+    or decoded again finds its flow. They are kept until ``budget_bytes`` is reached and no
+    more are added after that: estimators read a split in the same order, so keeping the
+    first ones serves them, where evicting the oldest would drop each flow before its next
+    use. Each entry records its cost (thread CPU and wall seconds); a read adds that cost to
+    ``charged_cpu_s`` and ``charged_thread_s``. Thread-safe.
+    """
+
+    def __init__(self, budget_bytes: int):
+        self.budget_bytes = int(budget_bytes)
+        self.nbytes = 0
+        self.hits = self.misses = 0
+        self.charged_cpu_s = self.charged_thread_s = 0.0
+        self._entries: dict[bytes, tuple[np.ndarray, float, float]] = {}
+        self._lock = threading.Lock()
+
+    def flow(self, a: np.ndarray, b: np.ndarray, method: str) -> np.ndarray:
+        """(H, W, 2) float32 read-only flow between the grey frames ``a`` and ``b``."""
+        key = _frames_key(a, b, method)
+        with self._lock:
+            entry = self._entries.get(key)
+            if entry is not None:
+                self.hits += 1
+                self.charged_cpu_s += entry[1]
+                self.charged_thread_s += entry[2]
+                return entry[0]
+        wall0, cpu0 = time.perf_counter(), time.thread_time()
+        flow = _read_only(dense_flow(a, b, method))
+        cost = (time.thread_time() - cpu0, time.perf_counter() - wall0)
+        with self._lock:
+            self.misses += 1
+            if key not in self._entries and self.nbytes + flow.nbytes <= self.budget_bytes:
+                self._entries[key] = (flow, *cost)
+                self.nbytes += flow.nbytes
+        return flow
+
+
+_shared: SharedFlows | None = None
+
+
+@contextlib.contextmanager
+def sharing(shared: SharedFlows | None) -> Iterator[None]:
+    """``pair_flow`` reads and fills ``shared`` inside the block (None: each call computes)."""
+    global _shared
+    before, _shared = _shared, shared
+    try:
+        yield
+    finally:
+        _shared = before
+
+
+def charged() -> tuple[float, float]:
+    """(CPU s, wall s) of the shared flows read so far in this process's active ``sharing``
+    block, as they cost when computed; the wall time is their thread time spread over the
+    flow threads (``hmbench.threads.pool_threads``), as a batch computes them. (0, 0) outside."""
+    shared = _shared
+    if shared is None:
+        return 0.0, 0.0
+    return shared.charged_cpu_s, shared.charged_thread_s / pool_threads()
+
+
+def pair_flow(first: np.ndarray, second: np.ndarray, method: str = "dis") -> np.ndarray:
+    """``dense_flow`` between a pair's own two frames, read-only, shared within a run.
+
+    For the frames as the dataset gives them, not for frames an estimator warped itself
+    (those are nobody else's). The result never depends on whether it was shared.
+    """
+    check_method(method)
+    a, b = grey(first), grey(second)
+    shared = _shared
+    return _read_only(dense_flow(a, b, method)) if shared is None else shared.flow(a, b, method)
+
+
+def pair_flow_batch(firsts: Sequence[np.ndarray], seconds: Sequence[np.ndarray], method: str = "dis",
+                    workers: int | None = None) -> np.ndarray:
+    """(B, H, W, 2) float32 ``pair_flow`` for B pairs of one size, spread as ``dense_flow_batch``."""
+    check_method(method)
+    if len(firsts) != len(seconds) or len(firsts) == 0:
+        raise ValueError(f"pair_flow_batch needs as many first as second frames, at least one; "
+                         f"got {len(firsts)} and {len(seconds)}")
+    return np.stack(thread_map(lambda ab: pair_flow(ab[0], ab[1], method), list(zip(firsts, seconds)), workers))
+
+
+def _frames_key(a: np.ndarray, b: np.ndarray, method: str) -> bytes:
+    h = hashlib.sha256()  # the fastest of hashlib's here (CPUs hash SHA-256 in hardware): ~25 µs a pair
+    h.update(f"{method}:{a.shape}:{b.shape}".encode())
+    h.update(np.ascontiguousarray(a).data)
+    h.update(np.ascontiguousarray(b).data)
+    return h.digest()
+
+
+def _read_only(flow: np.ndarray) -> np.ndarray:
+    flow.flags.writeable = False
+    return flow

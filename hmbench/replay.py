@@ -7,6 +7,9 @@ streams every time (``Stream``), so long recordings still need no more memory th
 The replay keeps each frame once (``hmbench.clip.FrameStore``, keyed by sequence and frame
 index): overlapping pairs and clips share it, so clips cost no memory beyond the frames.
 With ``with_clip`` the pairs carry clips (some estimator of the run needs them).
+``TestPairs.flows`` holds the flows between the split's frames that several estimators
+compute (``hmbench.flow.SharedFlows``, within the same memory budget again), so that each
+is computed once per run.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from collections.abc import Iterator
 
 from hmbench.clip import FrameStore, frame_keys, stored_clip
 from hmbench.dataset import Dataset, open_pairs
+from hmbench.flow import SharedFlows
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 
@@ -34,7 +38,8 @@ class Stream:
 
 class TestPairs(Stream):
     """The test split, streamed, then replayed from memory once one pass has finished within
-    ``budget_mb`` (0: always stream)."""
+    ``budget_mb`` (0: always stream); ``flows``: flows between its frames, shared by the
+    estimators of the run up to ``budget_mb`` too (0: none kept)."""
 
     def __init__(self, dataset: Dataset, protocol: Protocol, limit: int | None, budget_mb: int,
                  with_clip: bool = False):
@@ -42,6 +47,7 @@ class TestPairs(Stream):
         self.budget_bytes = budget_mb * 2**20
         self.kept: list[Pair] | None = None
         self.store: FrameStore | None = None
+        self.flows = SharedFlows(self.budget_bytes)
 
     def __iter__(self) -> Iterator[Pair]:
         if self.kept is not None:

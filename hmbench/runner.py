@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from hmbench import cache, environment, executors, fitting, metrics, resume, results, threads
+from hmbench import flow as hflow
 from hmbench.clip import input_frames
 from hmbench.dataset import Dataset, dataset_label, open_range, wants_clip
 from hmbench.errors import HmbenchError
@@ -261,21 +262,24 @@ class _Job:
         workers: set[str] = set()
         t0 = time.perf_counter()
         calls = [call for call in self.calls(shards, reporter) if call[0] not in parts]
-        for outcome in executors.run_tasks(self.executor, calls, effective_retries(self.plan, self.executor)):
-            info["retried"] += outcome.attempts - 1
-            if not outcome.ok:
-                info.update(failed_shard=[outcome.key.start, outcome.key.stop], attempts=outcome.attempts,
-                            finished=len(parts), finished_dir=str(job_dir) if parts else None)
-                raise _ShardFailed(outcome, info)
-            ev = outcome.value
-            if not self.executor.in_process:
-                ev = outcome.value.evaluation
-                workers.add(outcome.value.worker)
-                reporter.advance(ev.n)
-            parts[outcome.key] = ev
-            if len(shards) > 1:  # a lost worker or an interrupt loses no finished shard
-                store.write(job_dir, outcome.key, ev, identity)
-                reporter.tasks_done(len(parts), len(shards))
+        # In this process the estimators of a run share the flows between the split's frames.
+        shared_flows = getattr(self.test_pairs, "flows", None) if self.executor.in_process else None
+        with hflow.sharing(shared_flows):
+            for outcome in executors.run_tasks(self.executor, calls, effective_retries(self.plan, self.executor)):
+                info["retried"] += outcome.attempts - 1
+                if not outcome.ok:
+                    info.update(failed_shard=[outcome.key.start, outcome.key.stop], attempts=outcome.attempts,
+                                finished=len(parts), finished_dir=str(job_dir) if parts else None)
+                    raise _ShardFailed(outcome, info)
+                ev = outcome.value
+                if not self.executor.in_process:
+                    ev = outcome.value.evaluation
+                    workers.add(outcome.value.worker)
+                    reporter.advance(ev.n)
+                parts[outcome.key] = ev
+                if len(shards) > 1:  # a lost worker or an interrupt loses no finished shard
+                    store.write(job_dir, outcome.key, ev, identity)
+                    reporter.tasks_done(len(parts), len(shards))
         info.update(estimate_wall_s=time.perf_counter() - t0, workers=len(workers) or 1)
         store.discard(job_dir)
         return Evaluation.concat([parts[s] for s in shards]), info

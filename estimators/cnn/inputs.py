@@ -94,7 +94,7 @@ def raw_parts(pairs: Sequence[Pair], layout: Layout, size_px: int, flow_method: 
         layout: which parts to compute.
         size_px: side S of the network input.
         flow_method: ``hmbench.flow`` method.
-        workers: threads for the flow (``hmbench.flow.dense_flow_batch``).
+        workers: threads for the flow (``hmbench.flow.pair_flow_batch``: shared within a run).
 
     Returns:
         ``flow``: (B, 2, S, S) float16 pixels at S x S; ``first``, ``second``: (B, 3, S, S)
@@ -104,8 +104,8 @@ def raw_parts(pairs: Sequence[Pair], layout: Layout, size_px: int, flow_method: 
     if layout.needs_flow:
         out["flow"] = np.empty((len(pairs), 2, size_px, size_px), dtype=np.float16)
         for idx in _indices_by_frame_size(pairs):  # a batch of flows must share one size
-            flows = flow.dense_flow_batch([pairs[i].first for i in idx], [pairs[i].second for i in idx], flow_method,
-                                          workers=workers)
+            flows = flow.pair_flow_batch([pairs[i].first for i in idx], [pairs[i].second for i in idx], flow_method,
+                                         workers=workers)
             flows = np.nan_to_num(flows, nan=0.0, posinf=0.0, neginf=0.0)
             out["flow"][idx] = np.stack([_resize_flow(f, size_px) for f in flows]).transpose(0, 3, 1, 2)
     for part in ("first", "second"):
