@@ -6,7 +6,10 @@ Per leaderboard (``leaderboard.DatasetGroup``), into one folder:
 - ``<slug>-flow-mode.png``: mode of the optical-flow magnitude against true speed, with
   the Pearson r (Figure 2b). The flow is computed afresh (``hmbench.flow``) on the test
   pairs, so the run's dataset must still open with the same fingerprint; otherwise the
-  figure is skipped with a note.
+  figure is skipped with a note. The modes are kept in the run directory
+  (``figure-data/<slug>-flow-mode.json``, keyed by dataset fingerprint, protocol, pair
+  count and flow method), so ``hmbench report`` after ``hmbench run`` does not compute
+  them again.
 - ``<slug>-per-bin-mae.png``: mean absolute error per ground-truth bin of every estimator,
   grouped bars with ``± std`` error bars.
 - ``<slug>-scatter.png``: prediction against truth, one panel per estimator.
@@ -17,6 +20,7 @@ All axes are in degrees per ``Δt`` (the leaderboard's unit) unless labelled oth
 from __future__ import annotations
 
 import io
+import json
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -36,6 +40,8 @@ from hmbench.results import Run
 #: Test pairs the flow-mode figure uses at most (the first ones, as ``--limit`` picks them).
 MAX_FLOW_PAIRS = 1000
 FLOW_METHOD = "dis"
+#: Folder of a run directory with what figures computed, for the next report of the run.
+FIGURE_DATA = "figure-data"
 DPI = 110
 _FLOW_BATCH = 64
 _MISS_COLOUR = "#d62728"
@@ -169,10 +175,44 @@ def _gt_histogram(table: pd.DataFrame, protocol: Protocol, label: str) -> tuple[
 
 def _flow_mode(run: Run, group: DatasetGroup, protocol: Protocol, max_pairs: int,
                log: Callable[[str], None] | None) -> tuple[Figure, str | None]:
+    limit = max_pairs if group.limit is None else min(group.limit, max_pairs)
+    x, y = _flow_modes(run, group, limit, log)
+    r = float(np.corrcoef(x, y)[0, 1]) if x.std() > 0 and y.std() > 0 else math.nan
+
+    fig = Figure(figsize=(5.2, 4.2), layout="constrained")
+    ax = fig.subplots()
+    ax.scatter(x, y, s=6, alpha=0.35, color="#4c72b0", linewidths=0, rasterized=True)
+    ax.set_xlabel(f"ground-truth head speed (degrees per Δt = {protocol.frame_step} frames)")
+    ax.set_ylabel("mode of flow magnitude (pixels, rounded)")
+    r_text = "undefined" if math.isnan(r) else f"{r:.2f}"
+    ax.set_title(f"{group.label}: Pearson r = {r_text} over {x.size} test pairs", fontsize=10)
+    ax.set_xlim(left=0)
+    ax.set_ylim(bottom=-0.5)
+    ax.grid(alpha=0.3)
+    note = (f"Flow: OpenCV DIS at {protocol.width}×{protocol.height} on the first {x.size} test pairs "
+            f"(the paper used Classic+NL and reports r = 0.62 on one of its videos, Figure 2(b)). "
+            f"Pearson r = {r_text}.")
+    return fig, note
+
+
+def _flow_modes(run: Run, group: DatasetGroup, limit: int,
+                log: Callable[[str], None] | None) -> tuple[np.ndarray, np.ndarray]:
+    """(truth degrees per Δt, flow-magnitude mode px) of the first ``limit`` labelled test
+    pairs; read from the run directory when an earlier figure of this run computed them."""
     from hmbench import flow
 
+    protocol = run.protocol
+    fingerprint = ((run.meta.get("datasets") or {}).get(group.label) or {}).get("fingerprint")
+    key = {"dataset": group.label, "fingerprint": fingerprint, "protocol": run.meta.get("protocol"),
+           "limit": limit, "flow_method": FLOW_METHOD}
+    saved_path = run.path / FIGURE_DATA / f"{group.slug}-flow-mode.json"
+    try:
+        saved = json.loads(saved_path.read_text())
+        if fingerprint is not None and saved["key"] == key:
+            return np.asarray(saved["truth_deg"], dtype=float), np.asarray(saved["mode_px"], dtype=float)
+    except (OSError, ValueError, KeyError, TypeError):
+        pass  # none yet, or unreadable: compute them
     dataset = _reopen(run, group)
-    limit = max_pairs if group.limit is None else min(group.limit, max_pairs)
     if log is not None:
         log(f"figures: optical flow ({FLOW_METHOD}) on up to {limit} test pairs of {group.label}")
     truth_deg: list[float] = []
@@ -180,7 +220,7 @@ def _flow_mode(run: Run, group: DatasetGroup, protocol: Protocol, max_pairs: int
     batch: list[Any] = []
 
     def flush() -> None:
-        flows = flow.dense_flow_batch([p.first for p in batch], [p.second for p in batch], FLOW_METHOD)
+        flows = flow.pair_flow_batch([p.first for p in batch], [p.second for p in batch], FLOW_METHOD)
         modes.append(flow.flow_magnitude_modes(flows))
         truth_deg.extend(float(p.truth) * float(p.dt) for p in batch)
         batch.clear()
@@ -199,22 +239,14 @@ def _flow_mode(run: Run, group: DatasetGroup, protocol: Protocol, max_pairs: int
         raise _Skip(f"{group.label} yielded fewer than two test pairs with ground truth")
     x = np.asarray(truth_deg)
     y = np.concatenate(modes).astype(float)
-    r = float(np.corrcoef(x, y)[0, 1]) if x.std() > 0 and y.std() > 0 else math.nan
-
-    fig = Figure(figsize=(5.2, 4.2), layout="constrained")
-    ax = fig.subplots()
-    ax.scatter(x, y, s=6, alpha=0.35, color="#4c72b0", linewidths=0, rasterized=True)
-    ax.set_xlabel(f"ground-truth head speed (degrees per Δt = {protocol.frame_step} frames)")
-    ax.set_ylabel("mode of flow magnitude (pixels, rounded)")
-    r_text = "undefined" if math.isnan(r) else f"{r:.2f}"
-    ax.set_title(f"{group.label}: Pearson r = {r_text} over {x.size} test pairs", fontsize=10)
-    ax.set_xlim(left=0)
-    ax.set_ylim(bottom=-0.5)
-    ax.grid(alpha=0.3)
-    note = (f"Flow: OpenCV DIS at {protocol.width}×{protocol.height} on the first {x.size} test pairs "
-            f"(the paper used Classic+NL and reports r = 0.62 on one of its videos, Figure 2(b)). "
-            f"Pearson r = {r_text}.")
-    return fig, note
+    if fingerprint is not None:
+        try:
+            saved_path.parent.mkdir(exist_ok=True)
+            results.atomic_write_text(saved_path, json.dumps({"key": key, "truth_deg": x.tolist(),
+                                                              "mode_px": y.tolist()}))
+        except OSError:
+            pass  # a read-only run directory: the next report computes them again
+    return x, y
 
 
 def _reopen(run: Run, group: DatasetGroup) -> Any:

@@ -66,6 +66,21 @@ def test_flow_mode_figure_is_drawn_with_pearson_r_when_the_dataset_reopens(tmp_p
     _assert_png(tmp_path / flow.link)
 
 
+def test_the_flow_modes_are_computed_once_per_run_and_pair_count(tmp_path, rotating_plugin, monkeypatch):
+    run = results.load(_rotating_run(tmp_path))
+    first = figures.write_figures([(None, run)], tmp_path / "a", tmp_path, max_flow_pairs=16)
+    assert (run.path / figures.FIGURE_DATA / "rotating-toy_24-flow-mode.json").is_file()
+    reopened = []
+    monkeypatch.setattr(figures, "_reopen", lambda *args: reopened.append(args) or RotatingDataset("24"))
+    again = figures.write_figures([(None, run)], tmp_path / "b", tmp_path, max_flow_pairs=16)  # hmbench report
+    assert reopened == []
+    notes = [next(r.note for r in refs["rotating-toy_24"] if r.caption.startswith("Mode")) for refs in (first, again)]
+    assert notes[0] == notes[1] and "first 16 test pairs" in notes[1]
+    more = figures.write_figures([(None, run)], tmp_path / "c", tmp_path, max_flow_pairs=20)
+    assert len(reopened) == 1  # another pair count: computed afresh
+    assert "first 20 test pairs" in next(r.note for r in more["rotating-toy_24"] if r.caption.startswith("Mode"))
+
+
 def test_flow_mode_figure_is_skipped_when_the_dataset_changed(tmp_path, rotating_plugin):
     run = results.load(_rotating_run(tmp_path, fingerprint="0000000000000000"))
     refs = figures.write_figures([(None, run)], tmp_path / "figs", tmp_path)
