@@ -5,14 +5,17 @@ Every function takes run.json documents (``results.load(dir).meta`` or
 put one leaderboard per dataset across them. One row per estimator that finished, sorted
 by weighted mean error (WME); one column per ground-truth bin with ``mean ± std`` of the
 absolute error, in degrees per ``Δt``; then the WME with its bootstrap 95% interval, the
-bins it averages, coverage, ms/pair and pairs/s. Jobs that failed, were skipped or
-interrupted are listed under the table with their reason.
+bins it averages, coverage, ms/pair and pairs/s, and, when a job of the table ran on several
+workers (``--executor process|dask``), the wall throughput of its whole parallel estimate
+step. Jobs that failed, were skipped or interrupted are listed under the table with their
+reason.
 
 From a run document this reads ``protocol``, ``limit``, ``datasets[label]``
 (``fingerprint``, ``version`` and ``dt_s`` when present), ``environment`` (see
 ``hmbench.environment``) and, per job, ``metrics`` (``Scores.to_dict()``), ``timing``
-(``ms_per_pair_wall``, ``pairs_per_s``) and ``estimator_info`` (``version``, ``config`` and
-``training``, the training profile of a learned estimator).
+(``ms_per_pair_wall``, ``pairs_per_s``), ``tasks`` (``workers``, ``estimate_wall_s``,
+``reused``) and ``estimator_info`` (``version``, ``config`` and ``training``, the training
+profile of a learned estimator).
 
 With ``with_paper`` the report ends with the paper's own Table 1 as a separate, labelled
 reference table: those numbers come from another dataset. Its rows are what the runs'
@@ -270,6 +273,11 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
     headers = ["Estimator", *bin_headers, "WME [95% CI]", "Bins used", "Input frames", "Coverage (%)", "ms/pair",
                "pairs/s"]
     rows = [_row(_name(tag, job) + (" ‡" if job.raised_pairs else ""), job, scores) for tag, job, scores in ranked]
+    parallel = any(_workers(job) > 1 for _, job, _ in ranked)
+    if parallel:  # only then: for serial jobs pairs/s already is the throughput
+        headers.append("wall pairs/s (workers)")
+        for row, (_, job, scores) in zip(rows, ranked):
+            row.append(_wall_throughput(job, scores.n))
 
     dt_s = next((d for _, meta in sources if (d := _dataset_info(meta, dataset).get("dt_s"))), None)
     unit = f"degrees per Δt = {protocol.frame_step} frames" + (f" ({dt_s:.3g} s)" if dt_s else "")
@@ -277,6 +285,13 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
              "WME: mean of the per-bin mean errors over the non-empty bins (Bins used); 95% CI from a bootstrap "
              "stratified by bin. Coverage: share of pairs with an answer; the others are scored as 0. "
              "ms/pair: median over batches of wall time per pair; pairs/s: over the whole test split."]
+    if parallel:
+        notes.append("wall pairs/s (workers): for a job that ran on several workers (`--executor process|dask`), "
+                     "its test pairs over the wall time of the whole parallel estimate step (the workers reading "
+                     "their shards' pairs and estimating at once, and gathering the results), with the number of "
+                     "workers; its ms/pair and pairs/s are then per worker, timed around the estimator's calls. "
+                     "– for a job that ran on one worker (its pairs/s is its throughput) and for a resumed job "
+                     "(the step's time covers only the shards it evaluated).")
     if any((job.input_frames or 2) > 2 for _, job, _ in ranked):
         notes.append(f"Input frames: frames an estimator sees per pair. The paper's methods see 2 (the two-frame "
                      f"track); clip estimators see all {protocol.frame_step + 1} frames from the first to the "
@@ -347,6 +362,23 @@ def _row(name: str, job: JobResult, scores: Scores) -> list[str]:
         _fmt_quantity(timing.get("ms_per_pair_wall")),
         _fmt_quantity(timing.get("pairs_per_s")),
     ]
+
+
+def _workers(job: JobResult) -> int:
+    """Workers the job's estimate step ran on (1 when not recorded)."""
+    workers = (job.tasks or {}).get("workers")
+    return int(workers) if isinstance(workers, (int, float)) and workers >= 1 else 1
+
+
+def _wall_throughput(job: JobResult, n_pairs: int) -> str:
+    """``"1530 (2)"``: test pairs per second of the whole parallel estimate step, and its workers; '–' for a
+    job on one worker, a resumed one (its step evaluated only some shards) or one without the step's time."""
+    tasks = job.tasks or {}
+    wall_s = tasks.get("estimate_wall_s")
+    workers = _workers(job)
+    if workers <= 1 or tasks.get("reused") or not isinstance(wall_s, (int, float)) or wall_s <= 0:
+        return MISSING
+    return f"{_fmt_quantity(n_pairs / wall_s)} ({workers})"
 
 
 def _reproducibility(run_meta: dict[str, Any]) -> list[str]:

@@ -117,3 +117,51 @@ def test_datasets_that_failed_to_open_are_reported(run_meta):
                                 "error": "dataset: ModuleNotFoundError: x"})
     assert leaderboard.dataset_labels(run_meta) == ["toy", "missing"]
     assert "## missing\n" in leaderboard.markdown_report(run_meta)
+
+
+def _tasks(workers: int, estimate_wall_s: float, reused: int = 0) -> dict:
+    return {"count": 4, "shard_size": 1, "retried": 0, "workers": workers, "reused": reused,
+            "estimate_wall_s": estimate_wall_s}
+
+
+def test_serial_runs_have_no_wall_throughput_column(run_meta):
+    for job in run_meta["results"]:
+        job["tasks"] = _tasks(1, 0.01)
+    text = leaderboard.markdown_table(run_meta, "toy")
+    assert "wall pairs/s" not in text
+    assert _table_lines(text)[0].endswith("| ms/pair | pairs/s |")
+
+
+def test_jobs_on_several_workers_show_the_wall_throughput_of_their_parallel_step(run_meta):
+    # The toy split has 4 test pairs: over 0.004 s of the parallel step on 2 workers that is 1000 pairs/s,
+    # next to the per-worker 2000 pairs/s each job's timing records.
+    jobs = {job["estimator"]: job for job in run_meta["results"]}
+    jobs["good"]["tasks"] = _tasks(2, 0.004)
+    jobs["zero"]["tasks"] = _tasks(1, 0.002)
+    text = leaderboard.markdown_table(run_meta, "toy")
+    header, _, good, zero = _table_lines(text)
+    assert header.endswith("| ms/pair | pairs/s | wall pairs/s (workers) |")
+    assert good.endswith("| 0.5 | 2000 | 1000 (2) |")
+    assert zero.endswith("| 0.5 | 2000 | – |")  # one worker: its pairs/s is its throughput
+    assert "wall pairs/s (workers): for a job that ran on several workers" in text
+    assert "per worker" in text
+
+    jobs["good"]["tasks"] = _tasks(2, 0.004, reused=1)  # resumed: the step's time covers only some shards
+    assert _table_lines(leaderboard.markdown_table(run_meta, "toy"))[2].endswith("| 2000 | – |")
+
+    jobs["good"]["tasks"] = _tasks(2, 0.004)
+    console = Console(record=True, width=300)
+    console.print(leaderboard.rich_table(run_meta, "toy"))
+    rendered = console.export_text()
+    assert "wall pairs/s (workers)" in rendered and "1000 (2)" in rendered
+
+
+def test_report_of_a_parallel_run_read_back_from_disk(tmp_path):
+    writer = results.RunWriter(tmp_path / "run", {"command": ["hmbench", "run"], "seed": 0, "protocol": PROTOCOL,
+                                                  "datasets": {"toy": {"fingerprint": "f00dfeed", "dt_s": DT_S}}})
+    job, frame = _ok("zero", np.zeros(4), {"name": "zero", "version": "1", "config": {}})
+    job.tasks = _tasks(3, 0.001)
+    writer.add_result(job, frame)
+    writer.finish("complete")
+    text = leaderboard.markdown_report(results.load(tmp_path / "run").meta)
+    assert "| zero |" in text and text.count("4000 (3)") == 1
