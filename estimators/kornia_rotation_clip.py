@@ -85,7 +85,7 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
     """
 
     name = "kornia-rotation-clip"
-    version = "1"
+    version = "2"
     needs = frozenset({"camera", "clip"})
 
     def __init__(self, **config: Any) -> None:

@@ -126,7 +126,8 @@ def reprojection_error_px(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Te
 
 
 def _project(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torch.Tensor,
-             pivot_m: torch.Tensor | None, max_inverse_depth_m: float, scene_inverse_depth_m: float = 0.0):
+             pivot_m: torch.Tensor | None, max_inverse_depth_m: float, scene_inverse_depth_m: float = 0.0,
+             X: torch.Tensor | None = None):
     """Residuals of the rotation ``M`` (B, 3, 3), optionally about a pivot, for B x N rays.
 
     Pivot model: the camera turns about a point ``pivot_m`` (B, 3) metres, in the first
@@ -139,6 +140,8 @@ def _project(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torc
     point gets the ``rho`` in ``[0, max_inverse_depth_m]`` (1/m) that best explains its
     flow (one linearised step), so depth-dependent parallax is not an error.
 
+    ``X``: (B, N, 3) ``b1 @ M^T`` when the caller has it already.
+
     Returns:
         ru, rv: (B, N) residual px (model minus target); front: (B, N) bool, the ray lands
         in front of the second camera; free: (B, N) bool, the point's ``rho`` is strictly
@@ -147,7 +150,8 @@ def _project(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torc
     """
     fx, fy = K[:, 0, 0].unsqueeze(1), K[:, 1, 1].unsqueeze(1)
     cx, cy = K[:, 0, 2].unsqueeze(1), K[:, 1, 2].unsqueeze(1)
-    X = b1 @ M.transpose(-1, -2)  # rays in the second camera frame
+    if X is None:
+        X = b1 @ M.transpose(-1, -2)  # rays in the second camera frame
     free = None
     if pivot_m is not None and (scene_inverse_depth_m > 0 or max_inverse_depth_m > 0):
         t = pivot_m - (M @ pivot_m.unsqueeze(-1)).squeeze(-1)  # (B, 3) metres
@@ -193,16 +197,19 @@ def gauss_newton_step(
         (B, 3, 3) updated ``exp([delta]x) M``, unchanged where the step is not determined;
         (B,) bool, the step was determined (see ``_damped_solve``).
     """
-    ru, rv, front, free = _project(M, b1, target_px, K, pivot_m, max_inverse_depth_m, scene_inverse_depth_m)
-    X = b1 @ M.transpose(-1, -2)
+    X = b1 @ M.transpose(-1, -2)  # rotated rays; the Jacobian is the rotation's (parallax varies slowly)
+    ru, rv, front, free = _project(M, b1, target_px, K, pivot_m, max_inverse_depth_m, scene_inverse_depth_m, X=X)
     zs = torch.where(front, X[..., 2], torch.ones_like(X[..., 2]))
     a, b = X[..., 0] / zs, X[..., 1] / zs
     fx, fy = K[:, 0, 0].unsqueeze(1), K[:, 1, 1].unsqueeze(1)
     r2 = ((ru * ru + rv * rv) / tukey_c_px ** 2).clamp(max=1.0)  # (e / c)^2, no sqrt: smooth at e = 0
     wi = torch.where(front, w * (1.0 - r2) ** 2, torch.zeros_like(w))
-    # d(u, v)/d(delta) for M <- exp([delta]x) M, delta a small rotation vector.
-    ju = torch.stack([-a * b, 1.0 + a * a, -b], dim=-1) * fx.unsqueeze(-1)  # (B, N, 3)
-    jv = torch.stack([-(1.0 + b * b), a * b, a], dim=-1) * fy.unsqueeze(-1)
+    # d(u, v)/d(delta) for M <- exp([delta]x) M, delta a small rotation vector: the three
+    # columns of the Jacobian, u rows then v rows, as (B, 3, 2N) (stacked along a leading
+    # dimension: stacking (B, N) tensors along a last one is slow on the CPU).
+    ab = a * b
+    ju = [-ab * fx, (1.0 + a * a) * fx, -b * fx]
+    jv = [-(1.0 + b * b) * fy, ab * fy, a * fy]
     if free is not None:
         # Where rho is free, motion along the epipolar line is absorbed by depth: only
         # the Jacobian's component across the line constrains the rotation.
@@ -211,11 +218,13 @@ def gauss_newton_step(
         gv = fy * (t[:, 1:2] - b * t[:, 2:3]) / zs
         n = torch.sqrt(gu * gu + gv * gv).clamp_min(1e-12)
         nu, nv = (gu / n) * free, (gv / n) * free
-        along = ju * nu.unsqueeze(-1) + jv * nv.unsqueeze(-1)
-        ju, jv = ju - nu.unsqueeze(-1) * along, jv - nv.unsqueeze(-1) * along
-    wu, wv = ju * wi.unsqueeze(-1), jv * wi.unsqueeze(-1)
-    A = wu.transpose(-1, -2) @ ju + wv.transpose(-1, -2) @ jv  # (B, 3, 3)
-    g = (wu * ru.unsqueeze(-1) + wv * rv.unsqueeze(-1)).sum(dim=1)  # (B, 3)
+        along = [u * nu + v * nv for u, v in zip(ju, jv)]
+        ju = [u - nu * al for u, al in zip(ju, along)]
+        jv = [v - nv * al for v, al in zip(jv, along)]
+    J = torch.stack([torch.cat([u, v], dim=1) for u, v in zip(ju, jv)], dim=1)  # (B, 3, 2N)
+    WJ = J * torch.cat([wi, wi], dim=1).unsqueeze(1)
+    A = WJ @ J.transpose(1, 2)  # (B, 3, 3)
+    g = (WJ @ torch.cat([ru, rv], dim=1).unsqueeze(-1)).squeeze(-1)  # (B, 3)
     delta, determined = _damped_solve(A, g)
     delta = torch.where(determined.view(-1, 1), delta, torch.zeros_like(delta))  # no step along a null direction
     return axis_angle_to_rotation_matrix(-delta) @ M, determined
@@ -408,17 +417,20 @@ def _hypotheses_with_parallax(s1: torch.Tensor, s2: torch.Tensor, b1: torch.Tens
         hyp, valid = triad(a1, c1, a2, c2)
     t = p - (hyp @ p.unsqueeze(-1)).squeeze(-1)  # (B, H, 3)
     # The predicted ray is q = M b1 + rho z1 t (z1: b1's forward component); its cosine with
-    # b2 from matrix products alone: q.b2 = <M, b2 b1^T> + rho z1 (t.b2) and
-    # |q|^2 = 1 + 2 rho z1 (b1.M^T t) + (rho z1)^2 |t|^2, each (B, S, H).
+    # b2 from two matrix products, each (B, S, H): q.b2 = <M, b2 b1^T> + rho z1 (t.b2) and
+    # |q|^2 = 1 + 2 rho z1 (b1.M^T t) + (rho z1)^2 |t|^2. The MSAC credit
+    # w * max(0, 1 - (1 - dot) / lim) is affine in dot: alpha * dot + w - alpha.
     B, S = b1.shape[:2]
     H = hyp.shape[1]
     rz = rho * b1[..., 2:3]  # (B, S, 1)
-    rot = torch.bmm((b2.unsqueeze(-1) * b1.unsqueeze(-2)).reshape(B, S, 9), hyp.reshape(B, H, 9).transpose(1, 2))
-    q_dot_b2 = rot + rz * torch.bmm(b2, t.transpose(1, 2))
+    alpha = (w / lim).unsqueeze(-1)  # (B, S, 1)
+    left = torch.cat([(b2.unsqueeze(-1) * b1.unsqueeze(-2)).reshape(B, S, 9), rz * b2], dim=-1) * alpha
+    right = torch.cat([hyp.reshape(B, H, 9), t], dim=-1)  # (B, H, 12)
     mt = (hyp.transpose(-1, -2) @ t.unsqueeze(-1)).squeeze(-1)  # (B, H, 3): M^T t
-    q2 = 1.0 + 2.0 * rz * torch.bmm(b1, mt.transpose(1, 2)) + rz * rz * (t * t).sum(-1).unsqueeze(1)
-    dot = q_dot_b2 / q2.clamp_min(1e-12).sqrt()
-    credit = w.unsqueeze(-1) * (1.0 - (1.0 - dot) / lim.unsqueeze(-1)).clamp(min=0.0)
+    left2 = torch.cat([2.0 * rz * b1, rz * rz], dim=-1)  # (B, S, 4)
+    right2 = torch.cat([mt, (t * t).sum(-1, keepdim=True)], dim=-1)  # (B, H, 4)
+    inv_q = torch.bmm(left2, right2.transpose(1, 2)).add_(1.0).clamp_min_(1e-12).rsqrt_()
+    credit = torch.bmm(left, right.transpose(1, 2)).mul_(inv_q).add_(w.unsqueeze(-1) - alpha).clamp_(min=0.0)
     return hyp, valid, credit
 
 
