@@ -1,7 +1,8 @@
 """Image matching for kornia-rotation's large-motion retry: coarse correspondences of any
 length between two grey frames, warps by a homography, and how well a warp aligns them.
 
-- ``template_matches`` and ``orb_matches``: sparse matches with no limit on their length
+- ``template_matches`` (``template_matches_batch`` for many pairs at once) and
+  ``orb_matches``: sparse matches with no limit on their length
   (DIS loses motion beyond ~25 px); ``shift_clusters_px``: the global shifts they vote
   for; ``templates_agree``: whether matches contradict a motion. ``orb_tools``: the
   per-thread ORB detector and matcher, shared with the homography baseline.
@@ -21,6 +22,8 @@ from typing import Any
 
 import cv2
 import numpy as np
+import torch
+from numpy.lib.stride_tricks import sliding_window_view
 
 from hmbench import flow as hflow
 
@@ -41,8 +44,9 @@ def template_matches(a: np.ndarray, b: np.ndarray, *, frame_px: int, patch_px: i
 
     Both frames are reduced to ``frame_px`` x ``frame_px``, and a ``grid`` x ``grid``
     lattice of ``patch_px``-pixel patches of ``a`` (pixels of the reduced frame) is matched
-    over all of ``b`` (normalised cross-correlation); a match counts when textured (grey
-    levels with a standard deviation of at least ``MIN_PATCH_STD``) and above ``min_ncc``.
+    over all of ``b`` (normalised cross-correlation, OpenCV's ``TM_CCOEFF_NORMED``; a
+    flat window of ``b`` scores 0); a match counts when textured (grey levels with a
+    standard deviation of at least ``MIN_PATCH_STD``) and above ``min_ncc``.
 
     Args:
         a, b: (H, W) uint8 grey frames.
@@ -51,25 +55,49 @@ def template_matches(a: np.ndarray, b: np.ndarray, *, frame_px: int, patch_px: i
         points: (T, 2) float32 patch centres in ``a``, pixels; displacements: (T, 2)
         float32, pixels, to the match in ``b``; ok: (T,) bool. ``T = grid ** 2``.
     """
-    height, width = a.shape
-    kx, ky = width / frame_px, height / frame_px
-    a2 = cv2.resize(a, (frame_px, frame_px), interpolation=cv2.INTER_AREA)
-    b2 = cv2.resize(b, (frame_px, frame_px), interpolation=cv2.INTER_AREA)
+    return template_matches_batch([(a, b)], frame_px=frame_px, patch_px=patch_px, grid=grid, min_ncc=min_ncc)[0]
+
+
+def template_matches_batch(pairs: list[tuple[np.ndarray, np.ndarray]], *, frame_px: int, patch_px: int, grid: int,
+                           min_ncc: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """``template_matches`` of each ``(a, b)`` in ``pairs`` (frames of any sizes).
+
+    One batched matrix product (torch, on the calling thread's torch threads) scores
+    every patch of every pair against every window of its second frame: a loop of
+    ``cv2.matchTemplate`` calls cost ~15 calls of Python and OpenCV overhead per pair.
+    """
+    if not pairs:
+        return []
+    m = frame_px - patch_px + 1  # window positions per axis
     starts = np.linspace(0, frame_px - patch_px, grid).round().astype(int)
     ys, xs = np.meshgrid(starts, starts, indexing="ij")
     ys, xs = ys.ravel(), xs.ravel()
     offs = np.arange(patch_px)
-    patches = a2[(ys[:, None] + offs)[:, :, None], (xs[:, None] + offs)[:, None, :]]  # (T, t, t)
-    textured = patches.reshape(len(ys), -1).std(axis=1) >= MIN_PATCH_STD  # a flat patch would match anywhere
-    pts = np.stack([(xs + patch_px / 2) * kx - 0.5, (ys + patch_px / 2) * ky - 0.5], axis=1).astype(np.float32)
-    disp = np.zeros((len(ys), 2), np.float32)
-    ok = np.zeros(len(ys), bool)
-    for i in np.flatnonzero(textured):
-        scores = cv2.matchTemplate(b2, np.ascontiguousarray(patches[i]), cv2.TM_CCOEFF_NORMED)
-        _, ncc, _, (x1, y1) = cv2.minMaxLoc(scores)
-        disp[i] = ((x1 - xs[i]) * kx, (y1 - ys[i]) * ky)
-        ok[i] = ncc >= min_ncc
-    return pts, disp, ok
+    small = lambda img: cv2.resize(img, (frame_px, frame_px), interpolation=cv2.INTER_AREA)
+    a2 = np.stack([small(a) for a, _ in pairs])  # (P, f, f)
+    b2 = np.stack([small(b) for _, b in pairs])
+    patches = a2[:, (ys[:, None] + offs)[:, :, None], (xs[:, None] + offs)[:, None, :]]  # (P, T, t, t)
+    patches = patches.reshape(len(pairs), len(ys), -1)
+    textured = patches.std(axis=2) >= MIN_PATCH_STD  # a flat patch would match anywhere
+    win = torch.from_numpy(np.ascontiguousarray(sliding_window_view(b2, (patch_px, patch_px), axis=(1, 2))))
+    win = win.reshape(len(pairs), m * m, -1).to(torch.float32)
+    win = win - win.mean(dim=2, keepdim=True)
+    tpl = torch.from_numpy(patches).to(torch.float32)
+    tpl = tpl - tpl.mean(dim=2, keepdim=True)
+    den = win.norm(dim=2).unsqueeze(2) * tpl.norm(dim=2).unsqueeze(1)  # (P, m * m, T)
+    ncc = torch.bmm(win, tpl.transpose(1, 2))
+    ncc = torch.where(den > 1e-3, ncc / den.clamp_min(1e-3), torch.zeros_like(ncc))
+    score, best = ncc.max(dim=1)  # (P, T): the first best window, as cv2.minMaxLoc
+    score, best = score.numpy(), best.numpy()
+    out = []
+    for k, (a, _) in enumerate(pairs):
+        height, width = a.shape
+        kx, ky = width / frame_px, height / frame_px
+        pts = np.stack([(xs + patch_px / 2) * kx - 0.5, (ys + patch_px / 2) * ky - 0.5], axis=1).astype(np.float32)
+        y1, x1 = np.divmod(best[k], m)
+        disp = np.where(textured[k, :, None], np.stack([(x1 - xs) * kx, (y1 - ys) * ky], axis=1), 0.0)
+        out.append((pts, disp.astype(np.float32), textured[k] & (score[k] >= min_ncc)))
+    return out
 
 
 _orb = threading.local()  # per-thread ORB detectors and matchers, created once per settings

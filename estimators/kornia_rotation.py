@@ -179,7 +179,7 @@ class KorniaRotationEstimator(Estimator):
     """
 
     name = "kornia-rotation"
-    version = "3"
+    version = "4"
     needs = frozenset({"camera"})
 
     def __init__(self, **config: Any) -> None:

@@ -85,7 +85,7 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
     """
 
     name = "kornia-rotation-clip"
-    version = "2"
+    version = "3"
     needs = frozenset({"camera", "clip"})
 
     def __init__(self, **config: Any) -> None:

@@ -36,7 +36,7 @@ import torch
 
 from hmbench import threads
 from hmbench_estimators.image_matching import (orb_matches, photometric_agreement, prealigned_flow,
-                                               shift_clusters_px, template_matches, templates_agree,
+                                               shift_clusters_px, template_matches_batch, templates_agree,
                                                warp_points_px)
 from hmbench_estimators.rotation_fit import fit_rotation
 
@@ -68,9 +68,9 @@ def retry_doubtful_pairs(est: KorniaRotationEstimator, omega: np.ndarray, explai
     o = est.opts
     low = [not explained[j] >= float(o["retry_below"]) for j in range(len(omega))]
     need = [j for j in range(len(omega)) if o["check_templates"] or low[j]]
-    tmpl = dict(zip(need, threads.thread_map(lambda j: template_matches(
-        *prep[j][0], frame_px=int(o["template_frame_px"]), patch_px=int(o["template_patch_px"]),
-        grid=int(o["template_grid"]), min_ncc=float(o["template_min_ncc"])), need)))
+    tmpl = dict(zip(need, template_matches_batch(
+        [prep[j][0] for j in need], frame_px=int(o["template_frame_px"]), patch_px=int(o["template_patch_px"]),
+        grid=int(o["template_grid"]), min_ncc=float(o["template_min_ncc"]))))
     retry = [j for j in need if low[j] or not templates_agree(
         tmpl[j], est._homography(K[j], omega[j] * dt[j]), share=float(o["retry_below"]),
         radius_px=float(o["template_agree_px"]))]
