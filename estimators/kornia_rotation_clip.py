@@ -85,7 +85,7 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
     """
 
     name = "kornia-rotation-clip"
-    version = "3"
+    version = "4"
     needs = frozenset({"camera", "clip"})
 
     def __init__(self, **config: Any) -> None:

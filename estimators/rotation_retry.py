@@ -13,12 +13,15 @@ and then often settles on a small wrong rotation. Per group of pairs:
    displacements, and the rotations fitted to the template and to the ORB matches
    (``fit_matches``; ORB is rotation invariant, for fast roll). Each pre-aligns the second
    frame, DIS runs again, and the rotation is fitted to that flow.
-3. **Refinement**: each candidate is refined ``retry_iterations`` times (warp by it, DIS
-   again with ``retry_flow_method``, refit): DIS recovers only part of a residual over
-   ~10 px, and periodic texture such as the lab's drapes holds it ~25 % short.
+3. **Refinement** (opt-in): each candidate is refined ``retry_iterations`` times (warp by
+   it, DIS again with ``retry_flow_method``, refit): DIS recovers only part of a residual
+   over ~10 px, and periodic texture such as the lab's drapes holds it ~25 % short; on
+   the synthetic lab it did not pay for its flows (``kornia_rotation``, step 4).
 4. **Choice** (``preferred_candidate``): the candidate (the first fit among them) whose
    rotation best aligns the frames (``image_matching.photometric_agreement``) wins, except
-   that a larger rotation within ``prefer_motion_margin`` of that score is preferred.
+   that a larger rotation within ``prefer_motion_margin`` of that score is preferred. A
+   pre-aligned winner is refined ``winner_refinements`` times (warp by it, DIS again with
+   ``retry_flow_method``, IRLS from it).
 
 The thresholds are the estimator's options (``kornia_rotation.DEFAULTS``, step 4 of its
 docstring). This module is the estimator's own: it takes the ``KorniaRotationEstimator``
@@ -130,9 +133,24 @@ def retry_pairs(est: KorniaRotationEstimator, retry: list[int], omega: np.ndarra
                                          min_ncc=float(o["photometric_min_ncc"])) for w in cands[j]],
         retry)
     margin = float(o["prefer_motion_margin"])
+    moved = []  # pairs that keep a pre-aligned candidate rather than their first fit
     for j, sc in zip(retry, scores):
         size = [np.linalg.norm(c) if np.all(np.isfinite(c)) else -1.0 for c in cands[j]]
-        omega[j] = cands[j][preferred_candidate(sc, size, margin)]
+        k = preferred_candidate(sc, size, margin)
+        omega[j] = cands[j][k]
+        if k > 0 and np.all(np.isfinite(omega[j])):
+            moved.append(j)
+    for _ in range(int(o["winner_refinements"]) if moved else 0):
+        # Only the kept candidate is refined (warp by it, DIS again, IRLS from it): DIS
+        # recovers only part of a residual of ~10 px, and refining every candidate before
+        # the choice cost ~2.5x the retry's flows for no better choice on the lab.
+        flows = threads.thread_map(lambda j: prealigned_flow(
+            *greys[j], est._homography(K[j], omega[j] * dt[j]), o["retry_flow_method"]), moved)
+        om3, _, _ = est._fit(np.stack(flows), np.stack([tex[j] for j in moved]), K[moved], dt[moved],
+                             init=omega[moved])
+        for q, j in enumerate(moved):
+            if np.all(np.isfinite(om3[q])):
+                omega[j] = om3[q]
 
 
 def preferred_candidate(scores: Sequence[float], sizes: Sequence[float], margin: float) -> int:
