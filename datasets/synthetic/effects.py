@@ -70,20 +70,38 @@ def simulate_effects(orientations: np.ndarray, fps: float, rng: np.random.Genera
     )
 
 
-def noise_pool(sigma: float, width: int, height: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+@dataclass(frozen=True)
+class NoisePool:
+    """Gaussian sensor noise that frames cut their noise from, at one resolution (``noise_pool``).
+
+    Attributes:
+        plus, minus: (2H, 2W, 3) uint8 positive and negative parts of the rounded noise:
+            adding one and subtracting the other, each saturating, is ``clip(x + noise)``
+            in two cheap uint8 operations.
+        cuts: (N, 2) int64 top-left corner (row, column) of each frame's (H, W) cut.
+    """
+
+    plus: np.ndarray
+    minus: np.ndarray
+    cuts: np.ndarray
+
+
+def noise_pool(sigma: float, width: int, height: int, rng: np.random.Generator,
+               offsets: np.ndarray) -> NoisePool:
     """Gaussian noise (``sigma`` levels) that frames cut their noise from, 2H x 2W pixels.
 
-    Returns:
-        ((2H, 2W, 3) uint8 positive part, (2H, 2W, 3) uint8 negative part) of the rounded
-        noise: adding one and subtracting the other, each saturating, is ``clip(x + noise)``
-        in two cheap uint8 operations.
+    Args:
+        offsets: (N, 2) float64 in [0, 1), ``EffectParams.noise_offset``: where each frame's
+            noise is cut from the pool.
     """
     noise = np.rint(rng.standard_normal((2 * height, 2 * width, 3)) * sigma)
-    return np.clip(noise, 0, 255).astype(np.uint8), np.clip(-noise, 0, 255).astype(np.uint8)
+    plus, minus = np.clip(noise, 0, 255).astype(np.uint8), np.clip(-noise, 0, 255).astype(np.uint8)
+    cuts = (offsets * (plus.shape[0] - height, plus.shape[1] - width)).astype(int)
+    return NoisePool(plus, minus, cuts)
 
 
 def apply_effects(image: np.ndarray, frame: int, params: EffectParams, focal_px: float,
-                  pool: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
+                  pool: NoisePool | None) -> np.ndarray:
     """The frame as the camera records it.
 
     Args:
@@ -95,13 +113,13 @@ def apply_effects(image: np.ndarray, frame: int, params: EffectParams, focal_px:
     out = image
     if params.blur_norm is not None:
         out = _motion_blur(out, params.blur_norm[frame] * focal_px)
+    h, w = out.shape[:2]
     if params.exposure_lut is not None:
-        out = cv2.LUT(out, params.exposure_lut[frame])
+        # One table for every channel: applied to the rows as one channel, to the same values.
+        out = cv2.LUT(out.reshape(h, -1), params.exposure_lut[frame]).reshape(h, w, 3)
     if params.noise_offset is not None and pool is not None:
-        h, w = out.shape[:2]
-        plus, minus = pool
-        oy, ox = (params.noise_offset[frame] * (plus.shape[0] - h, plus.shape[1] - w)).astype(int)
-        out = cv2.subtract(cv2.add(out, plus[oy:oy + h, ox:ox + w]), minus[oy:oy + h, ox:ox + w])
+        oy, ox = pool.cuts[frame].tolist()
+        out = cv2.subtract(cv2.add(out, pool.plus[oy:oy + h, ox:ox + w]), pool.minus[oy:oy + h, ox:ox + w])
     if params.jpeg_quality is not None:
         bgr = cv2.cvtColor(out, cv2.COLOR_RGB2BGR)
         ok, data = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(params.jpeg_quality[frame])])
@@ -114,7 +132,7 @@ def decode_jpeg_rgb(data: np.ndarray) -> np.ndarray:
     its time (both are libjpeg-turbo with accurate DCT and smooth chroma upsampling; the
     synthetic tests check that they agree, since a decoder that differed would change the
     dataset under an unchanged fingerprint)."""
-    return simplejpeg.decode_jpeg(data.tobytes(), colorspace="RGB", fastdct=False, fastupsample=False)
+    return simplejpeg.decode_jpeg(data, colorspace="RGB", fastdct=False, fastupsample=False)
 
 
 def _exposure_luts(gain: np.ndarray) -> np.ndarray:
@@ -152,5 +170,5 @@ def _motion_blur(image: np.ndarray, vector_px: np.ndarray) -> np.ndarray:
     # Only the rows and columns the line crosses: a smear of mostly one direction then
     # costs a few rows of taps, not a square of them.
     x, y, w, h = cv2.boundingRect((kernel > 0).astype(np.uint8))
-    return cv2.filter2D(image, -1, kernel[y:y + h, x:x + w], anchor=(half - x, half - y),
-                        borderType=cv2.BORDER_REFLECT)
+    # filter2D(src, ddepth, kernel, dst, anchor, delta, borderType), positionally: quicker.
+    return cv2.filter2D(image, -1, kernel[y:y + h, x:x + w], None, (half - x, half - y), 0.0, cv2.BORDER_REFLECT)

@@ -76,12 +76,28 @@ def make_sprites(rng: np.random.Generator, height_px: int) -> list[Sprite]:
 
 def sprite_homography(sprite: Sprite, pose: np.ndarray, width: int, height: int) -> np.ndarray:
     """(3, 3) sprite texel -> image pixel (at ``width x height``) for one pose row."""
-    x, y, angle, scale = pose
-    s = scale * height / sprite.texture.shape[0]
+    return sprite_homographies([sprite], np.zeros(1, np.int64), np.asarray(pose, np.float64)[None], width, height)[0]
+
+
+def sprite_homographies(sprites: list[Sprite], variant: np.ndarray, pose: np.ndarray, width: int,
+                        height: int) -> np.ndarray:
+    """(K, 3, 3) sprite texel -> image pixel (at ``width x height``) of K hands at once.
+
+    Args:
+        sprites: the sequence's sprites; variant: (K,) int index into them.
+        pose: (K, 4) pose rows (``HandTracks.pose``).
+    """
+    th = np.array([sprite.texture.shape[0] for sprite in sprites])[variant]
+    ax, ay = np.array([sprite.anchor_px for sprite in sprites], dtype=np.float64)[variant].T
+    x, y, angle, scale = (np.ascontiguousarray(column) for column in pose.T)
+    s = scale * height / th
     c, si = np.cos(angle) * s, np.sin(angle) * s
-    ax, ay = sprite.anchor_px
     tx, ty = x * width - 0.5, y * height - 0.5
-    return np.array([[c, -si, tx - (c * ax - si * ay)], [si, c, ty - (si * ax + c * ay)], [0.0, 0.0, 1.0]])
+    out = np.zeros((len(variant), 3, 3))
+    out[:, 0, 0], out[:, 0, 1], out[:, 0, 2] = c, -si, tx - (c * ax - si * ay)
+    out[:, 1, 0], out[:, 1, 1], out[:, 1, 2] = si, c, ty - (si * ax + c * ay)
+    out[:, 2, 2] = 1.0
+    return out
 
 
 def simulate_tracks(n_frames: int, fps: float, rng: np.random.Generator, slots: int,

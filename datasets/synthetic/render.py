@@ -29,6 +29,8 @@ import numpy as np
 _MIN_DEPTH = 0.01  # clip surfaces closer than this (metres, for perspective layers)
 _MARGIN_TEXELS = 8
 NO_LABEL = 255
+# Hot OpenCV calls take these positionally (keyword arguments cost them about half a microsecond each).
+_LINEAR, _CONSTANT, _BY_255 = cv2.INTER_LINEAR, cv2.BORDER_CONSTANT, 1 / 255
 
 
 @dataclass(frozen=True)
@@ -84,8 +86,10 @@ class LayerStack:
         self.layers = list(layers)
         f, m = int(prefilter_factor), _MARGIN_TEXELS
         corners = []
-        # Per layer, what is warped: (h, w, 3) uint8 RGB for opaque layers, (h, w, 4) RGBA
-        # with colour premultiplied by alpha for cut-outs; both area-averaged and padded.
+        # Per layer, what is warped: (h, w, 4) uint8, area-averaged and padded. Opaque layers
+        # are RGB with a fourth channel that is never read (OpenCV warps four channels about
+        # 20% faster than three, to the same values per channel); cut-outs are RGBA with
+        # colour premultiplied by alpha.
         self._textures = []
         for layer in self.layers:
             th, tw = layer.texture.shape[:2]
@@ -95,7 +99,8 @@ class LayerStack:
             corners.append([[0.0, tw - 1.0, tw - 1.0, 0.0], [0.0, 0.0, th - 1.0, th - 1.0], [1.0, 1.0, 1.0, 1.0]])
             if layer.alpha is None:
                 tex = prefilter(layer.texture, f, cv2.BORDER_REPLICATE)
-                self._textures.append(cv2.copyMakeBorder(tex, m, m, m, m, cv2.BORDER_REPLICATE))
+                tex = cv2.copyMakeBorder(tex, m, m, m, m, cv2.BORDER_REPLICATE)
+                self._textures.append(cv2.cvtColor(tex, cv2.COLOR_RGB2RGBA))
             else:
                 # Premultiplied, so averaging (here and in the bilinear warp) mixes colour by coverage.
                 alpha = layer.alpha[..., None].astype(np.uint16)
@@ -151,24 +156,27 @@ class LayerStack:
             xy = (P[:, :, :2, :] / P[:, :, 2:3, :]).transpose(0, 1, 3, 2).astype(np.float32)
         G = Hb @ self._from_warped                               # warped texel -> pixel
         frame_rect = np.array([[-0.5, -0.5], [W - 0.5, -0.5], [W - 0.5, H - 0.5], [-0.5, H - 0.5]], np.float32)
+        shown = [np.flatnonzero(row).tolist() for row in seen]
         out = []
-        for b in range(len(Hb)):
-            image = np.zeros((H, W, 3), np.uint8) if with_image else None
+        for b, front in enumerate(in_front):
+            # Drawn in four channels (the fourth is scratch), returned as RGB.
+            canvas = np.zeros((H, W, 4), np.uint8) if with_image else None
             labels = np.full((H, W), NO_LABEL, np.uint8) if with_labels else None
-            for k in np.flatnonzero(seen[b]).tolist():
-                poly = xy[b, k] if in_front[b][k] else _clip_in_front(P[b, k])
-                self._draw(k, poly, in_front[b][k], G[b, k].tolist(), frame_rect, (W, H), image, labels)
-            out.append((image, labels))
+            Pb, xyb, Gb = P[b], xy[b], G[b]
+            for k in shown[b]:
+                in_view = front[k]
+                poly = xyb[k] if in_view else _clip_in_front(Pb[k].T.tolist())
+                self._draw(k, poly, in_view, Gb[k].tolist(), frame_rect, W, H, canvas, labels)
+            out.append((cv2.cvtColor(canvas, cv2.COLOR_RGBA2RGB) if with_image else None, labels))
         return out
 
     def _draw(self, k: int, poly: np.ndarray, in_front: bool, G: list[list[float]], frame_rect: np.ndarray,
-              size_px: tuple[int, int], image: np.ndarray | None, labels: np.ndarray | None) -> None:
+              W: int, H: int, image: np.ndarray | None, labels: np.ndarray | None) -> None:
         """Draw layer ``k`` (image polygon (K, 2) float32, warped texel -> pixel ``G``) into the frame.
 
-        ``frame_rect`` is the frame's outline, (4, 2) float32 pixels, ``size_px`` its (W, H);
-        ``image`` or ``labels`` may be None (not drawn).
+        ``frame_rect`` is the frame's outline, (4, 2) float32 pixels, ``W`` x ``H`` its size;
+        ``image`` ((H, W, 4) uint8, RGB and scratch) or ``labels`` may be None (not drawn).
         """
-        W, H = size_px
         area, visible = cv2.intersectConvexConvex(poly, frame_rect)
         if visible is None or area <= 0.0:
             return
@@ -181,22 +189,21 @@ class LayerStack:
         x1, y1 = min(W, bx + bw + grow), min(H, by + bh + grow)
         if x1 <= x0 or y1 <= y0:
             return
-        (a, b, c), (d, e, f), g = G                              # shifted to the box's corner
-        M = np.array([[a - x0 * g[0], b - x0 * g[1], c - x0 * g[2]], [d - y0 * g[0], e - y0 * g[1], f - y0 * g[2]], g])
+        (a, b, c), (d, e, f), (g0, g1, g2) = G                   # shifted to the box's corner
+        M = np.array([a - x0 * g0, b - x0 * g1, c - x0 * g2, d - y0 * g0, e - y0 * g1, f - y0 * g2,
+                      g0, g1, g2]).reshape(3, 3)
         size = (x1 - x0, y1 - y0)
-        dst = image[y0:y1, x0:x1] if image is not None else None
-        lab = labels[y0:y1, x0:x1] if labels is not None else None
-        if not blended and (area >= W * H - 1e-3 or _covers(visible, x0, y0, x1, y1)):
+        dst = None if image is None else image[y0:y1, x0:x1]
+        lab = None if labels is None else labels[y0:y1, x0:x1]
+        if not blended and (area >= W * H - 1e-3 or _covers(visible, area, x0, y0, x1, y1)):
             if dst is not None:
-                cv2.warpPerspective(self._textures[k], M, size, dst=dst, flags=cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_CONSTANT)
+                cv2.warpPerspective(self._textures[k], M, size, dst, _LINEAR, _CONSTANT)
             if lab is not None:
                 lab[:] = k
             return
         warped = None
         if dst is not None or blended:  # a blended layer's labels need its coverage
-            warped = cv2.warpPerspective(self._textures[k], M, size, flags=cv2.INTER_LINEAR,
-                                         borderMode=cv2.BORDER_CONSTANT)
+            warped = cv2.warpPerspective(self._textures[k], M, size, None, _LINEAR, _CONSTANT)
         polygon = None
         if not blended or not in_front:
             polygon = np.zeros((size[1], size[0]), np.uint8)
@@ -210,11 +217,11 @@ class LayerStack:
             return
         cover = cv2.extractChannel(warped, 3)
         if polygon is not None:                                    # clipped at the camera
-            cover = cv2.multiply(cover, polygon, scale=1 / 255)
+            cover = cv2.multiply(cover, polygon, None, _BY_255)
         if dst is not None:
-            colour = cv2.cvtColor(warped, cv2.COLOR_RGBA2RGB)      # premultiplied by cover
+            colour = warped                                        # premultiplied by cover
             if polygon is not None:
-                colour = cv2.multiply(colour, cv2.merge([polygon] * 3), scale=1 / 255)
+                colour = cv2.multiply(colour, cv2.cvtColor(polygon, cv2.COLOR_GRAY2RGBA), None, _BY_255)
             _over(dst, colour, cover)
         if lab is not None:
             cv2.copyTo(self._label_fill(k, size), cv2.threshold(cover, 127, 255, cv2.THRESH_BINARY)[1], lab)
@@ -230,18 +237,21 @@ class LayerStack:
 
 
 def _over(dst: np.ndarray, colour: np.ndarray, cover: np.ndarray) -> None:
-    """``dst = colour + dst * (1 - cover)`` in place: (h, w, 3) uint8, premultiplied colour, (h, w) uint8 cover."""
-    cv2.multiply(dst, cv2.merge([cv2.bitwise_not(cover)] * 3), dst=dst, scale=1 / 255)
-    cv2.add(dst, colour, dst=dst)
+    """``dst = colour + dst * (1 - cover)`` in place: (h, w, 4) uint8, premultiplied colour, (h, w) uint8 cover.
+
+    The fourth channel is scratch (it is scaled by 255 / 255 and gets colour's fourth channel).
+    """
+    cv2.multiply(dst, cv2.cvtColor(cv2.bitwise_not(cover), cv2.COLOR_GRAY2RGBA), dst, _BY_255)
+    cv2.add(dst, colour, dst)
 
 
-def _clip_in_front(P: np.ndarray) -> np.ndarray:
-    """(K, 2) float32 image polygon of projected corners (3, 4), clipped to depth >= ``_MIN_DEPTH``."""
-    pts = P.T.tolist()
+def _clip_in_front(corners: list[list[float]]) -> np.ndarray:
+    """(K, 2) float32 image polygon of four projected corners ((x, y, depth) each), clipped to
+    depth >= ``_MIN_DEPTH``."""
     out = []
     for i in range(4):
-        ax, ay, aw = pts[i]
-        bx, by, bw = pts[(i + 1) % 4]
+        ax, ay, aw = corners[i]
+        bx, by, bw = corners[(i + 1) % 4]
         if aw >= _MIN_DEPTH:
             out.append((ax / aw, ay / aw))
         if (aw >= _MIN_DEPTH) != (bw >= _MIN_DEPTH):
@@ -250,8 +260,14 @@ def _clip_in_front(P: np.ndarray) -> np.ndarray:
     return np.array(out, np.float32)
 
 
-def _covers(poly: np.ndarray, x0: int, y0: int, x1: int, y1: int) -> bool:
-    """True when the convex polygon (K, 2) contains every pixel centre of the box [x0, x1) x [y0, y1)."""
+def _covers(poly: np.ndarray, area: float, x0: int, y0: int, x1: int, y1: int) -> bool:
+    """True when the convex polygon (K, 2) of ``area`` contains every pixel centre of the box [x0, x1) x [y0, y1).
+
+    A polygon that holds the box's corner pixel centres holds the rectangle between them,
+    so one smaller than that (by a margin far above rounding) cannot: most are, and skip the tests.
+    """
+    if area < (x1 - 1 - x0) * (y1 - 1 - y0) - 1.0:
+        return False
     contour = poly.reshape(-1, 1, 2)
     for x, y in ((x0, y0), (x1 - 1, y0), (x1 - 1, y1 - 1), (x0, y1 - 1)):
         if cv2.pointPolygonTest(contour, (float(x), float(y)), False) < 0:

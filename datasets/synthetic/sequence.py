@@ -110,6 +110,9 @@ class FrameRenderer:
             for v, sprite in enumerate(self.sprites):
                 self.hand_layer_of[(slot, v)] = len(layers)
                 layers.append(Layer(sprite.texture, sprite.alpha, perspective=False))
+        self._hand_layer = np.zeros((n_slots, len(self.sprites)), np.int64)  # (slot, variant) -> layer
+        for (slot, v), layer in self.hand_layer_of.items():
+            self._hand_layer[slot, v] = layer
         self.layers = LayerStack(layers, prefilter_factor=cfg.supersample)
         # Per plane, texel -> world as a (3, 3) [axis_u, axis_v, origin]; the partner's
         # changes every frame, so it is worked out for all frames at once.
@@ -130,7 +133,8 @@ class FrameRenderer:
         self.groups = np.array([0 if p.name in room else 1 + i for i, p in enumerate(planes)]
                                + [100 + slot for slot in range(n_slots) for _ in self.sprites], dtype=np.int64)
         params = sequence.effect_params
-        self.noise_pool = (effects.noise_pool(params.noise_sigma, width, height, sequence.rng(_NOISE, width, height))
+        self.noise_pool = (effects.noise_pool(params.noise_sigma, width, height, sequence.rng(_NOISE, width, height),
+                                              params.noise_offset)
                            if params.noise_sigma is not None else None)
 
     def homographies(self, frame: int) -> np.ndarray:
@@ -152,11 +156,12 @@ class FrameRenderer:
         out[:, :n] = KRt[:, None] @ basis
         out[:, :n, :, 2] -= (KRt @ c[:, :, None])[:, None, :, 0]
         tracks = seq.hand_tracks
-        for b, frame in enumerate(idx.tolist()):
-            for slot in np.flatnonzero(tracks.visible[frame]).tolist():
-                v = int(tracks.variant[frame, slot])
-                out[b, self.hand_layer_of[(slot, v)]] = hands.sprite_homography(
-                    self.sprites[v], tracks.pose[frame, slot], self.width, self.height)
+        b, slot = np.nonzero(tracks.visible[idx])
+        if b.size:
+            frame = idx[b]
+            variant = tracks.variant[frame, slot]
+            out[b, self._hand_layer[slot, variant]] = hands.sprite_homographies(
+                self.sprites, variant, tracks.pose[frame, slot], self.width, self.height)
         return out
 
     def render(self, frame: int, with_labels: bool = False,

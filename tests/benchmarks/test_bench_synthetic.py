@@ -16,11 +16,19 @@ itself not read. ``default+flow`` also reads the flow (pretraining, export). ``f
 draws textures at the output resolution, turns the imaging effects off and asks for no
 flow.
 
-The target, 2,000 pairs/s, is checked for ``default`` and ``fast``. On the 2-core reference
-machine with nothing else running they measured 2,050-2,200 (default; the whole test split
-streams at 2,066) and 3,500-3,600 (fast): the default meets it with little margin, and a
-busy machine makes it fail. The JPEG round trip is the largest single cost of the default,
-about 0.1 ms per frame (OpenCV encodes, simplejpeg decodes).
+The target, 2,500 pairs/s, is checked for ``default`` and ``fast``. Before the generator was
+sped up (commit f2a3c05) the 2-core reference machine with nothing else running measured
+2,050-2,200 (default; the whole test split streams at 2,066) and 3,500-3,600 (fast). The
+speed-up changed no pixel (``tests/test_synthetic_frames.py``): four-channel warps of the
+room, fewer and cheaper OpenCV and numpy calls per layer, the hands' homographies and the
+noise cuts worked out once. Measured only on the shared machine (load average 4-6, so
+every rate is about half an idle one): against the old generator, interleaved in one
+process, 1.08-1.10x (default) and 1.14x (fast); in alternating runs of this benchmark,
+default 1,280-1,490 against 1,016-1,030 and fast 1,943-2,270 against 1,773-2,078. So
+``fast`` should meet 2,500 when the machine is idle, while ``default`` is likely to miss it
+(about 2,250-2,450 if the idle rate rose as much). Most of what is left runs inside OpenCV
+and libjpeg (about 70% of the drawing: warps and compositing; most of the effects: blur and
+the JPEG round trip, at about 0.1 ms per frame the largest single cost).
 """
 
 import time
@@ -33,7 +41,7 @@ from hmbench_datasets.synthetic.dataset import SyntheticDataset
 
 N_PAIRS = 2000
 QUICK_PAIRS = 20  # with --benchmark-disable: one round, as a check
-TARGET_PAIRS_S = 2000.0
+TARGET_PAIRS_S = 2500.0
 # name -> (dataset arg, with_flow, read the flow, pairs/s to reach)
 CASES = {
     "default": ("lab", True, False, TARGET_PAIRS_S),
