@@ -22,11 +22,12 @@ sped up (commit f2a3c05) the 2-core reference machine with nothing else running 
 speed-up changed no pixel (``tests/test_synthetic_frames.py``): four-channel warps of the
 room, fewer and cheaper OpenCV and numpy calls per layer, the hands' homographies and the
 noise cuts worked out once. Measured only on the shared machine (load average 4-6, so
-every rate is about half an idle one): against the old generator, interleaved in one
-process, 1.08-1.10x (default) and 1.14x (fast); in alternating runs of this benchmark,
-default 1,280-1,490 against 1,016-1,030 and fast 1,943-2,270 against 1,773-2,078. So
-``fast`` should meet 2,500 when the machine is idle, while ``default`` is likely to miss it
-(about 2,250-2,450 if the idle rate rose as much). Most of what is left runs inside OpenCV
+every rate is about half an idle one): against the old generator, in 250-pair chunks
+alternating between the two in one process, 1.08-1.10x (default, three runs) and 1.14x
+(fast); four alternating runs of this benchmark spread too much to tell them apart
+(default 1,271-1,490 pairs/s against 1,016-1,291 before; fast 1,943-2,379 against
+1,773-2,141). So ``fast`` should meet 2,500 when the machine is idle, while ``default`` is
+likely to miss it (about 2,250-2,450 if the idle rate rose as much). Most of what is left runs inside OpenCV
 and libjpeg (about 70% of the drawing: warps and compositing; most of the effects: blur and
 the JPEG round trip, at about 0.1 ms per frame the largest single cost).
 """
