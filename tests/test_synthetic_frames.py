@@ -11,6 +11,7 @@ recorded commit). A change that alters frames on purpose bumps ``SyntheticDatase
 and records new hashes.
 """
 
+import functools
 import hashlib
 import platform
 from pathlib import Path
@@ -63,6 +64,12 @@ def _recorded_environment():
     cv2.setNumThreads(before)
 
 
+@functools.lru_cache(maxsize=None)
+def _dataset(arg: str) -> SyntheticDataset:
+    """One dataset per configuration for the whole module (its textures take a while to build)."""
+    return SyntheticDataset(arg)
+
+
 def _digest(*arrays: np.ndarray) -> str:
     h = hashlib.sha256()
     for a in arrays:
@@ -72,7 +79,7 @@ def _digest(*arrays: np.ndarray) -> str:
 
 def _stream_digests(arg: str, split: str, n: int) -> tuple[str, str]:
     frames, truth = hashlib.sha256(), hashlib.sha256()
-    for i, pair in enumerate(SyntheticDataset(arg).pairs(split, PAPER, limit=n, with_flow=True)):
+    for i, pair in enumerate(_dataset(arg).pairs(split, PAPER, limit=n, with_flow=True)):
         frames.update(pair.first.tobytes())
         frames.update(pair.second.tobytes())
         if i % 8 == 0:
@@ -82,17 +89,17 @@ def _stream_digests(arg: str, split: str, n: int) -> tuple[str, str]:
 
 
 def _rendered_with_labels() -> str:
-    renderer = SyntheticDataset("lab").sequences("test")[0].renderer(128, 128)
+    renderer = _dataset("lab").sequences("test")[0].renderer(128, 128)
     return _digest(*(a for drawn in renderer.render_frames(list(range(100, 124)), with_labels=True) for a in drawn))
 
 
 def _other_resolution() -> str:
-    pairs = SyntheticDataset("lab").pairs("test", Protocol(width=96, height=64), limit=24, with_flow=True)
+    pairs = _dataset("lab").pairs("test", Protocol(width=96, height=64), limit=24, with_flow=True)
     return _digest(*(a for p in pairs for a in (p.first, p.truth_extra["occlusion_mask"])))
 
 
 def _random_access() -> str:
-    ds = SyntheticDataset("lab")
+    ds = _dataset("lab")
     return _digest(*(a for i in (0, 1206, 8796) for p in [ds.pair("test", PAPER, i)] for a in (p.second, p.truth_extra["flow"])))
 
 
