@@ -25,7 +25,7 @@ from hmbench.protocol import PAPER, Protocol
 from hmbench_datasets.synthetic.dataset import SyntheticDataset
 
 RECORDED_IN = {"opencv": "5.1.0", "numpy": "2.4.6", "simplejpeg": "1.9.0", "machine": "x86_64",
-               "avx2": True, "fma": True, "avx512f": False}
+               "vendor": "AuthenticAMD", "avx2": True, "fma": True, "avx512f": False}
 # (dataset arg, split, pairs) -> sha256 prefix of their frames (first, second), then of the
 # flow, hand and occlusion masks of every 8th pair.
 STREAMS = {
@@ -42,14 +42,18 @@ RANDOM_ACCESS = "266b5008419e68e0"
 
 def _environment() -> dict:
     flags: set[str] = set()
+    vendor = None  # the same instructions can round differently on another maker's CPU
     cpuinfo = Path("/proc/cpuinfo")
     if cpuinfo.exists():
         for line in cpuinfo.read_text().splitlines():
+            if line.startswith("vendor_id") and vendor is None:
+                vendor = line.split(":", 1)[1].strip()
             if line.startswith("flags"):
                 flags = set(line.split(":", 1)[1].split())
                 break
     return {"opencv": cv2.__version__, "numpy": np.__version__, "simplejpeg": simplejpeg.__version__,
-            "machine": platform.machine(), **{flag: flag in flags for flag in ("avx2", "fma", "avx512f")}}
+            "machine": platform.machine(), "vendor": vendor,
+            **{flag: flag in flags for flag in ("avx2", "fma", "avx512f")}}
 
 
 @pytest.fixture(autouse=True)
