@@ -29,9 +29,10 @@ Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
    made for every pair, and a pair is tried again when the fit explains less than
    ``retry_below`` = 60 % of its trusted flow or fewer than 60 % of the matched templates
    agree with it within ``template_agree_px`` = 8 px (``check_templates``; off, only the
-   first test is made, and templates only for the pairs it sends back: ~1.4x the pairs
-   per second, but a pair whose flow DIS lost with a wrong rotation that explains it well
-   is no longer caught; 1 of 380 textured dev pairs). The retry computes DIS again after
+   first test is made, and templates only for the pairs it sends back: ~1.2x the pairs
+   per second on the lab, but a pair whose flow DIS lost with a wrong rotation that
+   explains it well is no longer caught; 1 of 380 textured dev pairs, and the lab's WME
+   goes from 10.37 to 10.54). The retry computes DIS again after
    pre-aligning the second frame by each candidate: the global shifts of the two largest
    clusters of template displacements (displacements within ``shift_cluster_px`` = 10 px
    vote together; shifts under ``min_shift_px`` = 8 px are left to DIS), and the
