@@ -105,7 +105,48 @@ def test_tiny_pretraining_lowers_endpoint_error():
     slow_and_fast = report["epe_px_by_speed"]["pretrained"]
     assert slow_and_fast["all"] == pytest.approx(epe["pretrained"]) and set(slow_and_fast) == {"all", "slow", "fast"}
     assert len(report["history"]) == 10 and report["history"][-1]["step"] == pretrain.SETTINGS["tiny"].steps
+    bands = report["epe_px_by_band"]["pretrained"]
+    assert sum(band["pairs"] for band in bands.values()) == report["held_out_pairs"]
+    assert set(bands) == set(report["epe_px_by_band"]["dis"]) and "0-1px" in bands and ">=20px" in bands
+    assert report["train_cpu_s"] > 0 and report["render_cpu_s"] > 0
     pretrain.new_flownets(pretrain.SETTINGS["tiny"]).load_state_dict(state)
+
+
+def test_motion_bands_of_the_report():
+    per_pair, mean_flow = np.array([1.0, 2.0, 3.0, 9.0]), np.array([0.5, 0.7, 3.0, 25.0])
+    bands = pretrain._by_band(per_pair, mean_flow)
+    assert bands["0-1px"] == {"pairs": 2, "epe": pytest.approx(1.5)} and bands["2-5px"]["epe"] == 3.0
+    assert bands[">=20px"]["pairs"] == 1 and bands["5-10px"] == {"pairs": 0, "epe": None}
+
+
+def test_pretraining_balances_octave_bands_of_motion():
+    mean_flow_px = np.array([0.5] * 60 + [3.0] * 30 + [5.0] * 5 + [100.0] * 5)  # bands [0,2) [2,4) [4,8) [64,128)
+    p = pretrain._batch_weights(mean_flow_px, balance_px=2.0, balanced_share=1.0)
+    for speed in (0.5, 3.0, 5.0, 100.0):
+        assert p[mean_flow_px == speed].sum() == pytest.approx(0.25)
+
+
+def test_coarse_stage_pairs_are_down_sampled_with_their_flow():
+    rng = np.random.default_rng(0)
+    flow_px = np.full((1, 8, 8, 2), [4.0, -2.0], np.float32)
+    valid = np.ones((1, 8, 8), bool)
+    valid[0, 0, 0] = False
+    data = {"first": rng.integers(0, 256, (1, 8, 8, 3), dtype=np.uint8), "second": np.zeros((1, 8, 8, 3), np.uint8),
+            "flow": np.where(valid[..., None], flow_px, 0.0).astype(np.float32), "valid": valid,
+            "mean_flow_px": np.ones(1), "held_out": np.zeros(1, bool)}
+    small = pretrain.downsampled_pairs(data, 2)
+    assert small["first"].shape == (1, 4, 4, 3) and small["first"].dtype == np.uint8
+    assert small["first"][0, 1, 1, 0] == round(data["first"][0, 2:4, 2:4, 0].mean())
+    assert not small["valid"][0, 0, 0] and small["valid"].sum() == 15
+    assert np.allclose(small["flow"][small["valid"]], [2.0, -1.0])
+    assert small["mean_flow_px"][0] == pytest.approx(np.hypot(2.0, 1.0))
+
+
+def test_pretraining_starts_from_zero_flow():
+    net = pretrain.new_flownets(pretrain.SETTINGS["tiny"])
+    pretrain._zero_flow_predictions(net)
+    flow2 = net.eval()(torch.randn(2, 6, 64, 64))
+    assert torch.count_nonzero(flow2) == 0
 
 
 def test_fast_motion_is_oversampled_in_pretraining_batches():
@@ -219,7 +260,39 @@ def test_flow_difference_figure_from_trained_estimators(tmp_path):
     out = tmp_path / "fd.png"
     fig = runner.invoke(main, ["figure", "flow-difference", "--profile", "tiny", "--datasets", spec, "--out", str(out)])
     assert fig.exit_code == 0, fig.output
-    assert out.stat().st_size > 1000 and "suppressed on hands" in fig.stdout
+    # whether any pixel is suppressed depends on the tiny networks (pretraining starts from zero
+    # flow, so they may agree to 0.5 px everywhere); the hand share is checked with fixed flows below
+    assert out.stat().st_size > 1000 and "12 test pairs" in fig.stdout
+
+
+class _FixedFlow(torch.nn.Module):
+    """A stand-in FlowNet⁺ whose FlowNetS flow is 2 px everywhere but the left ``zero_cols`` of 16."""
+
+    net_px = 64
+
+    def __init__(self, zero_cols: int) -> None:
+        super().__init__()
+        self.zero_cols = zero_cols
+
+    def flow2(self, x: torch.Tensor) -> torch.Tensor:
+        out = torch.full((x.shape[0], 2, 16, 16), 2.0 / flownet.DIV_FLOW / 2 ** 0.5)
+        out[..., :self.zero_cols] = 0.0
+        return out
+
+
+def test_flow_difference_counts_suppressed_pixels_on_hands():
+    from hmbench_estimators.cnn import flow_difference as fd
+
+    pairs = shift_pairs(3, size_px=64)
+    for pair in pairs:
+        hand = np.zeros((64, 64), bool)
+        hand[:, :16] = True  # the left quarter, inside the suppressed left half
+        pair.truth_extra = {**(pair.truth_extra or {}), "hand_mask": hand}
+    result = fd.flow_difference(_FixedFlow(8), _FixedFlow(0), pairs, 64)
+    assert result["pairs"] == 3 and result["hand_area_share"] == pytest.approx(0.25)
+    assert result["suppressed_px"] > 0 and 0.4 < result["suppressed_on_hands"] < 0.6
+    assert result["heatmap_px"][:, :16] == pytest.approx(-2.0, abs=1e-4)
+    assert fd.flow_difference(_FixedFlow(0), _FixedFlow(0), pairs, 64)["suppressed_on_hands"] is None
 
 
 def test_flow_difference_figure_refuses_untrained():

@@ -5,14 +5,18 @@ few synthetic ``lab`` worlds with their own seeds (``PRETRAIN_SEED_OFFSET + 1000
 so neither the benchmark's train nor its test pairs are among them), rendered at the network's input
 side, their exact flow ``truth_extra["flow"]`` as target, the multi-scale endpoint-error
 loss (``flownet.multiscale_epe``), Adam with a one-cycle schedule, batches that over-sample
-fast motion (``PretrainSettings.balance_px``), each batch flipped or transposed at random
-(``dihedral``). The scored pairs come from another world's test split: the report gives
-the endpoint error there (EPE, input pixels; per pair
+fast motion (``PretrainSettings.balance_px``: octave bands of mean flow), each batch flipped
+or transposed at random (``dihedral``). The flow predictors start at zero; the ``cpu``
+profile first trains on the same pairs down-sampled to 64 px (``downsampled_pairs``), then
+at 128 px (``PretrainSettings.coarse_px``). The scored pairs come from another world's test
+split: the report gives the endpoint error there (EPE, input pixels; per pair
 the mean over valid pixels: not occluded, finite, at most the input side long; then the
 mean over pairs) of the untrained network, the pretrained one, OpenCV's DIS flow
-(``hmbench.flow``, the flow the VGG estimators use) and zero flow, over all held-out pairs
-and separately over slow and fast ones (mean true flow below / above ``FAST_PX``): the
-mean is dominated by the few fast pairs, where DIS fails.
+(``hmbench.flow``, the flow the VGG estimators use) and zero flow, over all held-out pairs,
+separately over slow and fast ones (mean true flow below / above ``FAST_PX``) and per band
+of mean true flow (``BAND_EDGES_PX``, with pair counts): the mean is dominated by the few
+fast pairs, where DIS fails. It also gives the render and training times, wall and CPU
+(``time.process_time``, all threads of the process).
 
 The result is cached under ``<cache>/flownet-pretrain/<key>/`` (``flownets.pt``, an
 ``hmbench-checkpoint/1`` with architecture ``flownets``; ``report.json``), keyed by the
@@ -31,6 +35,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
 from hmbench import cache, flow
 from hmbench.protocol import from_command_line
@@ -40,13 +45,15 @@ from hmbench_estimators.cnn.flownet import MULTISCALE_WEIGHTS, FlowNetS, endpoin
 from hmbench_estimators.cnn.inputs import IMAGE_MEAN
 from hmbench_estimators.cnn.profiles import Profile
 
-VERSION = "4"
+VERSION = "5"  # 5: octave motion bands, zeroed flow predictors, a 64-px first stage (cpu)
 FILE = "flownets.pt"
 REPORT = "report.json"
 PRETRAIN_SEED_OFFSET = 1000
 _EVAL_BATCH = 32
 #: Held-out pairs are reported in two groups by their mean true flow: slow below this, fast above.
 FAST_PX = 5.0
+#: ... and in finer motion bands: [0, 1), [1, 2), [2, 5), [5, 10), [10, 20), [20, inf) px of mean true flow.
+BAND_EDGES_PX = (0.0, 1.0, 2.0, 5.0, 10.0, 20.0, float("inf"))
 
 
 @dataclass(frozen=True)
@@ -64,15 +71,28 @@ class PretrainSettings:
         held_out_pairs: scored pairs, spread over the test split of one more world.
         steps, batch_size, learning_rate: Adam with a one-cycle schedule peaking at
             ``learning_rate``, ``steps`` batches drawn with replacement.
+        coarse_px, coarse_steps, coarse_learning_rate: a first stage at ``coarse_px`` (None: none),
+            on the same pairs area-down-sampled (``downsampled_pairs``: flow in the small frame's
+            pixels), ``coarse_steps`` batches with their own Adam and one-cycle schedule
+            peaking at ``coarse_learning_rate``; then the ``steps`` at ``net_px``. A step at half
+            the side costs about a third, and the halved motions of the coarse frames are the
+            easier problem: in short proxy runs of similar CPU time it beat training at
+            ``net_px`` alone clearly (5.0 against 5.7 px held-out EPE).
         balance_px, balanced_share: batches draw ``balanced_share`` of their pairs so that each
-            band of ``balance_px`` px of mean true flow is equally likely, the rest uniformly
-            (``balance_px`` None: all uniformly). Head motion is mostly still, so without it the
-            fast pairs that dominate the endpoint error are rarely seen (FlyingChairs, the
-            original pretraining set, has a broad motion distribution); with only balanced
-            batches the network never learns to say "almost still" precisely.
+            octave band of mean true flow (``[0, b), [b, 2b), [2b, 4b), ...`` px of the stage's
+            frames, b = ``balance_px``) is equally likely, the rest uniformly (``balance_px``
+            None: all uniformly). Head motion is mostly still, so without it the fast pairs that
+            dominate the endpoint error are rarely seen (FlyingChairs, the original pretraining
+            set, has a broad motion distribution); with only balanced batches the network never
+            learns to say "almost still" precisely. Octave bands, not bands of equal width: the
+            train pairs reach a mean flow of over 100 px, and equal 4-px bands spent about half
+            of every batch on motion above 20 px, which is 7% of the held-out pairs.
         loss_weights: multi-scale loss weights of flow2 ... flow6 (``flownet.MULTISCALE_WEIGHTS``
             is the published long schedule's; short schedules weigh every scale equally, so
             that flow2, the scale FlowNet⁺ reads, learns early).
+
+    Training starts from the initialisation of ``new_flownets`` with the five flow predictors
+    zeroed (``_zero_flow_predictions``): from zero flow, not from ~10 px of noise.
     """
 
     width: float
@@ -84,6 +104,9 @@ class PretrainSettings:
     steps: int
     batch_size: int
     learning_rate: float
+    coarse_px: int | None
+    coarse_steps: int
+    coarse_learning_rate: float
     balance_px: float | None
     balanced_share: float
     loss_weights: tuple[float, ...]
@@ -95,12 +118,16 @@ class PretrainSettings:
 SETTINGS: dict[str, PretrainSettings] = {
     "paper": PretrainSettings(width=1.0, net_px=128, batch_norm=False, worlds=40, train_pairs=40000,
                               held_out_pairs=1000, steps=100_000, batch_size=8, learning_rate=1e-4,
-                              balance_px=4.0, balanced_share=0.5, loss_weights=MULTISCALE_WEIGHTS),
+                              coarse_px=None, coarse_steps=0, coarse_learning_rate=0.0,
+                              balance_px=2.0, balanced_share=0.5, loss_weights=MULTISCALE_WEIGHTS),
+    # about the CPU time of the earlier 3,000 steps at 128 px: a 64-px step costs ~0.35 of a 128-px one
     "cpu": PretrainSettings(width=0.25, net_px=128, batch_norm=True, worlds=16, train_pairs=6000,
-                            held_out_pairs=100, steps=3000, batch_size=16, learning_rate=1e-3,
-                            balance_px=4.0, balanced_share=0.5, loss_weights=(1.0,) * 5),
+                            held_out_pairs=500, steps=1200, batch_size=16, learning_rate=1e-3,
+                            coarse_px=64, coarse_steps=4800, coarse_learning_rate=1e-3,
+                            balance_px=2.0, balanced_share=0.5, loss_weights=(1.0,) * 5),
     "tiny": PretrainSettings(width=1 / 16, net_px=64, batch_norm=True, worlds=2, train_pairs=48,
                              held_out_pairs=12, steps=80, batch_size=8, learning_rate=1e-2,
+                             coarse_px=None, coarse_steps=0, coarse_learning_rate=0.0,
                              balance_px=None, balanced_share=0.0, loss_weights=(1.0,) * 5),
 }
 
@@ -211,6 +238,20 @@ def _summary(per_pair: np.ndarray, fast: np.ndarray) -> dict[str, float | None]:
             "fast": float(per_pair[fast].mean()) if fast.any() else None}
 
 
+def _band_name(lo: float, hi: float) -> str:
+    return f"{lo:g}-{hi:g}px" if np.isfinite(hi) else f">={lo:g}px"
+
+
+def _by_band(per_pair: np.ndarray, mean_flow_px: np.ndarray) -> dict[str, dict[str, Any]]:
+    """Mean endpoint error and pair count in each ``BAND_EDGES_PX`` band of mean true flow
+    (epe None: no such pair)."""
+    out = {}
+    for lo, hi in zip(BAND_EDGES_PX[:-1], BAND_EDGES_PX[1:]):
+        sel = (mean_flow_px >= lo) & (mean_flow_px < hi)
+        out[_band_name(lo, hi)] = {"pairs": int(sel.sum()), "epe": float(per_pair[sel].mean()) if sel.any() else None}
+    return out
+
+
 def dihedral(frames: torch.Tensor, flow_px: torch.Tensor, valid: torch.Tensor,
              k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The ``k``-th (0..7) of the square's eight flips and transposes, applied to (B, 6, S, S)
@@ -228,38 +269,56 @@ def dihedral(frames: torch.Tensor, flow_px: torch.Tensor, valid: torch.Tensor,
 
 
 def _batch_weights(mean_flow_px: np.ndarray, balance_px: float | None, balanced_share: float) -> np.ndarray | None:
-    """(N,) sampling probabilities: ``balanced_share`` spread so that every ``balance_px`` band of
-    mean flow is equally likely, the rest uniform (None: uniform)."""
+    """(N,) sampling probabilities: ``balanced_share`` spread so that every octave band of mean
+    flow ([0, b), [b, 2b), [2b, 4b), ... px for ``balance_px`` b) is equally likely, the rest
+    uniform (None: uniform)."""
     if balance_px is None or balanced_share <= 0:
         return None
-    band = (mean_flow_px // balance_px).astype(int)
+    band = np.where(mean_flow_px < balance_px, 0,
+                    1 + np.floor(np.log2(np.maximum(mean_flow_px, balance_px) / balance_px))).astype(int)
     balanced = 1.0 / np.bincount(band)[band]
     return balanced_share * balanced / balanced.sum() + (1.0 - balanced_share) / len(mean_flow_px)
 
 
-def pretrain(settings: PretrainSettings, seed: int = 0, log: Any = None) -> tuple[dict[str, torch.Tensor],
-                                                                                    dict[str, Any]]:
-    """Pretrain a FlowNetS; (state dict, report: held-out EPE of untrained / pretrained / DIS /
-    zero flow, each over all, slow and fast pairs, and timing)."""
-    log = log or (lambda text: None)
-    t0 = time.perf_counter()
-    data = synthetic_flow_pairs(settings, seed)
-    render_s = time.perf_counter() - t0
-    train_idx, held_idx = np.flatnonzero(~data["held_out"]), np.flatnonzero(data["held_out"])
-    fast = data["mean_flow_px"][held_idx] >= FAST_PX
-    torch.manual_seed(seed)
-    net = new_flownets(settings)
-    untrained = network_epe(net, data, held_idx)
-    optimizer = torch.optim.Adam(net.parameters(), lr=settings.learning_rate)
-    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=settings.learning_rate,
-                                                   total_steps=settings.steps, pct_start=0.1)
-    rng = np.random.default_rng([seed, 7])
+def _zero_flow_predictions(net: FlowNetS) -> None:
+    """Zero the five flow predictors: training starts from zero flow (a fair guess for head
+    motion, which is mostly still) instead of the random initialisation's ~10 px of noise."""
+    for k in range(2, 7):
+        predictor = getattr(net, f"predict_flow{k}")
+        nn.init.zeros_(predictor.weight)
+        nn.init.zeros_(predictor.bias)
+
+
+def downsampled_pairs(data: dict[str, np.ndarray], factor: int) -> dict[str, np.ndarray]:
+    """The pairs ``factor`` times smaller: frames area-averaged, flow area-averaged and divided by
+    ``factor`` (pixels of the smaller frame), valid where the whole ``factor`` x ``factor`` cell is."""
+    n, size = len(data["flow"]), data["flow"].shape[1]
+    s = size // factor
+
+    def pool(a: np.ndarray) -> np.ndarray:
+        return a.reshape(n, s, factor, s, factor, *a.shape[3:]).mean((2, 4))
+
+    valid = data["valid"].reshape(n, s, factor, s, factor).all((2, 4))
+    flow_px = np.where(valid[..., None], pool(data["flow"]) / factor, 0.0).astype(np.float32)
+    return {**data, "first": pool(data["first"].astype(np.float32)).round().astype(np.uint8),
+            "second": pool(data["second"].astype(np.float32)).round().astype(np.uint8),
+            "flow": flow_px, "valid": valid,
+            "mean_flow_px": _mean_valid(np.linalg.norm(flow_px, axis=-1), valid)}
+
+
+def _train_stage(net: FlowNetS, data: dict[str, np.ndarray], train_idx: np.ndarray, steps: int, learning_rate: float,
+                 settings: PretrainSettings, rng: np.random.Generator, history: list[dict[str, Any]],
+                 log: Any) -> None:
+    """``steps`` Adam steps (a fresh optimiser, one-cycle schedule peaking at ``learning_rate``) on
+    balanced, dihedrally augmented batches of ``data``'s pairs at ``train_idx``."""
+    px = int(data["flow"].shape[1])
+    optimizer = torch.optim.Adam(net.parameters(), lr=learning_rate)
+    schedule = torch.optim.lr_scheduler.OneCycleLR(optimizer, max_lr=learning_rate, total_steps=steps, pct_start=0.1)
     p = _batch_weights(data["mean_flow_px"][train_idx], settings.balance_px, settings.balanced_share)
-    history, loss_sum, seen = [], 0.0, 0
-    log_every = max(1, settings.steps // 10)
-    t1 = time.perf_counter()
+    loss_sum, seen = 0.0, 0
+    log_every = max(1, steps // 10)
     net.train()
-    for step in range(1, settings.steps + 1):
+    for step in range(1, steps + 1):
         idx = np.sort(rng.choice(train_idx, settings.batch_size, replace=True, p=p))
         x, target, valid = dihedral(*_batch(data, idx), int(rng.integers(8)))
         loss = multiscale_epe(net(x), target, valid, settings.loss_weights)
@@ -268,11 +327,39 @@ def pretrain(settings: PretrainSettings, seed: int = 0, log: Any = None) -> tupl
         optimizer.step()
         schedule.step()
         loss_sum, seen = loss_sum + float(loss.detach()), seen + 1
-        if step % log_every == 0 or step == settings.steps:
-            history.append({"step": step, "train_loss": loss_sum / seen})
-            log(f"flownets pretraining: step {step}/{settings.steps}  loss {loss_sum / seen:.4f}")
+        if step % log_every == 0 or step == steps:
+            history.append({"px": px, "step": step, "train_loss": loss_sum / seen})
+            log(f"flownets pretraining at {px} px: step {step}/{steps}  loss {loss_sum / seen:.4f}")
             loss_sum, seen = 0.0, 0
-    train_s = time.perf_counter() - t1
+    net.eval()
+
+
+def pretrain(settings: PretrainSettings, seed: int = 0, log: Any = None) -> tuple[dict[str, torch.Tensor],
+                                                                                    dict[str, Any]]:
+    """Pretrain a FlowNetS; (state dict, report: held-out EPE of untrained / pretrained / DIS /
+    zero flow, each over all, slow and fast pairs and per motion band, and timing).
+
+    "Untrained" is ``new_flownets``' random initialisation; training starts from it with the
+    flow predictors zeroed, the coarse stage first when the settings have one."""
+    log = log or (lambda text: None)
+    t0, c0 = time.perf_counter(), time.process_time()
+    data = synthetic_flow_pairs(settings, seed)
+    render_s, render_cpu_s = time.perf_counter() - t0, time.process_time() - c0
+    train_idx, held_idx = np.flatnonzero(~data["held_out"]), np.flatnonzero(data["held_out"])
+    fast = data["mean_flow_px"][held_idx] >= FAST_PX
+    torch.manual_seed(seed)
+    net = new_flownets(settings)
+    untrained = network_epe(net, data, held_idx)
+    _zero_flow_predictions(net)
+    rng = np.random.default_rng([seed, 7])
+    history: list[dict[str, Any]] = []
+    t1, c1 = time.perf_counter(), time.process_time()
+    if settings.coarse_px is not None and settings.coarse_steps > 0:
+        coarse = downsampled_pairs({key: data[key][train_idx] for key in data}, settings.net_px // settings.coarse_px)
+        _train_stage(net, coarse, np.arange(len(train_idx)), settings.coarse_steps, settings.coarse_learning_rate,
+                     settings, rng, history, log)
+    _train_stage(net, data, train_idx, settings.steps, settings.learning_rate, settings, rng, history, log)
+    train_s, train_cpu_s = time.perf_counter() - t1, time.process_time() - c1
     pretrained = network_epe(net, data, held_idx)
     zero = data["mean_flow_px"][held_idx]
     dis = dis_epe(data, held_idx)
@@ -286,7 +373,12 @@ def pretrain(settings: PretrainSettings, seed: int = 0, log: Any = None) -> tupl
               "epe_px_by_speed": {name: _summary(values, fast) for name, values in
                                   (("untrained", untrained), ("pretrained", pretrained),
                                    ("dis", dis), ("zero_flow", zero))},
-              "render_s": render_s, "train_s": train_s, "history": history}
+              "band_edges_px": [edge for edge in BAND_EDGES_PX if np.isfinite(edge)],
+              "epe_px_by_band": {name: _by_band(values, zero) for name, values in
+                                 (("untrained", untrained), ("pretrained", pretrained),
+                                  ("dis", dis), ("zero_flow", zero))},
+              "render_s": render_s, "render_cpu_s": render_cpu_s, "train_s": train_s,
+              "train_cpu_s": train_cpu_s, "torch_threads": torch.get_num_threads(), "history": history}
     return net.eval().state_dict(), report
 
 
