@@ -8,8 +8,8 @@ length between two grey frames, warps by a homography, and how well a warp align
   per-thread ORB detector and matcher, shared with the homography baseline.
 - ``warp_points_px`` and ``prealigned_flow``: a homography applied to pixels, and DIS
   flow computed after pre-aligning the second frame by one.
-- ``texture_weight`` and ``photometric_agreement``: where a frame is matchable, and the
-  share of it a warp aligns.
+- ``texture_weight`` and ``photometric_agreement`` (``photometric_agreements`` for several
+  warps of one pair): where a frame is matchable, and the share of it a warp aligns.
 
 Frames are (H, W) uint8 grey (``hmbench.flow.grey``); homographies (3, 3) map first-frame
 pixels to second-frame pixels.
@@ -266,20 +266,36 @@ def photometric_agreement(a: np.ndarray, b: np.ndarray, tex: np.ndarray, H: np.n
         The weighted share of ``a``'s pixels inside the warped ``b`` that match; 0 when
         less than ``MIN_OVERLAP_SHARE`` of ``a``'s texture stays in view.
     """
-    if H is None:
-        return -1.0
+    return photometric_agreements(a, b, tex, [H], window_px=window_px, min_ncc=min_ncc)[0]
+
+
+def photometric_agreements(a: np.ndarray, b: np.ndarray, tex: np.ndarray, Hs: list[np.ndarray | None], *,
+                           window_px: int, min_ncc: float) -> list[float]:
+    """``photometric_agreement`` of each motion in ``Hs`` for one pair; ``a``'s window
+    statistics are computed once for all of them."""
     height, width = a.shape
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-    warped = cv2.warpPerspective(b.astype(np.float32), H, (width, height), flags=flags, borderMode=cv2.BORDER_REPLICATE)
-    inside = cv2.warpPerspective(np.ones_like(b, np.float32), H, (width, height), flags=flags,
-                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.999
     x = a.astype(np.float32)
     box = lambda img: cv2.boxFilter(img, -1, (window_px, window_px), borderType=cv2.BORDER_REFLECT)
-    mx, my = box(x), box(warped)
-    cov = box(x * warped) - mx * my
-    var = (box(x * x) - mx * mx) * (box(warped * warped) - my * my)
-    ncc = cov / np.sqrt(np.maximum(var, 1e-6))
-    overlap = float((tex * inside).sum())
-    if overlap <= 0 or overlap < MIN_OVERLAP_SHARE * float(tex.sum()):
-        return 0.0
-    return float((tex * (inside & (ncc > min_ncc))).sum()) / overlap
+    mx = box(x)
+    var_x = box(x * x) - mx * mx
+    total = float(tex.sum())
+    bf, ones = b.astype(np.float32), np.ones_like(b, np.float32)
+    out = []
+    for H in Hs:
+        if H is None:
+            out.append(-1.0)
+            continue
+        warped = cv2.warpPerspective(bf, H, (width, height), flags=flags, borderMode=cv2.BORDER_REPLICATE)
+        inside = cv2.warpPerspective(ones, H, (width, height), flags=flags,
+                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.999
+        my = box(warped)
+        cov = box(x * warped) - mx * my
+        var = var_x * (box(warped * warped) - my * my)
+        ncc = cov / np.sqrt(np.maximum(var, 1e-6))
+        overlap = float((tex * inside).sum())
+        if overlap <= 0 or overlap < MIN_OVERLAP_SHARE * total:
+            out.append(0.0)
+            continue
+        out.append(float((tex * (inside & (ncc > min_ncc))).sum()) / overlap)
+    return out

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from hmbench import threads
-from hmbench_estimators.image_matching import (orb_matches, photometric_agreement, prealigned_flow,
+from hmbench_estimators.image_matching import (orb_matches, photometric_agreements, prealigned_flow,
                                                shift_clusters_px, template_matches_batch, templates_agree,
                                                warp_points_px)
 from hmbench_estimators.rotation_fit import fit_rotation
@@ -128,9 +128,9 @@ def retry_pairs(est: KorniaRotationEstimator, retry: list[int], omega: np.ndarra
     for r, j in enumerate(owner):
         cands[j].append(om2[r])
     scores = threads.thread_map(
-        lambda j: [photometric_agreement(*greys[j], tex[j], est._homography(K[j], w * dt[j]),
+        lambda j: photometric_agreements(*greys[j], tex[j], [est._homography(K[j], w * dt[j]) for w in cands[j]],
                                          window_px=int(o["photometric_window_px"]),
-                                         min_ncc=float(o["photometric_min_ncc"])) for w in cands[j]],
+                                         min_ncc=float(o["photometric_min_ncc"])),
         retry)
     margin = float(o["prefer_motion_margin"])
     moved = []  # pairs that keep a pre-aligned candidate rather than their first fit
