@@ -367,7 +367,7 @@ class KorniaRotationEstimator(Estimator):
     def _prepare(self, first: np.ndarray, second: np.ndarray):
         """Grey frames, flow without pre-alignment and texture weights of one pair."""
         a, b = hflow.grey(first), hflow.grey(second)
-        flow = hflow.dense_flow(a, b, self.opts["flow_method"])
+        flow = hflow.pair_flow(a, b, self.opts["flow_method"])  # the pair's own frames: shared within a run
         return (a, b), flow, texture_weight(a, self.opts["min_texture"])
 
     @property
