@@ -342,14 +342,23 @@ class KorniaRotationEstimator(Estimator):
         roll_deg = np.degrees(np.abs(omega[:, 2] * dt))
         refine = [j for j in range(len(group)) if roll_deg[j] > float(o["refine_roll_deg"])]
         if refine:
-            flows = threads.thread_map(lambda j: prealigned_flow(
-                *prep[j][0], self._homography(K[j], omega[j] * dt[j]), o["refine_flow_method"]), refine)
-            om2, _, _ = self._fit(np.stack(flows), np.stack([tex[j] for j in refine]), K[refine], dt[refine],
-                                  init=omega[refine])
-            for r, j in enumerate(refine):
-                if np.all(np.isfinite(om2[r])):
-                    omega[j] = om2[r]
+            self._refine(refine, omega, [g for g, _, _ in prep], tex, K, dt, o["refine_flow_method"])
         return omega
+
+    def _refine(self, idx: list[int], omega: np.ndarray, greys: Sequence, tex: Sequence, K: np.ndarray,
+                dt: np.ndarray, flow_method: str) -> None:
+        """Fit the pairs ``idx`` again on the flow left after warping each second frame by its
+        current estimate (``flow_method``; IRLS from that estimate), in place in ``omega``
+        ((B, 3) rad/s); a refit without an answer keeps the estimate.
+
+        ``greys[j]``: pair j's (H, W) uint8 grey frames; ``tex[j]``: its (H, W) texture weights.
+        """
+        flows = threads.thread_map(lambda j: prealigned_flow(
+            *greys[j], self._homography(K[j], omega[j] * dt[j]), flow_method), idx)
+        refit, _, _ = self._fit(np.stack(flows), np.stack([tex[j] for j in idx]), K[idx], dt[idx], init=omega[idx])
+        for r, j in enumerate(idx):
+            if np.all(np.isfinite(refit[r])):
+                omega[j] = refit[r]
 
     def _fit(self, flows: np.ndarray, tex: np.ndarray, K: np.ndarray, dt: np.ndarray, init: np.ndarray | None = None):
         """``angular_velocity_from_flow`` on numpy arrays: (omega, coverage, explained) as numpy."""

@@ -25,8 +25,8 @@ and then often settles on a small wrong rotation. Per group of pairs:
 
 The thresholds are the estimator's options (``kornia_rotation.DEFAULTS``, step 4 of its
 docstring). This module is the estimator's own: it takes the ``KorniaRotationEstimator``
-and uses its options (``opts``), its flow fit (``_fit``), its motion model
-(``_homography``), its device and its seeded RANSAC samples (``_uniforms``).
+and uses its options (``opts``), its flow fit (``_fit``) and refit (``_refine``), its
+motion model (``_homography``), its device and its seeded RANSAC samples (``_uniforms``).
 """
 
 from __future__ import annotations
@@ -144,13 +144,7 @@ def retry_pairs(est: KorniaRotationEstimator, retry: list[int], omega: np.ndarra
         # Only the kept candidate is refined (warp by it, DIS again, IRLS from it): DIS
         # recovers only part of a residual of ~10 px, and refining every candidate before
         # the choice cost ~2.5x the retry's flows for no better choice on the lab.
-        flows = threads.thread_map(lambda j: prealigned_flow(
-            *greys[j], est._homography(K[j], omega[j] * dt[j]), o["retry_flow_method"]), moved)
-        om3, _, _ = est._fit(np.stack(flows), np.stack([tex[j] for j in moved]), K[moved], dt[moved],
-                             init=omega[moved])
-        for q, j in enumerate(moved):
-            if np.all(np.isfinite(om3[q])):
-                omega[j] = om3[q]
+        est._refine(moved, omega, greys, tex, K, dt, o["retry_flow_method"])
 
 
 def preferred_candidate(scores: Sequence[float], sizes: Sequence[float], margin: float) -> int:
