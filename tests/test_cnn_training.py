@@ -162,3 +162,31 @@ def test_trainer_is_model_agnostic():
 def test_layout_parts_are_a_subset_of_the_store_parts():
     for layout in (inputs.FLOW, inputs.FLOW_VISUAL, inputs.FLOW_DOUBLE_VISUAL, inputs.DOUBLE_VISUAL):
         assert set(layout.parts) <= set(store.ALL_PARTS)
+
+
+def test_the_log_speed_loss_weighs_errors_near_still_as_proportional_ones():
+    loss = training.speed_loss("log", 40.0)
+    near_still = loss(torch.tensor([2.0 / 40]), torch.tensor([1.0 / 40]))  # 2 deg/dt for 1
+    fast = loss(torch.tensor([22.0 / 40]), torch.tensor([10.0 / 40]))  # 22 for 10: proportionally alike
+    assert 0.3 < float(near_still / fast) < 1.0
+    linear = training.speed_loss("linear", 40.0)
+    assert float(linear(torch.tensor([2.0 / 40]), torch.tensor([1.0 / 40]))) < 0.01 * float(
+        linear(torch.tensor([22.0 / 40]), torch.tensor([10.0 / 40])))  # the paper's: still pairs barely count
+    with pytest.raises(HmbenchError, match="unknown speed_loss 'cubic'"):
+        training.speed_loss("cubic", 40.0)
+
+
+def test_speed_loss_is_an_option_that_keys_the_cache_only_when_given(pairs):
+    paper = estimators.VggFlow(profile="tiny")
+    same = estimators.VggFlow(profile="tiny", speed_loss="linear")
+    log = estimators.VggFlow(profile="tiny", speed_loss="log")
+    assert paper.describe() == same.describe()  # the default keeps every cached training valid
+    assert log.describe()["config"]["speed_loss"] == "log"
+    assert log.describe()["training"]["loss"] == training.SPEED_LOSSES["log"]
+    with pytest.raises(HmbenchError, match="speed_loss"):
+        estimators.VggFlow(profile="tiny", speed_loss="cubic")
+    log.fit(iter(pairs))
+    losses = [h["train_loss"] for h in log.training_summary["history"]]
+    assert losses[-1] < losses[0]
+    pred = log.estimate_batch(pairs[:8])
+    assert pred.shape == (8,) and np.all(np.isfinite(pred)) and np.all(pred >= 0)

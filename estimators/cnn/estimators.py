@@ -52,15 +52,23 @@ class VggEstimator(Estimator):
             (``hmbench_estimators.cnn.profiles``).
         weights: a checkpoint file to use instead of training (``--weights``).
         seed: seeds weight initialisation, the reservoir and the epoch schedule.
+        speed_loss: ``linear`` (default, the paper's L2 on the normalised speed) or ``log``
+            (L2 on log(1 + speed): precise near still, where real head-camera footage mostly
+            is; not the paper's, opt-in: ``--option NAME.speed_loss=log``); see ``training``.
     """
 
     version = "1"
     layout: ClassVar[inputs.Layout] = inputs.FLOW
     late_fusion: ClassVar[bool] = False
 
-    def __init__(self, profile: str = DEFAULT_PROFILE, weights: str | Path | None = None, seed: int = 0) -> None:
+    def __init__(self, profile: str = DEFAULT_PROFILE, weights: str | Path | None = None, seed: int = 0,
+                 speed_loss: str = "linear") -> None:
         self.profile = get_profile(profile)
+        training.speed_loss(speed_loss, 1.0)  # an unknown name fails here, before any training
+        self.speed_loss = speed_loss
         super().__init__(profile=self.profile.name, weights=None if weights is None else str(weights), seed=int(seed))
+        if speed_loss != "linear":  # only then: the paper's default keys every existing cache entry as before
+            self.config["speed_loss"] = speed_loss
         self.seed = int(seed)
         self.weights_path = None if weights is None else Path(weights)
         self.model: VggSpeedNet | None = None
@@ -83,7 +91,7 @@ class VggEstimator(Estimator):
 
     def describe(self) -> dict[str, Any]:
         info = super().describe()
-        info["training"] = {**self.profile.to_dict(), "loss": "L2 on speed / speed_scale_deg_per_dt",
+        info["training"] = {**self.profile.to_dict(), "loss": training.SPEED_LOSSES[self.speed_loss],
                             "optimizer": "Adam (default hyper-parameters)",
                             "undersampling": f"{self.profile.bin_deg:g} degree per Δt bins",
                             "layout": self.layout.name, "fusion": "late" if self.late_fusion else "early"}
@@ -164,7 +172,8 @@ class VggEstimator(Estimator):
                                "scale": self.scale_deg_per_dt})
         resume = cache.cache_dir() / "cnn-training" / self.name / key / "resume.pt"
         result = training.train(model, data, self.profile, self.scale_deg_per_dt, device=str(device),
-                                seed=self.seed, progress=progress, resume_path=resume, **train_options)
+                                seed=self.seed, progress=progress, resume_path=resume, loss=self.speed_loss,
+                                **train_options)
         shutil.rmtree(resume.parent, ignore_errors=True)
         return result
 

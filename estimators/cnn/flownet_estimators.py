@@ -61,6 +61,7 @@ class FlowNetEstimator(VggEstimator):
         seed: seeds initialisation, the reservoir, the epochs and the pretraining.
         flownet_weights: a FlowNetS state-dict file (``flownet`` module docstring) used
             instead of hmbench's own pretraining (ignored by ``flownet-whole``).
+        speed_loss: as for the VGG estimators (``linear``, the paper's, or ``log``).
     """
 
     version = "2"  # 2: FlowNetS-BN for the cpu and tiny profiles
@@ -70,7 +71,7 @@ class FlowNetEstimator(VggEstimator):
     learning_rate_factor: ClassVar[float] = 1.0
 
     def __init__(self, profile: str = DEFAULT_PROFILE, weights: str | Path | None = None, seed: int = 0,
-                 flownet_weights: str | Path | None = None) -> None:
+                 flownet_weights: str | Path | None = None, speed_loss: str = "linear") -> None:
         # flownet-whole starts from random weights: a FlowNetS file means nothing to it (and keys nothing)
         self.flownet_weights = None if flownet_weights is None or self.start == "random" else Path(flownet_weights)
         self._flownet_sha256 = None
@@ -79,7 +80,7 @@ class FlowNetEstimator(VggEstimator):
                 raise HmbenchError(f"no FlowNetS weights file at {self.flownet_weights}",
                                    hint="give the path of a state-dict file (flownet_weights)")
             self._flownet_sha256 = checkpoint.file_sha256(self.flownet_weights)
-        super().__init__(profile=profile, weights=weights, seed=seed)
+        super().__init__(profile=profile, weights=weights, seed=seed, speed_loss=speed_loss)
         if self.flownet_weights is not None:
             self.config["flownet_weights"] = str(self.flownet_weights)
         self.pretrain_report: dict[str, Any] = {}
@@ -128,7 +129,8 @@ class FlowNetEstimator(VggEstimator):
         return state
 
     def _stage_dir(self, kept: store.PairStore) -> Path:
-        last = FlowNetLast(self.profile.name, seed=self.seed, flownet_weights=self.flownet_weights)
+        last = FlowNetLast(self.profile.name, seed=self.seed, flownet_weights=self.flownet_weights,
+                           speed_loss=self.speed_loss)
         key = cache.cache_key({"estimator": last.describe(), "data": kept.digest(), "scale": self.scale_deg_per_dt})
         return cache.cache_dir() / "flownet-stage" / key
 
@@ -172,7 +174,8 @@ class FlowNetEstimator(VggEstimator):
             except Exception as exc:  # retrain it
                 progress.message(f"ignoring unreadable flownet-last stage {path}: {exc}")
         progress.message(f"{self.name}: training flownet-last first")
-        last = FlowNetLast(self.profile.name, seed=self.seed, flownet_weights=self.flownet_weights)
+        last = FlowNetLast(self.profile.name, seed=self.seed, flownet_weights=self.flownet_weights,
+                           speed_loss=self.speed_loss)
         last.device = self.device
         last.scale_deg_per_dt = self.scale_deg_per_dt
         model, summary = last._fit_kept(kept, device, progress)

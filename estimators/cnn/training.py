@@ -1,6 +1,8 @@
 """The training loop every learned estimator shares (Sec. 4.2), whatever its network.
 
-L2 loss between the network's output and the normalised speed, Adam with its default
+L2 loss between the network's output and the normalised speed (``SPEED_LOSSES["linear"]``,
+the paper's; or, opt-in, between ``log(1 + speed)`` of both in degrees per Δt: ``"log"``,
+which weighs an error near still as much as a proportional one on a fast turn), Adam with its default
 hyper-parameters, batches of ``profile.batch_size`` (32), epochs balanced over 5° per Δt
 speed bins by the undersampler (``sampling.balanced_epoch``). After every epoch the
 validation part is scored by weighted mean error (the benchmark's own metric, in degrees
@@ -114,12 +116,38 @@ def predict(model: nn.Module, data: TrainingData, indices: np.ndarray, device: s
     return np.concatenate(out) if out else np.zeros(0)
 
 
+class LogSpeedLoss(nn.Module):
+    """L2 between ``log(1 + speed)`` of prediction and target, speeds in degrees per Δt
+    (``normalised * scale_deg_per_dt``): a 1° error on a still pair costs what a 10° one
+    does on a 20° turn, where L2 on the normalised speed makes the first ~100x cheaper."""
+
+    def __init__(self, scale_deg_per_dt: float):
+        super().__init__()
+        self.scale_deg_per_dt = float(scale_deg_per_dt)
+
+    def forward(self, prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        s = self.scale_deg_per_dt
+        return nn.functional.mse_loss(torch.log1p(prediction * s), torch.log1p(target * s))
+
+
+#: ``speed_loss`` name -> what it is (as ``describe()`` records it).
+SPEED_LOSSES = {"linear": "L2 on speed / speed_scale_deg_per_dt",
+                "log": "L2 on log(1 + speed in degrees per Δt)"}
+
+
+def speed_loss(name: str, scale_deg_per_dt: float) -> nn.Module:
+    """The training loss called ``name`` (a key of ``SPEED_LOSSES``)."""
+    if name not in SPEED_LOSSES:
+        raise HmbenchError(f"unknown speed_loss {name!r}", hint=f"choose one of {', '.join(SPEED_LOSSES)}")
+    return nn.MSELoss() if name == "linear" else LogSpeedLoss(scale_deg_per_dt)
+
+
 def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_dt: float, *,
           device: str = "cpu", seed: int = 0, progress: TrainingProgress | None = None,
           resume_path: Path | None = None,
           optimizer_factory: Callable[[nn.Module, Profile], torch.optim.Optimizer] = default_optimizer,
           trainable: Callable[[str], bool] | None = None, learning_rate_factor: float = 1.0,
-          ) -> TrainResult:
+          loss: str = "linear") -> TrainResult:
     """Train ``model`` in place and leave the best epoch's weights in it.
 
     Args:
@@ -136,6 +164,7 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
         trainable: parameter name -> whether it trains; the others get ``requires_grad``
             False and stay as they are (None: all train).
         learning_rate_factor: multiplies ``profile.learning_rate`` (fine-tuning: 1/100).
+        loss: a key of ``SPEED_LOSSES`` (``speed_loss``).
 
     Raises:
         HmbenchError: the data has no train pairs.
@@ -162,7 +191,7 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
         profile = dataclasses.replace(profile, learning_rate=profile.learning_rate * float(learning_rate_factor))
     initial_state = copy.deepcopy(model.state_dict())
     optimizer = optimizer_factory(model, profile)
-    loss_fn = nn.MSELoss()
+    loss_fn = speed_loss(loss, scale_deg_per_dt)
     history: list[dict[str, Any]] = []
     best_score, best_state, best_epoch = math.inf, None, 0
     start = 0
