@@ -103,13 +103,18 @@ def dense_flow_batch(firsts: Sequence[np.ndarray], seconds: Sequence[np.ndarray]
 
     ``workers``: threads to spread the pairs over (default ``hmbench.threads.pool_threads()``).
     """
+    return _flow_batch(dense_flow, firsts, seconds, method, workers)
+
+
+def _flow_batch(flow_of_pair, firsts: Sequence[np.ndarray], seconds: Sequence[np.ndarray], method: str,
+                workers: int | None) -> np.ndarray:
+    """(B, H, W, 2) ``flow_of_pair(first, second, method)`` of B pairs, over the thread pool."""
     check_method(method)
     if len(firsts) != len(seconds):
         raise ValueError(f"got {len(firsts)} first frames but {len(seconds)} second frames")
     if len(firsts) == 0:
-        raise ValueError("dense_flow_batch needs at least one pair (the output shape is unknown otherwise)")
-    flows = thread_map(lambda ab: dense_flow(ab[0], ab[1], method), list(zip(firsts, seconds)), workers)
-    return np.stack(flows)
+        raise ValueError("a flow batch needs at least one pair (the output shape is unknown otherwise)")
+    return np.stack(thread_map(lambda ab: flow_of_pair(ab[0], ab[1], method), list(zip(firsts, seconds)), workers))
 
 
 def flow_magnitude_mode(flow: np.ndarray) -> int:
@@ -221,11 +226,7 @@ def pair_flow(first: np.ndarray, second: np.ndarray, method: str = "dis") -> np.
 def pair_flow_batch(firsts: Sequence[np.ndarray], seconds: Sequence[np.ndarray], method: str = "dis",
                     workers: int | None = None) -> np.ndarray:
     """(B, H, W, 2) float32 ``pair_flow`` for B pairs of one size, spread as ``dense_flow_batch``."""
-    check_method(method)
-    if len(firsts) != len(seconds) or len(firsts) == 0:
-        raise ValueError(f"pair_flow_batch needs as many first as second frames, at least one; "
-                         f"got {len(firsts)} and {len(seconds)}")
-    return np.stack(thread_map(lambda ab: pair_flow(ab[0], ab[1], method), list(zip(firsts, seconds)), workers))
+    return _flow_batch(pair_flow, firsts, seconds, method, workers)
 
 
 def _frames_key(a: np.ndarray, b: np.ndarray, method: str) -> bytes:
