@@ -165,8 +165,7 @@ def evaluate(estimator: Estimator, pairs: Iterable[Pair], batch_size: int = 64,
     Pairs whose ``truth`` is None are passed over (they cannot be scored), unless
     ``keep_unlabeled``: then they are estimated too, with NaN truth (what ``hmbench
     predict`` needs). Only the estimator's own call is timed (with the shared flows it read,
-    ``hmbench.flow.charged``); for a batch that raised, its
-    pair-by-pair pass.
+    ``hmbench.flow.charged``); for a batch that raised, its pair-by-pair pass.
 
     Raises:
         InvalidPredictions: the estimator returned the wrong number or kind of values.
