@@ -53,6 +53,37 @@ def test_undersampler_balances_bins():
     assert np.array_equal(idx, again)  # seeded
 
 
+def test_mixed_epoch_adds_the_stream_distribution_and_keeps_the_epoch_length():
+    bins = np.concatenate([np.zeros(300, int), np.ones(300, int), np.full(300, 4)])
+    stream = {0: 9000, 1: 900, 4: 100}  # the stream was mostly still; the kept pairs are balanced
+    paper = sampling.mixed_epoch(bins, 100, np.random.default_rng(3))
+    assert np.array_equal(paper, sampling.balanced_epoch(bins, 100, np.random.default_rng(3)))
+    mixed = sampling.mixed_epoch(bins, 100, np.random.default_rng(3), 0.5, stream)
+    assert mixed.size == 300
+    counts = np.bincount(bins[mixed], minlength=5)
+    # 50 per bin balanced, then 150 at 90 % / 9 % / 1 %: about 185 / 64 / 51
+    assert 170 <= counts[0] <= 200 and 50 <= counts[1] <= 80 and 50 <= counts[4] <= 56
+    assert np.array_equal(mixed, sampling.mixed_epoch(bins, 100, np.random.default_rng(3), 0.5, stream))
+    # a bin the stream had but the store kept nothing of is simply left out
+    assert set(bins[sampling.natural_draw(bins, {0: 1, 7: 10**6}, 20, np.random.default_rng(0))]) == {0}
+
+
+def test_natural_share_is_checked_and_trains():
+    for bad in (-0.1, 1.0, float("nan"), "half"):
+        with pytest.raises(HmbenchError, match="natural_share"):
+            training.check_natural_share(bad)
+    deg = np.linspace(0, 20, 64)
+    data = training.TrainingData(deg_per_dt=deg, is_val=np.arange(64) % 8 == 0,
+                                 inputs=lambda idx: torch.zeros(len(idx), 1, 4, 4))
+    profile = dataclasses.replace(TINY, epochs=1, samples_per_bin=8)
+    model = torch.nn.Sequential(torch.nn.Flatten(), torch.nn.Linear(16, 1), torch.nn.Flatten(0), torch.nn.Sigmoid())
+    with pytest.raises(HmbenchError, match="bin counts"):
+        training.train(model, data, profile, scale_deg_per_dt=20.0, natural_share=0.3)
+    result = training.train(model, data, profile, scale_deg_per_dt=20.0, natural_share=0.3,
+                            stream_bin_counts={"0": 50, "1": 10, "2": 4, "3": 1})
+    assert result.best_epoch == 1
+
+
 def test_store_keeps_at_most_its_pool_per_bin_and_blocks_for_validation(pairs, tmp_path):
     profile = dataclasses.replace(TINY, pool_per_bin=10, val_per_bin=3, val_block_pairs=4)
     s = store.collect(pairs, ("flow",), profile, seed=0, directory=tmp_path)

@@ -6,6 +6,10 @@ number of pairs from every non-empty bin: crowded bins are undersampled (a fresh
 subset each epoch), and a bin with fewer pairs than its share is cycled through as often
 as needed, so every bin weighs the same in the loss. Pairs at or above 50° per Δt (beyond
 the benchmark's bins) form one last bin.
+
+Not the paper's, opt-in: ``mixed_epoch`` draws a share of each epoch at the stream's own
+speed distribution (``natural_draw``), so a network also learns to say "almost still",
+which is most of what real head-camera footage is.
 """
 
 from __future__ import annotations
@@ -50,3 +54,44 @@ def balanced_epoch(bins: np.ndarray, per_bin: int, rng: np.random.Generator) -> 
     if not chosen:
         return np.zeros(0, dtype=np.int64)
     return rng.permutation(np.concatenate(chosen)).astype(np.int64)
+
+
+def natural_draw(bins: np.ndarray, stream_bin_counts: dict[int, int], count: int,
+                 rng: np.random.Generator) -> np.ndarray:
+    """(count,) int64 indices into ``bins`` drawn at the stream's own speed distribution.
+
+    The kept pairs are balanced by bin (``store`` caps each bin), so the natural
+    distribution is rebuilt from ``stream_bin_counts`` (bin -> pairs of the whole train
+    stream): a bin is picked with probability proportional to its stream count, then one of
+    its kept pairs uniformly. Bins without kept pairs are left out. Real head-camera
+    footage is mostly near still, which the balanced epochs see only a tenth of the time.
+    """
+    bins = np.asarray(bins)
+    present = np.unique(bins)
+    weights = np.array([float(stream_bin_counts.get(int(b), 0)) for b in present])
+    if count <= 0 or present.size == 0 or weights.sum() <= 0:
+        return np.zeros(0, dtype=np.int64)
+    picked = rng.choice(present.size, size=count, p=weights / weights.sum())
+    out = np.empty(count, dtype=np.int64)
+    for k in np.unique(picked):
+        members = np.flatnonzero(bins == present[k])
+        slots = np.flatnonzero(picked == k)
+        out[slots] = members[rng.integers(members.size, size=slots.size)]
+    return out
+
+
+def mixed_epoch(bins: np.ndarray, per_bin: int, rng: np.random.Generator, natural_share: float = 0.0,
+                stream_bin_counts: dict[int, int] | None = None) -> np.ndarray:
+    """One epoch's indices: ``balanced_epoch`` with a share drawn at the natural distribution.
+
+    ``natural_share`` 0 (the paper's) is exactly ``balanced_epoch``. Otherwise the epoch keeps
+    its length, ``per_bin * bins``: ``round(per_bin * (1 - natural_share))`` pairs come from
+    each bin as in ``balanced_epoch`` and the rest from ``natural_draw``, shuffled together.
+    """
+    if natural_share <= 0.0 or not stream_bin_counts:
+        return balanced_epoch(bins, per_bin, rng)
+    n_bins = int(np.unique(np.asarray(bins)).size)
+    balanced_per_bin = int(round(per_bin * (1.0 - natural_share)))
+    balanced = balanced_epoch(bins, balanced_per_bin, rng) if balanced_per_bin > 0 else np.zeros(0, np.int64)
+    natural = natural_draw(bins, stream_bin_counts, per_bin * n_bins - balanced.size, rng)
+    return rng.permutation(np.concatenate([balanced, natural])).astype(np.int64)

@@ -4,7 +4,9 @@ L2 loss between the network's output and the normalised speed (``SPEED_LOSSES["l
 the paper's; or, opt-in, between ``log(1 + speed)`` of both in degrees per Δt: ``"log"``,
 which weighs an error near still as much as a proportional one on a fast turn), Adam with its default
 hyper-parameters, batches of ``profile.batch_size`` (32), epochs balanced over 5° per Δt
-speed bins by the undersampler (``sampling.balanced_epoch``). After every epoch the
+speed bins by the undersampler (``sampling.balanced_epoch``; opt-in, ``natural_share`` of
+each epoch is drawn at the train stream's own, mostly still, distribution instead:
+``sampling.mixed_epoch``). After every epoch the
 validation part is scored by weighted mean error (the benchmark's own metric, in degrees
 per Δt, bins 0-50°) and the best epoch's weights are what training returns.
 
@@ -21,7 +23,7 @@ import dataclasses
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +36,7 @@ from hmbench.errors import HmbenchError
 
 from hmbench_estimators.cnn.profiles import Profile
 from hmbench_estimators.cnn.progress import TrainingProgress
-from hmbench_estimators.cnn.sampling import balanced_epoch, speed_bins
+from hmbench_estimators.cnn.sampling import mixed_epoch, speed_bins
 
 #: Validation WME covers the benchmark's bins: [0, 5), ..., [45, 50) degrees per Δt.
 VALIDATION_MAX_DEG = 50.0
@@ -142,12 +144,20 @@ def speed_loss(name: str, scale_deg_per_dt: float) -> nn.Module:
     return nn.MSELoss() if name == "linear" else LogSpeedLoss(scale_deg_per_dt)
 
 
+def check_natural_share(natural_share: float) -> None:
+    """Raise ``HmbenchError`` unless ``natural_share`` is a number in [0, 1)."""
+    if not (isinstance(natural_share, (int, float)) and 0.0 <= float(natural_share) < 1.0):
+        raise HmbenchError(f"natural_share must be a number in [0, 1), got {natural_share!r}",
+                           hint="e.g. --option NAME.natural_share=0.3 (0: the paper's even draw over speed bins)")
+
+
 def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_dt: float, *,
           device: str = "cpu", seed: int = 0, progress: TrainingProgress | None = None,
           resume_path: Path | None = None,
           optimizer_factory: Callable[[nn.Module, Profile], torch.optim.Optimizer] = default_optimizer,
           trainable: Callable[[str], bool] | None = None, learning_rate_factor: float = 1.0,
-          loss: str = "linear") -> TrainResult:
+          loss: str = "linear", natural_share: float = 0.0,
+          stream_bin_counts: Mapping[str, int] | None = None) -> TrainResult:
     """Train ``model`` in place and leave the best epoch's weights in it.
 
     Args:
@@ -165,11 +175,21 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
             False and stay as they are (None: all train).
         learning_rate_factor: multiplies ``profile.learning_rate`` (fine-tuning: 1/100).
         loss: a key of ``SPEED_LOSSES`` (``speed_loss``).
+        natural_share: share of every epoch drawn at the train stream's own speed
+            distribution instead of evenly per bin (``sampling.mixed_epoch``; 0, the
+            paper's: none). Needs ``stream_bin_counts``.
+        stream_bin_counts: bin (as a string) -> pairs of the whole train stream
+            (``store.PairStore.info["bin_counts"]``).
 
     Raises:
-        HmbenchError: the data has no train pairs.
+        HmbenchError: the data has no train pairs; ``natural_share`` outside [0, 1) or
+            without ``stream_bin_counts``.
     """
     progress = progress or TrainingProgress()
+    check_natural_share(natural_share)
+    if natural_share > 0.0 and not stream_bin_counts:
+        raise HmbenchError("natural_share needs the train stream's bin counts", hint="pass stream_bin_counts")
+    natural_counts = {int(b): int(n) for b, n in (stream_bin_counts or {}).items()}
     deg = np.asarray(data.deg_per_dt, dtype=np.float64)
     is_val = np.asarray(data.is_val, dtype=bool)
     train_idx, val_idx = np.flatnonzero(~is_val), np.flatnonzero(is_val)
@@ -215,7 +235,8 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
     try:
         for epoch in range(start, profile.epochs):
             t0 = time.perf_counter()
-            order = train_idx[balanced_epoch(train_bins, profile.samples_per_bin, np.random.default_rng([seed, epoch]))]
+            epoch_rng = np.random.default_rng([seed, epoch])
+            order = train_idx[mixed_epoch(train_bins, profile.samples_per_bin, epoch_rng, natural_share, natural_counts)]
             train_mode(model)
             loss_sum, seen = 0.0, 0
             for step in range(steps):
