@@ -270,8 +270,8 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
     else:
         bin_headers = list(labels)
     bin_headers[-1] += " †"
-    headers = ["Estimator", *bin_headers, "WME [95% CI]", "Bins used", "Input frames", "Coverage (%)", "ms/pair",
-               "pairs/s"]
+    headers = ["Estimator", *bin_headers, "WME [95% CI]", "MAE", "Bins used", "Input frames", "Coverage (%)",
+               "ms/pair", "pairs/s"]
     rows = [_row(_name(tag, job) + (" ‡" if job.raised_pairs else ""), job, scores) for tag, job, scores in ranked]
     parallel = any(_workers(job) > 1 for _, job, _ in ranked)
     if parallel:  # only then: for serial jobs pairs/s already is the throughput
@@ -283,7 +283,8 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
     unit = f"degrees per Δt = {protocol.frame_step} frames" + (f" ({dt_s:.3g} s)" if dt_s else "")
     notes = [f"† {labels[-1]}: pairs at or above {protocol.bin_edges_deg[-1]:g}° per Δt; reported, not in the WME.",
              "WME: mean of the per-bin mean errors over the non-empty bins (Bins used); 95% CI from a bootstrap "
-             "stratified by bin. Coverage: share of pairs with an answer; the others are scored as 0. "
+             "stratified by bin. MAE: mean absolute error over all pairs, overflow included (on footage that is "
+             "mostly still, as real recordings are, it is what a user meets). Coverage: share of pairs with an answer; the others are scored as 0. "
              "ms/pair: median over batches of wall time per pair; pairs/s: over the whole test split."]
     if parallel:
         notes.append("wall pairs/s (workers): for a job that ran on several workers (`--executor process|dask`), "
@@ -356,6 +357,7 @@ def _row(name: str, job: JobResult, scores: Scores) -> list[str]:
         name,
         *(_fmt_bin(b.count, b.mae_deg, b.std_deg) for b in [*scores.per_bin, scores.overflow]),
         wme,
+        _fmt_mae(scores.mae_deg),
         f"{scores.nonempty_bins}/{len(scores.per_bin)}",
         str(job.input_frames or 2),
         _fmt_1dp(100.0 * scores.coverage),
@@ -439,6 +441,13 @@ def _dataset_info(run_meta: dict[str, Any], label: str) -> dict[str, Any]:
 
 def _md_row(cells: list[str]) -> str:
     return "| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |"
+
+
+def _fmt_mae(mae_deg: float) -> str:
+    """Two decimals below 10° per Δt: still footage is told apart in hundredths of a degree."""
+    if not math.isfinite(mae_deg):
+        return MISSING
+    return f"{mae_deg:.2f}" if mae_deg < 10 else f"{mae_deg:.1f}"
 
 
 def _fmt_bin(count: int, mae_deg: float, std_deg: float) -> str:

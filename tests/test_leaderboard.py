@@ -55,13 +55,13 @@ def _table_lines(markdown: str) -> list[str]:
 def test_markdown_table_layout_and_values(run_meta):
     text = leaderboard.markdown_table(run_meta, "toy")
     header, align, first, second = _table_lines(text)
-    assert header == ("| Estimator | 0-5 (2) | 5-10 (1) | 10-15 (0) | >=15 (1) † | WME [95% CI] | Bins used "
+    assert header == ("| Estimator | 0-5 (2) | 5-10 (1) | 10-15 (0) | >=15 (1) † | WME [95% CI] | MAE | Bins used "
                       "| Input frames | Coverage (%) | ms/pair | pairs/s |")
-    assert align == "|:---|" + "---:|" * 10
+    assert align == "|:---|" + "---:|" * 11
     # Sorted by WME: good (1.5) before zero (4.5). Bootstrap: good's 0-5 mean is 0.5, 1 or
     # 1.5 and 5-10 fixed at 2, so its WME ranges over 1.25..1.75; zero's over 4..5.
-    assert first == "| good | 1.0 ± 0.5 | 2.0 ± 0.0 | – | 20.0 ± 0.0 | 1.5 [1.2, 1.8] | 2/3 | 2 | 75.0 | 0.5 | 2000 |"
-    assert second == "| zero | 2.0 ± 1.0 | 7.0 ± 0.0 | – | 20.0 ± 0.0 | 4.5 [4.0, 5.0] | 2/3 | 2 | 100.0 | 0.5 | 2000 |"
+    assert first == "| good | 1.0 ± 0.5 | 2.0 ± 0.0 | – | 20.0 ± 0.0 | 1.5 [1.2, 1.8] | 6.00 | 2/3 | 2 | 75.0 | 0.5 | 2000 |"
+    assert second == "| zero | 2.0 ± 1.0 | 7.0 ± 0.0 | – | 20.0 ± 0.0 | 4.5 [4.0, 5.0] | 7.75 | 2/3 | 2 | 100.0 | 0.5 | 2000 |"
     assert "degrees per Δt = 5 frames (0.167 s)" in text
     assert "† >=15: pairs at or above 15° per Δt; reported, not in the WME." in text
 

@@ -53,13 +53,13 @@ def _table(text: str) -> list[list[str]]:
 def test_leaderboard_columns_bins_and_sorting(run_dir):
     text = leaderboard.markdown_report(results.load(run_dir).meta)
     header, *rows = _table(text)
-    assert header == ["Estimator", "0-5 (2)", "5-10 (1)", "10-15 (0)", ">=15 (1) †", "WME [95% CI]", "Bins used",
-                      "Input frames", "Coverage (%)", "ms/pair", "pairs/s"]
+    assert header == ["Estimator", "0-5 (2)", "5-10 (1)", "10-15 (0)", ">=15 (1) †", "WME [95% CI]", "MAE",
+                      "Bins used", "Input frames", "Coverage (%)", "ms/pair", "pairs/s"]
     assert [r[0] for r in rows] == ["good", "fair", "zero"]  # by WME: 1.5 < 1.75 < 4.5
     good = rows[0]
     assert good[1:5] == ["1.0 ± 0.5", "2.0 ± 0.0", "–", "20.0 ± 0.0"]
     assert re.fullmatch(r"1\.5 \[\d\.\d, \d\.\d\]", good[5]), good[5]
-    assert good[6:9] == ["2/3", "2", "75.0"]
+    assert good[6:10] == ["6.00", "2/3", "2", "75.0"]  # MAE over all four pairs: (0.5 + 1.5 + 2 + 20) / 4
     lo, hi = (float(v) for v in re.findall(r"\d+\.\d", good[5])[1:])
     assert lo <= 1.5 <= hi
     assert "- `broken`: failed — RuntimeError: boom" in text
