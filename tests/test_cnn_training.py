@@ -81,7 +81,14 @@ def test_natural_share_is_checked_and_trains():
         training.train(model, data, profile, scale_deg_per_dt=20.0, natural_share=0.3)
     result = training.train(model, data, profile, scale_deg_per_dt=20.0, natural_share=0.3,
                             stream_bin_counts={"0": 50, "1": 10, "2": 4, "3": 1})
-    assert result.best_epoch == 1
+    assert result.best_epoch == 1 and "val_natural_mae_deg" in result.history[0]
+
+
+def test_natural_mae_weighs_the_balanced_validation_bins_by_the_stream():
+    truth = np.array([1.0, 2.0, 7.0, 8.0])
+    pred = np.array([1.0, 3.0, 17.0, 18.0])  # bin 0 errs 0.5 on average, bin 1 errs 10
+    assert training.natural_mae(truth, pred, {0: 90, 1: 10}) == pytest.approx(0.9 * 0.5 + 0.1 * 10)
+    assert training.validation_wme(truth, pred) == pytest.approx((0.5 + 10) / 2)  # what the paper selects by
 
 
 def test_store_keeps_at_most_its_pool_per_bin_and_blocks_for_validation(pairs, tmp_path):

@@ -65,7 +65,8 @@ class TrainResult:
     Attributes:
         best_epoch: 1-based epoch whose weights were kept.
         best_val_wme_deg: its validation WME (degrees per Δt), None without validation pairs.
-        history: per epoch: ``epoch``, ``train_loss``, ``val_wme_deg``, ``wall_s``.
+        history: per epoch: ``epoch``, ``train_loss``, ``val_wme_deg``, ``wall_s``, and with
+            ``natural_share`` also ``val_natural_mae_deg`` (``natural_mae``).
         resumed_after_epoch: epochs that an earlier, interrupted call had finished (0: none).
         train_pairs, val_pairs: pairs in each part.
     """
@@ -144,6 +145,24 @@ def speed_loss(name: str, scale_deg_per_dt: float) -> nn.Module:
     return nn.MSELoss() if name == "linear" else LogSpeedLoss(scale_deg_per_dt)
 
 
+def natural_mae(truth_deg: np.ndarray, pred_deg: np.ndarray, stream_bin_counts: Mapping[int, int],
+                bin_deg: float = 5.0) -> float | None:
+    """The validation pairs' per-bin mean absolute errors weighted by the train stream's own
+    bin counts: the MAE the stream's speed distribution would see (the validation part is
+    kept balanced by bin, so its plain MAE would not). Degrees per Δt; None without pairs."""
+    truth_deg, pred_deg = np.asarray(truth_deg, float), np.asarray(pred_deg, float)
+    if truth_deg.size == 0:
+        return None
+    bins = speed_bins(truth_deg, bin_deg)
+    err = np.abs(truth_deg - pred_deg)
+    present = np.unique(bins)
+    weights = np.array([float(stream_bin_counts.get(int(b), 0)) for b in present])
+    if weights.sum() <= 0:
+        return None
+    per_bin = np.array([err[bins == b].mean() for b in present])
+    return float(np.sum(weights * per_bin) / weights.sum())
+
+
 def check_natural_share(natural_share: float) -> None:
     """Raise ``HmbenchError`` unless ``natural_share`` is a number in [0, 1)."""
     if not (isinstance(natural_share, (int, float)) and 0.0 <= float(natural_share) < 1.0):
@@ -177,7 +196,8 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
         loss: a key of ``SPEED_LOSSES`` (``speed_loss``).
         natural_share: share of every epoch drawn at the train stream's own speed
             distribution instead of evenly per bin (``sampling.mixed_epoch``; 0, the
-            paper's: none). Needs ``stream_bin_counts``.
+            paper's: none). The best epoch is then the one with the least
+            ``(1 - share) * WME + share * natural_mae`` on validation. Needs ``stream_bin_counts``.
         stream_bin_counts: bin (as a string) -> pairs of the whole train stream
             (``store.PairStore.info["bin_counts"]``).
 
@@ -252,17 +272,22 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
                 seen += len(batch)
                 progress.advance(len(batch), value)
             train_loss = loss_sum / max(seen, 1)
-            val_wme = None
+            val_wme = val_natural = None
             if val_idx.size:
                 pred = predict(model, data, val_idx, device) * scale_deg_per_dt
                 val_wme = validation_wme(deg[val_idx], pred, profile.bin_deg)
+                if natural_share > 0.0:
+                    val_natural = natural_mae(deg[val_idx], pred, natural_counts, profile.bin_deg)
             score = val_wme if val_wme is not None else train_loss
+            if val_wme is not None and val_natural is not None:  # the epoch is chosen by the mix it trained on
+                score = (1.0 - natural_share) * val_wme + natural_share * val_natural
             best = score < best_score
             if best:
                 best_score, best_epoch = score, epoch + 1
                 best_state = copy.deepcopy({k: v.detach() for k, v in model.state_dict().items()})
             history.append({"epoch": epoch + 1, "train_loss": train_loss, "val_wme_deg": val_wme,
-                            "wall_s": time.perf_counter() - t0})
+                            "wall_s": time.perf_counter() - t0,
+                            **({} if val_natural is None else {"val_natural_mae_deg": val_natural})})
             if resume_path is not None:
                 _save_resume(resume_path, model, optimizer, history, epoch + 1, best_score, best_epoch, best_state)
             progress.epoch_done(epoch + 1, profile.epochs, train_loss, val_wme, best)
