@@ -3,6 +3,10 @@
 The text after ``synthetic:`` on the command line is parsed here, for example
 ``textured:hands=0:effects=0`` or ``lab:seed=7:test_pairs=2000``. Every option that
 changes the pairs is part of ``SyntheticConfig.to_dict()`` and so of the fingerprint.
+
+The ``varied`` preset (``vary=1``) draws each sequence's camera, effects, scene, textures
+and head-motion statistics on its own (``variation``), for training estimators that must
+transfer to real cameras.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from typing import Any
 
 from hmbench.errors import HmbenchError
 
-PRESETS = ("lab", "textured", "blank")
+PRESETS = ("lab", "textured", "blank", "varied")
 DEFAULT_PRESET = "lab"
 EFFECTS = ("noise", "blur", "exposure", "compression")
 # What a preset changes from the SyntheticConfig defaults (which are the lab's).
@@ -21,7 +25,11 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
     "lab": {},
     "textured": {"toys": 14},
     "blank": {"toys": 2, "partner": False},
+    "varied": {"vary": True, "sequence_pairs": 600},
 }
+# With ``vary``, these fields are drawn per sequence unless the user gives them explicitly
+# (then they are pinned, the same for every sequence; see ``SyntheticConfig.pinned``).
+PINNABLE = ("fov_deg", "toys", "partner", "hand_count", "hand_scale", "hand_speed")
 
 
 @dataclass(frozen=True)
@@ -30,7 +38,8 @@ class SyntheticConfig:
 
     Attributes:
         preset: scene look: ``lab`` (white drapes, toys, a partner), ``textured`` (rich
-            texture everywhere, the easy case) or ``blank`` (almost no texture, the hard case).
+            texture everywhere, the easy case), ``blank`` (almost no texture, the hard case)
+            or ``varied`` (``vary`` on: every sequence draws its own look and settings).
         seed: master seed; sequences, scenes, hands and effects derive their seeds from it.
         train_pairs, test_pairs: split sizes at the paper's protocol (frame step 5, stride 1);
             they fix the sequences' lengths in frames (pairs + 5).
@@ -46,6 +55,24 @@ class SyntheticConfig:
             head rotation, auto-exposure changes, JPEG artefacts).
         supersample: anti-aliasing: textures are drawn at this multiple of the protocol's
             resolution and area-averaged down to it (see ``render``); 1 draws them at it.
+        vary: every sequence draws its own settings from a random stream of its own
+            (``variation.draw``): horizontal field of view 50-120 degrees (and so its own
+            ``Camera`` and exact flow), effect strengths (noise sigma 0.5-6 levels, JPEG base
+            quality 25-95, exposure-gain amplitude 0-0.35, blur exposure fraction 0.1-0.9),
+            toys 0-20, partner with probability 0.7, 0-3 hands of scale 0.6-1.6 and speed
+            0.5-2, surface styles (lab, textured, blank, tinted, mixed per surface, and
+            posters cut from matplotlib's sample photos in about 40% of sequences) and
+            head-motion statistics (gaze-shift peak speeds x0.4-1.5, fixations x0.5-2).
+            The drawn values replace ``fov_deg``, ``toys``, ``partner``, ``hand_count``,
+            ``hand_scale`` and ``hand_speed`` unless these are in ``pinned``; the switches
+            ``hands``, ``partner=0``, ``translation`` and the four effects still turn things
+            off, and ``seed``, the split sizes, ``fps`` and ``supersample`` apply as usual.
+        pinned: with ``vary``, the fields of ``PINNABLE`` the user gave explicitly
+            (``varied:fov_deg=90`` gives every sequence a 90 degree camera); sorted names.
+        sequence_pairs: at most this many pairs per sequence (at the paper's protocol): the
+            splits are cut into as many sequences as that needs, at least three and one.
+            0 (the default; the ``varied`` preset's is 600, 20 s) keeps the paper's three
+            train and one test sequence. More sequences mean more draws with ``vary``.
         cache: keep rendered frames in an on-disk memory-mapped cache (not part of the
             fingerprint: it does not change the pairs).
     """
@@ -68,12 +95,23 @@ class SyntheticConfig:
     exposure: bool = True
     compression: bool = True
     supersample: int = 2
+    vary: bool = False
+    pinned: tuple[str, ...] = ()
+    sequence_pairs: int = 0
     cache: bool = False
 
     def to_dict(self) -> dict[str, Any]:
-        """The options that determine the pairs (``cache`` left out)."""
+        """The options that determine the pairs (``cache`` left out; ``vary`` and ``pinned``
+        only when ``vary`` is on, so the other presets keep their fingerprints)."""
         d = dataclasses.asdict(self)
         d.pop("cache")
+        if not self.vary:
+            d.pop("vary")
+            d.pop("pinned")
+        if not self.sequence_pairs:
+            d.pop("sequence_pairs")
+        else:
+            d["pinned"] = list(self.pinned)
         return d
 
 
@@ -97,10 +135,16 @@ _OPTIONS: dict[str, tuple[str, float, float, str]] = {
     "exposure": ("bool", 0, 1, "auto-exposure gain changes"),
     "compression": ("bool", 0, 1, "JPEG compression artefacts"),
     "supersample": ("int", 1, 4, "draw textures at this multiple of the protocol resolution, then area-average"),
+    "vary": ("bool", 0, 1, "every sequence draws its own camera, effects, scene, textures and head motion "
+                           "(the varied preset); explicit fov_deg, toys, partner, hand_count, hand_scale, "
+                           "hand_speed pin those"),
+    "sequence_pairs": ("int", 0, 10_000_000, "most pairs per sequence; 0: the paper's 3 train + 1 test "
+                                             "sequences (varied: 600)"),
     "cache": ("bool", 0, 1, "on-disk memory-mapped frame cache"),
 }
 
-_GRAMMAR = "synthetic[:PRESET][:key=value...], e.g. synthetic:textured:hands=0:effects=0"
+_GRAMMAR = ("synthetic[:PRESET][:key=value...], e.g. synthetic:textured:hands=0:effects=0 or "
+            "synthetic:varied:seed=3:train_pairs=5000")
 
 
 def option_help() -> str:
@@ -143,6 +187,8 @@ def parse_arg(arg: str | None) -> SyntheticConfig:
     if effects is not None:
         fields.update({name: effects for name in EFFECTS})
     fields.update(values)
+    if fields.get("vary"):
+        fields["pinned"] = tuple(sorted(name for name in PINNABLE if name in values))
     return SyntheticConfig(**fields)
 
 

@@ -19,6 +19,7 @@ from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
 from hmbench.protocol import PAPER, Protocol
+from hmbench_datasets.synthetic import variation
 from hmbench_datasets.synthetic.config import SyntheticConfig, parse_arg
 from hmbench_datasets.synthetic.framecache import FrameCache
 from hmbench_datasets.synthetic.groundtruth import lazy_pair_flow
@@ -52,15 +53,22 @@ class SyntheticDataset(Dataset):
         self._sequences: dict[str, list[SyntheticSequence]] = {}
 
     def config(self) -> dict[str, Any]:
-        """Every option that determines the pairs (the frame cache switch left out)."""
-        return self.settings.to_dict()
+        """Every option that determines the pairs (the frame cache switch left out); with
+        ``vary``, also which photographs textures may use (``variation.photos_fingerprint``)."""
+        config = self.settings.to_dict()
+        if self.settings.vary:
+            config["photos"] = variation.photos_fingerprint()
+        return config
 
     def sequences(self, split: str) -> list[SyntheticSequence]:
-        """The split's sequences (three for train, one for test), built lazily."""
+        """The split's sequences (three for train, one for test, or more with
+        ``sequence_pairs``), built lazily."""
         self._check_split(split)
         if split not in self._sequences:
             total = self.settings.train_pairs if split == "train" else self.settings.test_pairs
             n = SEQUENCES[split]
+            if self.settings.sequence_pairs:
+                n = max(n, -(-total // self.settings.sequence_pairs))
             sizes = [total // n + (1 if k < total % n else 0) for k in range(n)]
             # A sequence of P pairs at the paper's protocol has P + frame_step frames.
             self._sequences[split] = [SyntheticSequence(self.settings, split, k, size + PAPER.frame_step)

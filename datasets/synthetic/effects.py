@@ -18,6 +18,9 @@ import simplejpeg
 from hmbench_datasets.synthetic.motion import smooth_noise
 
 EXPOSURE_FRACTION = 0.5   # shutter open for half the frame interval
+NOISE_SIGMA = (1.5, 3.0)  # range of a sequence's sensor-noise sigma, 8-bit levels
+JPEG_BASE_QUALITY = (55.0, 85.0)  # range of a sequence's base JPEG quality
+GAIN_AMPLITUDE = 0.15     # log-gain amplitude of the auto-exposure changes
 _GAMMA = 2.2
 _LINEAR = (np.arange(256) / 255.0) ** _GAMMA
 
@@ -45,23 +48,34 @@ class EffectParams:
 
 
 def simulate_effects(orientations: np.ndarray, fps: float, rng: np.random.Generator, blur: bool,
-                     exposure: bool, noise: bool, compression: bool) -> EffectParams:
+                     exposure: bool, noise: bool, compression: bool,
+                     noise_sigma: tuple[float, float] = NOISE_SIGMA,
+                     jpeg_quality: tuple[float, float] = JPEG_BASE_QUALITY,
+                     gain_amplitude: float = GAIN_AMPLITUDE,
+                     exposure_fraction: float = EXPOSURE_FRACTION) -> EffectParams:
     """Draw the effect parameters of a sequence.
 
     Args:
         orientations: (N, 3, 3) camera-to-world rotations (blur follows the head's rotation).
         rng: the sequence's effects stream. Every stream is drawn whether or not the
             effect is on, so switching one effect off leaves the others unchanged.
+        noise_sigma: (low, high) range the sensor-noise sigma (8-bit levels) is drawn from;
+            equal ends fix it.
+        jpeg_quality: (low, high) range of the sequence's base JPEG quality; each frame
+            varies around it (sd 4), clipped to 20-95.
+        gain_amplitude: log exposure gain = amplitude x unit smooth noise (0: constant gain).
+        exposure_fraction: shutter open time over the frame interval (scales the blur).
+        The defaults are the ``lab``, ``textured`` and ``blank`` presets' constants.
     """
     n = len(orientations)
     gain_noise = smooth_noise(rng, n, 1, 4.0 * fps)[:, 0]
-    sigma = float(rng.uniform(1.5, 3.0))
+    sigma = float(rng.uniform(*noise_sigma))
     offsets = rng.random((n, 2))
-    base_quality = rng.uniform(55, 85)
+    base_quality = rng.uniform(*jpeg_quality)
     quality = np.clip(np.rint(base_quality + rng.normal(0.0, 4.0, n)), 20, 95).astype(np.int64)
-    gain = np.exp(0.15 * gain_noise)
+    gain = np.exp(gain_amplitude * gain_noise)
     return EffectParams(
-        blur_norm=_blur_vectors(orientations) if blur else None,
+        blur_norm=_blur_vectors(orientations, exposure_fraction) if blur else None,
         gain=gain if exposure else None,
         exposure_lut=_exposure_luts(gain) if exposure else None,
         noise_sigma=sigma if noise else None,
@@ -140,7 +154,7 @@ def _exposure_luts(gain: np.ndarray) -> np.ndarray:
     return np.rint(255.0 * np.clip(_LINEAR[None] * gain[:, None], 0.0, 1.0) ** (1.0 / _GAMMA)).astype(np.uint8)
 
 
-def _blur_vectors(orientations: np.ndarray) -> np.ndarray:
+def _blur_vectors(orientations: np.ndarray, exposure_fraction: float = EXPOSURE_FRACTION) -> np.ndarray:
     """(N, 2) motion of the optical centre during each exposure (central difference of frames)."""
     n = len(orientations)
     prev = orientations[np.maximum(np.arange(n) - 1, 0)]
@@ -149,7 +163,7 @@ def _blur_vectors(orientations: np.ndarray) -> np.ndarray:
     # Where the direction seen at the centre of the earlier frame appears in the later one.
     d = np.einsum("nji,nj->ni", nxt, prev[:, :, 2])  # R_next^T (R_prev e_z)
     xy = d[:, :2] / np.maximum(d[:, 2:3], 1e-6)
-    return xy * (EXPOSURE_FRACTION / np.maximum(span, 1))[:, None]
+    return xy * (exposure_fraction / np.maximum(span, 1))[:, None]
 
 
 def _motion_blur(image: np.ndarray, vector_px: np.ndarray) -> np.ndarray:

@@ -78,7 +78,8 @@ class HeadMotion:
 
 
 def simulate_head_motion(n_frames: int, fps: float, seed_seq: np.random.SeedSequence,
-                         translation: bool = True) -> HeadMotion:
+                         translation: bool = True, speed_scale: float = 1.0,
+                         fixation_scale: float = 1.0) -> HeadMotion:
     """Simulate ``n_frames`` frames of head motion at ``fps``.
 
     Args:
@@ -86,11 +87,14 @@ def simulate_head_motion(n_frames: int, fps: float, seed_seq: np.random.SeedSequ
         fps: frame rate (frames per second).
         seed_seq: the sequence's seed; spawns one stream per component.
         translation: when False the camera centre stays at the origin (pure rotation).
+        speed_scale: multiplies every gaze shift's peak speed (turns take longer or shorter).
+        fixation_scale: multiplies every fixation's duration. Both 1 by default (the
+            presets' statistics); the draws are the same whatever they are.
     """
     events_ss, nods_ss, drift_ss, tremor_ss, sway_ss = seed_seq.spawn(5)
     t = np.arange(n_frames) / fps
     duration = n_frames / fps
-    angles = _gaze_shifts(t, duration, np.random.default_rng(events_ss))
+    angles = _gaze_shifts(t, duration, np.random.default_rng(events_ss), speed_scale, fixation_scale)
     angles[:, 1] += _nods(t, duration, np.random.default_rng(nods_ss))
     angles += smooth_noise(np.random.default_rng(drift_ss), n_frames, 3, _DRIFT_TIMESCALE_S * fps) * _DRIFT_SIGMA_DEG
     angles += smooth_noise(np.random.default_rng(tremor_ss), n_frames, 3, _TREMOR_TIMESCALE_S * fps) * _TREMOR_SIGMA_DEG
@@ -165,7 +169,8 @@ def _sample_target(rng: np.random.Generator, region: str) -> np.ndarray:
     return np.array([rng.uniform(y0, y1), rng.uniform(p0, p1), roll])
 
 
-def _gaze_shifts(t: np.ndarray, duration: float, rng: np.random.Generator) -> np.ndarray:
+def _gaze_shifts(t: np.ndarray, duration: float, rng: np.random.Generator, speed_scale: float = 1.0,
+                 fixation_scale: float = 1.0) -> np.ndarray:
     """(N, 3) yaw, pitch, roll of fixations joined by minimum-jerk turns."""
     names = list(_REGIONS)
     probs = np.array([_REGIONS[r][0] for r in names])
@@ -174,7 +179,7 @@ def _gaze_shifts(t: np.ndarray, duration: float, rng: np.random.Generator) -> np
     starts, lengths, froms, tos = [], [], [], []
     time = rng.uniform(0.0, 1.0)
     while time < duration:
-        time += _FIXATION_MEDIAN_S * float(np.exp(rng.normal(0.0, _FIXATION_SIGMA)))
+        time += _FIXATION_MEDIAN_S * float(np.exp(rng.normal(0.0, _FIXATION_SIGMA))) * fixation_scale
         if rng.random() < _SMALL_SHIFT_PROB:
             target = current + rng.normal(0.0, _SMALL_SHIFT_DEG, 3) * np.array([1.0, 1.0, 0.4])
         else:
@@ -189,6 +194,7 @@ def _gaze_shifts(t: np.ndarray, duration: float, rng: np.random.Generator) -> np
         else:
             peak = _PEAK_SPEED_MAX_DEG_S * (1.0 - np.exp(-amplitude / _PEAK_SPEED_AMPLITUDE_DEG))
             peak *= float(np.exp(rng.normal(0.0, _PEAK_SPEED_SIGMA)))
+        peak *= speed_scale
         length = max(_MIN_TURN_S, 1.875 * amplitude / max(peak, 1e-6))
         starts.append(time), lengths.append(length), froms.append(current), tos.append(target)
         time += length

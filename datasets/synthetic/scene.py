@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hmbench_datasets.synthetic import textures
+from hmbench_datasets.synthetic import textures, variation
+from hmbench_datasets.synthetic.variation import Look
 from hmbench_datasets.synthetic.motion import smooth_noise
 
 ROOM_M = {"x": (-2.6, 2.6), "y": (-1.75, 1.0), "z": (-2.0, 3.4)}  # y: ceiling (up) to floor (down)
@@ -75,17 +76,19 @@ def texel_size_m(distance_m: float, focal_px: float) -> float:
 
 
 def build_planes(preset: str, rng_for: Callable[[str], np.random.Generator], focal_px: float, toy_count: int,
-                 with_partner: bool) -> list[Plane]:
+                 with_partner: bool, look: Look | None = None) -> list[Plane]:
     """The scene's planes in painter's order: six room faces, then the partner, then the table.
 
     Args:
-        preset: ``lab``, ``textured`` or ``blank``.
+        preset: ``lab``, ``textured`` or ``blank`` (ignored when ``look`` is given).
         rng_for: the sequence's random stream for one part of the scene, by name (each plane
             and the toys have their own, so the toy layout and the clothes do not depend
             on the texture resolution).
         focal_px: focal length of the rendering camera in pixels (sets texture detail).
         toy_count: toys on the table.
         with_partner: include the partner.
+        look: a ``varied`` sequence's surface styles, tint and photo posters
+            (``variation.Look``); None: every surface in the preset's style.
     """
     (x0, x1), (y0, y1), (z0, z1) = ROOM_M["x"], ROOM_M["y"], ROOM_M["z"]
     ex, ey, ez = np.eye(3)
@@ -104,7 +107,12 @@ def build_planes(preset: str, rng_for: Callable[[str], np.random.Generator], foc
         # Texel centres run from half a texel before the face's corner to at least half a
         # texel past its far edges: neighbouring faces overlap a little, leaving no gaps.
         w, h = int(np.ceil(len_u / texel)) + 2, int(np.ceil(len_v / texel)) + 2
-        tex = _room_texture(preset, name, rng_for(name), h, w, texel)
+        if look is None:
+            tex = _room_texture(preset, name, rng_for(name), h, w, texel)
+        else:
+            tex = _varied_texture(look, name, rng_for(name), h, w, texel)
+            if name in look.photo_surfaces:
+                variation.paste_photos(rng_for(name + ":photos"), tex, texel, look.photos, (0.3, 1.4), (1, 4))
         planes.append(Plane(name, tex, None, corner - 0.5 * texel * (u + v), u * texel, v * texel))
     if with_partner:
         texel = texel_size_m(PARTNER_Z_M, focal_px)
@@ -115,7 +123,12 @@ def build_planes(preset: str, rng_for: Callable[[str], np.random.Generator], foc
     texel = texel_size_m(0.55, focal_px)
     len_u, len_v = TABLE_X_M[1] - TABLE_X_M[0], TABLE_Z_M[1] - TABLE_Z_M[0]
     w, h = int(np.ceil(len_u / texel)) + 1, int(np.ceil(len_v / texel)) + 1
-    tex = _table_texture(preset, rng_for("table"), h, w, texel)
+    if look is None:
+        tex = _table_texture(preset, rng_for("table"), h, w, texel)
+    else:
+        tex = _varied_texture(look, "table", rng_for("table"), h, w, texel)
+        if "table" in look.photo_surfaces:
+            variation.paste_photos(rng_for("table:photos"), tex, texel, look.photos, (0.12, 0.6), (1, 3))
     textures.draw_toys(rng_for("toys"), tex, texel, toy_count)
     # Texture rows run from the far edge (top of the texture) to the near edge; texel
     # centres span the table top (the polygon drawn is the texel centres' hull).
@@ -160,6 +173,17 @@ def _room_texture(preset: str, name: str, rng: np.random.Generator, h: int, w: i
     if name == "ceiling":
         return textures.ceiling(rng, h, w, texel)
     return textures.drapes(rng, h, w, texel)
+
+
+def _varied_texture(look: Look, name: str, rng: np.random.Generator, h: int, w: int, texel: float) -> np.ndarray:
+    style = look.styles[name]
+    if style == "tinted":
+        if name == "table":
+            return textures.plain(rng, h, w, texel, look.tint_rgb, grain=0.02, mottle=0.04)
+        return textures.drapes(rng, h, w, texel, look.fold_contrast, look.tint_rgb)
+    if name == "table":
+        return _table_texture(style, rng, h, w, texel)
+    return _room_texture(style, name, rng, h, w, texel)
 
 
 def _table_texture(preset: str, rng: np.random.Generator, h: int, w: int, texel: float) -> np.ndarray:

@@ -15,14 +15,15 @@ from functools import cached_property
 import numpy as np
 
 from hmbench.pair import Camera
-from hmbench_datasets.synthetic import effects, hands, scene
+from hmbench_datasets.synthetic import effects, hands, scene, variation
 from hmbench_datasets.synthetic.config import SyntheticConfig
 from hmbench_datasets.synthetic.motion import HeadMotion, simulate_head_motion
 from hmbench_datasets.synthetic.render import Layer, LayerStack
 
 SPLIT_CODES = {"train": 0, "test": 1}
-# Random streams of a sequence (the last entry of their spawn key).
-_MOTION, _SCENE, _HANDS, _PARTNER, _EFFECTS, _SPRITES, _NOISE = range(7)
+# Random streams of a sequence (the last entry of their spawn key). New ones go at the end,
+# so the existing streams (and the presets' frames) stay as they are.
+_MOTION, _SCENE, _HANDS, _PARTNER, _EFFECTS, _SPRITES, _NOISE, _VARY = range(8)
 _HAND_SPRITE_HEIGHT = 0.9  # sprite texture height / rendered image height
 
 
@@ -50,16 +51,35 @@ class SyntheticSequence:
         return np.random.default_rng(stream(self.cfg, self.split, self.index, purpose, *more))
 
     @cached_property
+    def variation(self) -> variation.Variation | None:
+        """This sequence's own settings with ``cfg.vary`` (``variation.draw``), else None."""
+        if not self.cfg.vary:
+            return None
+        return variation.draw(self.cfg, stream(self.cfg, self.split, self.index, _VARY))
+
+    def setting(self, name: str):
+        """``fov_deg``, ``toys``, ``partner``, ``hand_count``, ``hand_scale`` or ``hand_speed``
+        of this sequence: its drawn value with ``vary``, else the configuration's."""
+        return getattr(self.variation if self.variation is not None else self.cfg, name)
+
+    @property
+    def fov_deg(self) -> float:
+        """Horizontal field of view of this sequence's camera, degrees."""
+        return float(self.setting("fov_deg"))
+
+    @cached_property
     def motion(self) -> HeadMotion:
         """The head camera's pose at every frame."""
+        v = self.variation
+        scales = {} if v is None else {"speed_scale": v.speed_scale, "fixation_scale": v.fixation_scale}
         return simulate_head_motion(self.n_frames, self.cfg.fps, stream(self.cfg, self.split, self.index, _MOTION),
-                                    translation=self.cfg.translation)
+                                    translation=self.cfg.translation, **scales)
 
     @cached_property
     def hand_tracks(self) -> hands.HandTracks:
-        slots = self.cfg.hand_count if self.cfg.hands else 0
+        slots = self.setting("hand_count") if self.cfg.hands else 0
         return hands.simulate_tracks(self.n_frames, self.cfg.fps, self.rng(_HANDS), slots,
-                                     scale=self.cfg.hand_scale, speed=self.cfg.hand_speed)
+                                     scale=self.setting("hand_scale"), speed=self.setting("hand_speed"))
 
     @cached_property
     def partner_motion(self) -> tuple[np.ndarray, np.ndarray]:
@@ -68,9 +88,12 @@ class SyntheticSequence:
 
     @cached_property
     def effect_params(self) -> effects.EffectParams:
-        c = self.cfg
+        c, v = self.cfg, self.variation
+        strengths = {} if v is None else {
+            "noise_sigma": (v.noise_sigma, v.noise_sigma), "jpeg_quality": (v.jpeg_quality, v.jpeg_quality),
+            "gain_amplitude": v.gain_amplitude, "exposure_fraction": v.exposure_fraction}
         return effects.simulate_effects(self.motion.orientations, c.fps, self.rng(_EFFECTS), blur=c.blur,
-                                        exposure=c.exposure, noise=c.noise, compression=c.compression)
+                                        exposure=c.exposure, noise=c.noise, compression=c.compression, **strengths)
 
     def renderer(self, width: int, height: int) -> "FrameRenderer":
         """The renderer of this sequence at ``width x height`` (built once, then reused)."""
@@ -90,14 +113,15 @@ class FrameRenderer:
     def __init__(self, sequence: SyntheticSequence, width: int, height: int) -> None:
         cfg = sequence.cfg
         self.sequence, self.width, self.height = sequence, width, height
-        self.camera = Camera.from_fov(width, height, cfg.fov_deg)
+        self.camera = Camera.from_fov(width, height, sequence.fov_deg)
         # Textures are drawn at ``supersample`` times the detail a frame resolves; the layer
         # stack area-averages them back down (anti-aliasing, see ``render``).
         focal_render = self.camera.fx * cfg.supersample
+        look = None if sequence.variation is None else sequence.variation.look
         planes = scene.build_planes(cfg.preset, lambda part: sequence.rng(_SCENE, zlib.crc32(part.encode())),
-                                    focal_render, cfg.toys, cfg.partner)
+                                    focal_render, sequence.setting("toys"), sequence.setting("partner"), look)
         self.planes = planes
-        sprite_px = int(round(_HAND_SPRITE_HEIGHT * height * cfg.supersample * max(1.0, cfg.hand_scale)))
+        sprite_px = int(round(_HAND_SPRITE_HEIGHT * height * cfg.supersample * max(1.0, sequence.setting("hand_scale"))))
         has_hands = sequence.hand_tracks.visible.size > 0
         self.sprites = hands.make_sprites(sequence.rng(_SPRITES), sprite_px) if has_hands else []
         # An opaque alpha blends the table's edges over the floor; the room's faces tile the view.
