@@ -6,13 +6,15 @@ A checkpoint is a ``torch.save`` file holding one dict of plain data:
 - ``meta``: ``architecture`` (the estimator's name, e.g. ``vgg-flow``), ``layout`` (input
   layout, e.g. ``flow+first``), ``profile`` (the training profile's dict), ``network``
   (streams, width, input size), ``speed_scale_deg_per_dt`` (the speed that output 1 stands
-  for), the input normalisation, ``hmbench_version``, ``torch_version`` and a training
-  summary;
+  for), the input normalisation, ``camera`` (the estimator's camera mode, ``native`` or
+  ``canonical``; absent in checkpoints made before the option: ``native``) and
+  ``canonical_fov_deg``, ``hmbench_version``, ``torch_version`` and a training summary;
 - ``state_dict``: the network's tensors.
 
 It is read with ``torch.load(weights_only=True)``, which unpickles only tensors and plain
 containers: a file that would run code when loaded is refused, never executed. A checkpoint
-made for another architecture, input layout or profile is refused with a clear error.
+made for another architecture, input layout, profile or camera mode is refused with a clear
+error.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ from hmbench.errors import HmbenchError
 FORMAT = "hmbench-checkpoint/1"
 #: The metadata a checkpoint must match to be used, in the order they are checked.
 CHECKED = ("architecture", "layout", "profile")
+#: The camera mode of checkpoints that do not record one (made before the option existed).
+DEFAULT_CAMERA = "native"
 
 
 def save_checkpoint(path: Path, state_dict: Mapping[str, torch.Tensor], meta: Mapping[str, Any]) -> None:
@@ -56,7 +60,8 @@ def file_sha256(path: Path) -> str:
 
 
 def load_checkpoint(path: Path, expected: Mapping[str, Any]) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
-    """Read a checkpoint and check it was made for ``expected`` (keys of ``CHECKED``).
+    """Read a checkpoint and check it was made for ``expected`` (keys of ``CHECKED``, and
+    ``camera`` with ``canonical_fov_deg`` when ``expected`` has them).
 
     ``profile`` is compared by name (``expected["profile"]["name"]``).
 
@@ -65,7 +70,7 @@ def load_checkpoint(path: Path, expected: Mapping[str, Any]) -> tuple[dict[str, 
 
     Raises:
         HmbenchError: missing or unreadable file, a file that would run code, not an
-            hmbench checkpoint, or one for another architecture, layout or profile.
+            hmbench checkpoint, or one for another architecture, layout, profile or camera mode.
     """
     path = Path(path)
     if not path.is_file():
@@ -97,10 +102,27 @@ def load_checkpoint(path: Path, expected: Mapping[str, Any]) -> tuple[dict[str, 
                     "layout": f"this checkpoint expects input layout {have!r}",
                     "profile": f"pass --profile {have}" if isinstance(have, str) else "retrain with hmbench train"}[key]
             raise HmbenchError(f"checkpoint {path} was made for {key} {have!r}, not {want!r}", hint=hint)
+    if "camera" in expected:
+        _check_camera(path, meta, expected)
     state = blob["state_dict"]
     if not all(isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in state.items()):
         raise HmbenchError(f"{path} has a malformed state dict", hint="the file is damaged")
     return state, meta
+
+
+def _check_camera(path: Path, meta: Mapping[str, Any], expected: Mapping[str, Any]) -> None:
+    """Refuse a checkpoint whose inputs were made with another camera mode (or canonical FOV)."""
+    want, have = expected["camera"], meta.get("camera", DEFAULT_CAMERA)
+    arch = meta.get("architecture", "NAME")
+    if have != want:
+        raise HmbenchError(f"checkpoint {path} was trained with camera={have!r}, not camera={want!r}: its network "
+                           f"reads other inputs", hint=f"load it with --option {arch}.camera={have}, or retrain with "
+                                                       f"camera={want} (hmbench train)")
+    want_fov = expected.get("canonical_fov_deg")
+    have_fov = meta.get("canonical_fov_deg")
+    if want != DEFAULT_CAMERA and want_fov is not None and have_fov != want_fov:
+        raise HmbenchError(f"checkpoint {path} was trained on a canonical camera of {have_fov} degrees, not "
+                           f"{want_fov}", hint=f"retrain {arch} with this hmbench (hmbench train)")
 
 
 def _reason(exc: Exception) -> str:

@@ -9,6 +9,11 @@ A layout names the parts stacked along the channel axis, in order:
 - ``first``, ``second``: RGB frames resized to the input resolution (area filter), 3
   channels each, as ``value / 255 - IMAGE_MEAN``, i.e. in [-0.5, 0.5].
 
+With ``camera="canonical"`` (``canonical``) each pair's frames are first resampled to the
+canonical S x S camera from the pair's own intrinsics, and every part is made from those:
+flow is then computed on the canonical frames, in canonical pixels (one pixel is the same
+angle whatever camera filmed the pair).
+
 Raw parts are what training stores (flow float16 pixels, frames uint8), so that every
 epoch reuses the flow; ``to_tensor`` turns them into the network's normalised input.
 """
@@ -18,12 +23,16 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+import dataclasses
+
 import cv2
 import numpy as np
 import torch
 
 from hmbench import flow
 from hmbench.pair import Pair
+
+from hmbench_estimators.cnn import canonical
 
 #: Flow is fed as pixels / FLOW_SCALE_PX (about +-3 for the speeds DIS can follow at 128x128).
 FLOW_SCALE_PX = 10.0
@@ -86,7 +95,7 @@ def _resize_flow(f: np.ndarray, size_px: int) -> np.ndarray:
 
 
 def raw_parts(pairs: Sequence[Pair], layout: Layout, size_px: int, flow_method: str = FLOW_METHOD,
-              workers: int | None = None) -> dict[str, np.ndarray]:
+              workers: int | None = None, camera: str = canonical.NATIVE) -> dict[str, np.ndarray]:
     """The raw parts of ``layout`` for B pairs.
 
     Args:
@@ -95,11 +104,18 @@ def raw_parts(pairs: Sequence[Pair], layout: Layout, size_px: int, flow_method: 
         size_px: side S of the network input.
         flow_method: ``hmbench.flow`` method.
         workers: threads for the flow (``hmbench.flow.pair_flow_batch``: shared within a run).
+        camera: ``native`` (the whole frame resized) or ``canonical`` (the frames resampled
+            to the canonical camera first, ``canonical.canonical_frames``).
 
     Returns:
         ``flow``: (B, 2, S, S) float16 pixels at S x S; ``first``, ``second``: (B, 3, S, S)
         uint8 RGB. Only the parts the layout names.
+
+    Raises:
+        HmbenchError: ``camera="canonical"`` and a pair has no camera.
     """
+    if canonical.check_camera_mode(camera) == canonical.CANONICAL:
+        pairs = [canonical_pair(p, size_px) for p in pairs]
     out: dict[str, np.ndarray] = {}
     if layout.needs_flow:
         out["flow"] = np.empty((len(pairs), 2, size_px, size_px), dtype=np.float16)
@@ -113,6 +129,16 @@ def raw_parts(pairs: Sequence[Pair], layout: Layout, size_px: int, flow_method: 
             imgs = [_resize_image(getattr(p, part), size_px) for p in pairs]
             out[part] = np.ascontiguousarray(np.stack(imgs).transpose(0, 3, 1, 2))
     return out
+
+
+def canonical_pair(pair: Pair, size_px: int) -> Pair:
+    """``pair`` with both frames resampled to the canonical S x S camera, and that camera.
+
+    Raises:
+        HmbenchError: the pair has no camera.
+    """
+    first, second = canonical.canonical_frames(pair.first, pair.second, pair.camera, size_px)
+    return dataclasses.replace(pair, first=first, second=second, camera=canonical.canonical_camera(size_px), clip=None)
 
 
 def _indices_by_frame_size(pairs: Sequence[Pair]) -> list[list[int]]:

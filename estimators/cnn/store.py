@@ -13,6 +13,10 @@ written once, with all parts, under ``<cache>/cnn-data/<key>/`` and shared: the 
 estimators, and a training resumed after an interruption, read it instead of streaming
 and computing flow again.
 
+With the estimators' ``camera=canonical`` option the raw inputs are made from frames
+resampled to the canonical camera (``inputs.raw_parts``); such a store is keyed apart from
+the native one (``store_key``), so the two never mix.
+
 The validation part is every tenth block of ``val_block_pairs`` consecutive pairs of the
 stream: neighbouring pairs of a video are near-duplicates, so a random split would leak.
 """
@@ -35,7 +39,7 @@ from hmbench import cache
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
 
-from hmbench_estimators.cnn import inputs
+from hmbench_estimators.cnn import canonical, inputs
 from hmbench_estimators.cnn.profiles import Profile
 from hmbench_estimators.cnn.sampling import speed_bins
 
@@ -59,8 +63,10 @@ class PairStore:
         n: pairs kept.
     """
 
-    def __init__(self, directory: Path, part_names: Sequence[str], size_px: int, writable: bool = False) -> None:
+    def __init__(self, directory: Path, part_names: Sequence[str], size_px: int, writable: bool = False,
+                 camera: str = canonical.NATIVE) -> None:
         self.directory = directory
+        self.camera = camera
         self.part_names = tuple(part_names)
         self.size_px = size_px
         self.writable = writable
@@ -111,6 +117,8 @@ class PairStore:
         np.save(self.directory / "deg_per_dt.npy", self.deg_per_dt)
         np.save(self.directory / "is_val.npy", self.is_val)
         meta = {"format": FORMAT, "n": self.n, "parts": list(self.part_names), "size_px": self.size_px, **self.info}
+        if self.camera != canonical.NATIVE:
+            meta["camera"], meta["canonical_fov_deg"] = self.camera, canonical.CANONICAL_FOV_DEG
         (self.directory / _META).write_text(json.dumps(meta, sort_keys=True))
         self.parts.clear()
         self.writable = False
@@ -128,7 +136,7 @@ class PairStore:
         meta = json.loads((directory / _META).read_text())
         if meta.get("format") != FORMAT:
             raise ValueError(f"{directory} is not a {FORMAT} store")
-        store = cls(directory, meta["parts"], int(meta["size_px"]))
+        store = cls(directory, meta["parts"], int(meta["size_px"]), camera=meta.get("camera", canonical.NATIVE))
         store.n = store.capacity = int(meta["n"])
         store.deg_per_dt = np.load(directory / "deg_per_dt.npy")
         store.is_val = np.load(directory / "is_val.npy")
@@ -176,21 +184,26 @@ class PairStore:
         self.close()
 
 
-def store_key(train_key: str, profile: Profile, seed: int) -> str:
-    """Cache key of the shared store for a named train split and the sampling settings."""
-    return cache.cache_key({"format": FORMAT, "train": train_key, "seed": seed, "input_px": profile.input_px,
-                            "pool_per_bin": profile.pool_per_bin, "val_per_bin": profile.val_per_bin,
-                            "val_block_pairs": profile.val_block_pairs, "bin_deg": profile.bin_deg,
-                            "flow_method": inputs.FLOW_METHOD})
+def store_key(train_key: str, profile: Profile, seed: int, camera: str = canonical.NATIVE) -> str:
+    """Cache key of the shared store for a named train split, the sampling settings and the
+    camera mode (``native`` keys as before the option existed)."""
+    fields: dict[str, Any] = {"format": FORMAT, "train": train_key, "seed": seed, "input_px": profile.input_px,
+                              "pool_per_bin": profile.pool_per_bin, "val_per_bin": profile.val_per_bin,
+                              "val_block_pairs": profile.val_block_pairs, "bin_deg": profile.bin_deg,
+                              "flow_method": inputs.FLOW_METHOD}
+    if canonical.check_camera_mode(camera) != canonical.NATIVE:
+        fields["camera"] = {"mode": camera, "fov_deg": canonical.CANONICAL_FOV_DEG}
+    return cache.cache_key(fields)
 
 
 def shared_store(pairs: Iterable[Pair], train_key: str, profile: Profile, seed: int,
-                 flow_workers: int | None = None) -> PairStore:
-    """The shared store for ``train_key``: read from the cache, or collected from ``pairs`` first.
+                 flow_workers: int | None = None, camera: str = canonical.NATIVE) -> PairStore:
+    """The shared store for ``train_key`` and ``camera``: read from the cache, or collected from
+    ``pairs`` first.
 
     ``pairs`` is not touched when the store is in the cache already.
     """
-    final = cache.cache_dir() / "cnn-data" / store_key(train_key, profile, seed)
+    final = cache.cache_dir() / "cnn-data" / store_key(train_key, profile, seed, camera)
     if final.is_dir():
         try:
             return PairStore.open(final)
@@ -198,20 +211,20 @@ def shared_store(pairs: Iterable[Pair], train_key: str, profile: Profile, seed: 
             shutil.rmtree(final, ignore_errors=True)
 
     def write(directory: Path) -> None:
-        collect(pairs, ALL_PARTS, profile, seed, directory, flow_workers).close()
+        collect(pairs, ALL_PARTS, profile, seed, directory, flow_workers, camera).close()
 
     cache.write_dir_atomically(final, write)
     return PairStore.open(final)
 
 
 def temporary_store(pairs: Iterable[Pair], part_names: Sequence[str], profile: Profile, seed: int,
-                    flow_workers: int | None = None) -> PairStore:
+                    flow_workers: int | None = None, camera: str = canonical.NATIVE) -> PairStore:
     """A store of ``pairs`` in a temporary folder under the cache, deleted on ``close``."""
     work = cache.cache_dir() / "cnn-work"
     work.mkdir(parents=True, exist_ok=True)
     directory = Path(tempfile.mkdtemp(prefix="store-", dir=work))
     try:
-        store = collect(pairs, part_names, profile, seed, directory, flow_workers)
+        store = collect(pairs, part_names, profile, seed, directory, flow_workers, camera)
     except BaseException:
         shutil.rmtree(directory, ignore_errors=True)
         raise
@@ -227,13 +240,16 @@ def _truth_deg_per_dt(pair: Pair) -> float:
 
 
 def collect(pairs: Iterable[Pair], part_names: Sequence[str], profile: Profile, seed: int, directory: Path,
-            flow_workers: int | None = None) -> PairStore:
+            flow_workers: int | None = None, camera: str = canonical.NATIVE) -> PairStore:
     """Stream ``pairs`` once into a finished store in the empty folder ``directory``.
 
+    ``camera``: ``native`` or ``canonical`` (``inputs.raw_parts``).
+
     Raises:
-        HmbenchError: a pair without finite truth, or an empty stream.
+        HmbenchError: a pair without finite truth, or an empty stream; with
+            ``camera="canonical"``, a kept pair without a camera.
     """
-    store = PairStore(directory, part_names, profile.input_px, writable=True)
+    store = PairStore(directory, part_names, profile.input_px, writable=True, camera=camera)
     layout = inputs.Layout("store", tuple(part_names))
     rng = np.random.default_rng(seed)
     stream_hash = hashlib.blake2b(digest_size=16)
@@ -282,6 +298,7 @@ def _flush(store: PairStore, pending: dict[int, Pair], layout: inputs.Layout, fl
     for slot, pair in pending.items():
         by_shape.setdefault(pair.first.shape, []).append(slot)
     for slots in by_shape.values():
-        raw = inputs.raw_parts([pending[s] for s in slots], layout, store.size_px, workers=flow_workers)
+        raw = inputs.raw_parts([pending[s] for s in slots], layout, store.size_px, workers=flow_workers,
+                               camera=store.camera)
         store.write(slots, raw)
     pending.clear()
