@@ -16,6 +16,12 @@ in a recording's gyro cannot squash the range; faster pairs train towards 1; sto
 the checkpoint), and
 the estimate in deg/s is that times the scale, divided by the pair's ``dt``. Degrees per
 Δt rather than per second because flow measures motion per Δt.
+
+Options beyond the paper, each keyed into ``describe()`` only when not its default (so
+the paper's configuration keeps every existing cache entry): ``speed_loss``, ``camera``
+(``canonical``: frames resampled to one canonical 70° camera before any input is made,
+see ``canonical``; the estimator then needs the dataset's camera) and ``natural_share``
+(``training.train``).
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
 
-from hmbench_estimators.cnn import checkpoint, inputs, store, training
+from hmbench_estimators.cnn import canonical, checkpoint, inputs, store, training
 from hmbench_estimators.cnn.models import VggSpeedNet, fused_for_inference
 from hmbench_estimators.cnn.profiles import DEFAULT_PROFILE, get_profile
 from hmbench_estimators.cnn.progress import ReporterProgress, RichProgress, TrainingProgress
@@ -55,6 +61,13 @@ class VggEstimator(Estimator):
         speed_loss: ``linear`` (default, the paper's L2 on the normalised speed) or ``log``
             (L2 on log(1 + speed): precise near still, where real head-camera footage mostly
             is; not the paper's, opt-in: ``--option NAME.speed_loss=log``); see ``training``.
+        camera: ``native`` (default, the paper's: the whole frame resized) or ``canonical``
+            (each pair's frames resampled to the canonical camera, ``canonical``, before
+            training and inference: the estimator then needs the dataset's camera, and a
+            pair without one is answered NaN).
+        natural_share: in [0, 1); 0 (default) is the paper's bin-balanced undersampler, more
+            draws that share of each epoch at the train stream's own bin frequencies (see
+            ``training.train``).
     """
 
     version = "1"
@@ -62,13 +75,22 @@ class VggEstimator(Estimator):
     late_fusion: ClassVar[bool] = False
 
     def __init__(self, profile: str = DEFAULT_PROFILE, weights: str | Path | None = None, seed: int = 0,
-                 speed_loss: str = "linear") -> None:
+                 speed_loss: str = "linear", camera: str = canonical.NATIVE, natural_share: float = 0.0) -> None:
         self.profile = get_profile(profile)
         training.speed_loss(speed_loss, 1.0)  # an unknown name fails here, before any training
         self.speed_loss = speed_loss
+        self.camera = canonical.check_camera_mode(camera)
+        training.check_natural_share(natural_share)  # out of [0, 1) fails here, before any training
+        self.natural_share = float(natural_share)
         super().__init__(profile=self.profile.name, weights=None if weights is None else str(weights), seed=int(seed))
-        if speed_loss != "linear":  # only then: the paper's default keys every existing cache entry as before
+        # each only when not the default: the paper's configuration keys every existing cache entry as before
+        if speed_loss != "linear":
             self.config["speed_loss"] = speed_loss
+        if self.camera != canonical.NATIVE:
+            self.config["camera"] = self.camera
+            self.needs = frozenset(type(self).needs | {"camera"})  # type: ignore[misc]  # per instance: by option
+        if self.natural_share != 0.0:
+            self.config["natural_share"] = self.natural_share
         self.seed = int(seed)
         self.weights_path = None if weights is None else Path(weights)
         self.model: VggSpeedNet | None = None
@@ -89,12 +111,22 @@ class VggEstimator(Estimator):
         """False when ``weights`` were given: the checkpoint is used as it is."""
         return self.weights_path is None
 
+    def training_options(self) -> dict[str, Any]:
+        """The options that change what training does, as keyword arguments of the constructor:
+        a second estimator built from them (FlowNet⁺'s first stage) trains the same way."""
+        return {"speed_loss": self.speed_loss, "camera": self.camera, "natural_share": self.natural_share}
+
     def describe(self) -> dict[str, Any]:
         info = super().describe()
         info["training"] = {**self.profile.to_dict(), "loss": training.SPEED_LOSSES[self.speed_loss],
                             "optimizer": "Adam (default hyper-parameters)",
                             "undersampling": f"{self.profile.bin_deg:g} degree per Δt bins",
                             "layout": self.layout.name, "fusion": "late" if self.late_fusion else "early"}
+        if self.natural_share != 0.0:  # recorded only when not the paper's, like config
+            info["training"]["natural_share"] = self.natural_share
+        if self.camera != canonical.NATIVE:
+            info["training"]["camera"] = {"mode": self.camera, "fov_deg": canonical.CANONICAL_FOV_DEG,
+                                          "size_px": self.profile.input_px}
         if self._weights_sha256:
             info["weights_sha256"] = self._weights_sha256
         return info
@@ -126,7 +158,16 @@ class VggEstimator(Estimator):
                             "input_px": model.input_px},
                 "speed_scale_deg_per_dt": self.scale_deg_per_dt, "flow_method": inputs.FLOW_METHOD,
                 "flow_scale_px": inputs.FLOW_SCALE_PX, "image_mean": inputs.IMAGE_MEAN, "seed": self.seed,
-                "training": self.training_summary}
+                **self._camera_meta(), "training": self.training_summary}
+
+    def _camera_meta(self) -> dict[str, Any]:
+        """What a checkpoint records, and loading checks, of the camera option."""
+        return {"camera": self.camera, "canonical_fov_deg": canonical.CANONICAL_FOV_DEG}
+
+    def _expected_meta(self, architecture: str | None = None) -> dict[str, Any]:
+        """What ``checkpoint.load_checkpoint`` checks a checkpoint of this estimator against."""
+        return {"architecture": architecture or self.name, "layout": self.layout.name,
+                "profile": self.profile.to_dict(), **self._camera_meta()}
 
     # -- training ------------------------------------------------------------------------
 
@@ -137,9 +178,9 @@ class VggEstimator(Estimator):
         device = self._torch_device()
         progress = self._progress or RichProgress(self.name)
         if self._train_key is not None:
-            kept = store.shared_store(train_pairs, self._train_key, self.profile, self.seed)
+            kept = store.shared_store(train_pairs, self._train_key, self.profile, self.seed, camera=self.camera)
         else:
-            kept = store.temporary_store(train_pairs, self.layout.parts, self.profile, self.seed)
+            kept = store.temporary_store(train_pairs, self.layout.parts, self.profile, self.seed, camera=self.camera)
         with kept:
             bin_deg = self.profile.bin_deg
             self.scale_deg_per_dt = max(bin_deg, math.ceil(kept.info["p999_deg_per_dt"] / bin_deg) * bin_deg)
@@ -173,6 +214,7 @@ class VggEstimator(Estimator):
         resume = cache.cache_dir() / "cnn-training" / self.name / key / "resume.pt"
         result = training.train(model, data, self.profile, self.scale_deg_per_dt, device=str(device),
                                 seed=self.seed, progress=progress, resume_path=resume, loss=self.speed_loss,
+                                natural_share=self.natural_share, stream_bin_counts=kept.info["bin_counts"],
                                 **train_options)
         shutil.rmtree(resume.parent, ignore_errors=True)
         return result
@@ -185,24 +227,29 @@ class VggEstimator(Estimator):
     def estimate_batch(self, pairs: Sequence[Pair]) -> np.ndarray:
         """(B,) float64 deg/s for B pairs (frames (H, W, 3) uint8 RGB, any sizes, resized to the profile's input).
 
+        With ``camera=canonical`` a pair without a camera is NaN.
+
         Raises:
             HmbenchError: the estimator is neither trained nor given weights.
         """
         if self.model is None or self.scale_deg_per_dt is None:
             raise HmbenchError(f"{self.name} has no trained weights",
                                hint="train it first (hmbench train), or pass --weights PATH")
-        if len(pairs) == 0:
-            return np.zeros(0, dtype=np.float64)
+        speed = np.full(len(pairs), np.nan, dtype=np.float64)
+        usable = [i for i, p in enumerate(pairs) if self.camera == canonical.NATIVE or p.camera is not None]
+        if not usable:
+            return speed
         device = self._torch_device()
         net = self._inference_model(device)
         out = []
         with torch.inference_mode():
-            for lo in range(0, len(pairs), _INFER_BATCH):
-                chunk = pairs[lo:lo + _INFER_BATCH]
-                x = inputs.to_tensor(inputs.raw_parts(chunk, self.layout, self.profile.input_px), self.layout, device)
-                out.append(net(x).double().cpu().numpy())
-        dt_s = np.array([p.dt for p in pairs], dtype=np.float64)
-        return np.concatenate(out) * self.scale_deg_per_dt / dt_s
+            for lo in range(0, len(usable), _INFER_BATCH):
+                chunk = [pairs[i] for i in usable[lo:lo + _INFER_BATCH]]
+                raw = inputs.raw_parts(chunk, self.layout, self.profile.input_px, camera=self.camera)
+                out.append(net(inputs.to_tensor(raw, self.layout, device)).double().cpu().numpy())
+        dt_s = np.array([pairs[i].dt for i in usable], dtype=np.float64)
+        speed[usable] = np.concatenate(out) * self.scale_deg_per_dt / dt_s
+        return speed
 
     def _inference_model(self, device: torch.device) -> torch.nn.Module:
         """``self.model`` with batch norm folded in, on ``device``; rebuilt when the model changes."""
@@ -224,8 +271,7 @@ class VggEstimator(Estimator):
         self._load(directory / CHECKPOINT_FILE)
 
     def _load(self, path: Path) -> None:
-        state, meta = checkpoint.load_checkpoint(
-            path, {"architecture": self.name, "layout": self.layout.name, "profile": self.profile.to_dict()})
+        state, meta = checkpoint.load_checkpoint(path, self._expected_meta())
         try:
             scale = float(meta["speed_scale_deg_per_dt"])
             if not (math.isfinite(scale) and scale > 0):

@@ -62,6 +62,8 @@ class FlowNetEstimator(VggEstimator):
         flownet_weights: a FlowNetS state-dict file (``flownet`` module docstring) used
             instead of hmbench's own pretraining (ignored by ``flownet-whole``).
         speed_loss: as for the VGG estimators (``linear``, the paper's, or ``log``).
+        camera: as for the VGG estimators (``native``, the paper's, or ``canonical``).
+        natural_share: as for the VGG estimators (0, the paper's undersampler, to below 1).
     """
 
     version = "2"  # 2: FlowNetS-BN for the cpu and tiny profiles
@@ -71,7 +73,8 @@ class FlowNetEstimator(VggEstimator):
     learning_rate_factor: ClassVar[float] = 1.0
 
     def __init__(self, profile: str = DEFAULT_PROFILE, weights: str | Path | None = None, seed: int = 0,
-                 flownet_weights: str | Path | None = None, speed_loss: str = "linear") -> None:
+                 flownet_weights: str | Path | None = None, speed_loss: str = "linear", camera: str = "native",
+                 natural_share: float = 0.0) -> None:
         # flownet-whole starts from random weights: a FlowNetS file means nothing to it (and keys nothing)
         self.flownet_weights = None if flownet_weights is None or self.start == "random" else Path(flownet_weights)
         self._flownet_sha256 = None
@@ -80,7 +83,8 @@ class FlowNetEstimator(VggEstimator):
                 raise HmbenchError(f"no FlowNetS weights file at {self.flownet_weights}",
                                    hint="give the path of a state-dict file (flownet_weights)")
             self._flownet_sha256 = checkpoint.file_sha256(self.flownet_weights)
-        super().__init__(profile=profile, weights=weights, seed=seed, speed_loss=speed_loss)
+        super().__init__(profile=profile, weights=weights, seed=seed, speed_loss=speed_loss, camera=camera,
+                         natural_share=natural_share)
         if self.flownet_weights is not None:
             self.config["flownet_weights"] = str(self.flownet_weights)
         self.pretrain_report: dict[str, Any] = {}
@@ -108,7 +112,7 @@ class FlowNetEstimator(VggEstimator):
     def _meta(self) -> dict[str, Any]:
         meta = {"architecture": self.name, "layout": self.layout.name, "profile": self.profile.to_dict(),
                 "speed_scale_deg_per_dt": self.scale_deg_per_dt, "image_mean": inputs.IMAGE_MEAN,
-                "seed": self.seed, "training": self.training_summary}
+                "seed": self.seed, **self._camera_meta(), "training": self.training_summary}
         meta["network"] = {"base": "flownet-plus", "flownet_width": self.settings.width,
                            "flownet_batch_norm": self.settings.batch_norm,
                            "net_px": self.settings.net_px, "input_px": self.profile.input_px}
@@ -128,9 +132,14 @@ class FlowNetEstimator(VggEstimator):
                          f"(untrained {epe['untrained']:.3f}, DIS {epe['dis']:.3f})")
         return state
 
+    def _first_stage(self) -> "FlowNetLast":
+        """The ``flownet-last`` that ``flownet-only`` starts from: this estimator's profile, seed,
+        FlowNetS weights and every training option (``training_options``)."""
+        return FlowNetLast(self.profile.name, seed=self.seed, flownet_weights=self.flownet_weights,
+                           **self.training_options())
+
     def _stage_dir(self, kept: store.PairStore) -> Path:
-        last = FlowNetLast(self.profile.name, seed=self.seed, flownet_weights=self.flownet_weights,
-                           speed_loss=self.speed_loss)
+        last = self._first_stage()
         key = cache.cache_key({"estimator": last.describe(), "data": kept.digest(), "scale": self.scale_deg_per_dt})
         return cache.cache_dir() / "flownet-stage" / key
 
@@ -155,7 +164,7 @@ class FlowNetEstimator(VggEstimator):
         directory = self._stage_dir(kept)
         if not directory.exists():
             meta = {"architecture": FlowNetLast.name, "layout": self.layout.name, "profile": self.profile.to_dict(),
-                    "training": summary}
+                    **self._camera_meta(), "training": summary}
             cache.write_dir_atomically(directory, lambda tmp: checkpoint.save_checkpoint(
                 tmp / "model.pt", model.state_dict(), meta))
 
@@ -165,17 +174,14 @@ class FlowNetEstimator(VggEstimator):
         path = self._stage_dir(kept) / "model.pt"
         if path.is_file():
             try:
-                state, meta = checkpoint.load_checkpoint(
-                    path, {"architecture": FlowNetLast.name, "layout": self.layout.name,
-                           "profile": self.profile.to_dict()})
+                state, meta = checkpoint.load_checkpoint(path, self._expected_meta(FlowNetLast.name))
                 self.build_model().load_state_dict(state)
                 progress.message(f"{self.name}: starting from the cached trained flownet-last ({path})")
                 return state, {**meta.get("training", {}), "cache": "hit"}
             except Exception as exc:  # retrain it
                 progress.message(f"ignoring unreadable flownet-last stage {path}: {exc}")
         progress.message(f"{self.name}: training flownet-last first")
-        last = FlowNetLast(self.profile.name, seed=self.seed, flownet_weights=self.flownet_weights,
-                           speed_loss=self.speed_loss)
+        last = self._first_stage()
         last.device = self.device
         last.scale_deg_per_dt = self.scale_deg_per_dt
         model, summary = last._fit_kept(kept, device, progress)
