@@ -181,6 +181,8 @@ def _varied_texture(look: Look, name: str, rng: np.random.Generator, h: int, w: 
         if name == "table":
             return textures.plain(rng, h, w, texel, look.tint_rgb, grain=0.02, mottle=0.04)
         return textures.drapes(rng, h, w, texel, look.fold_contrast, look.tint_rgb)
+    if style == "textured":
+        return textures.rich(rng, h, w, texel, look.shape_density)
     if name == "table":
         return _table_texture(style, rng, h, w, texel)
     return _room_texture(style, name, rng, h, w, texel)

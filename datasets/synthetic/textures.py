@@ -65,11 +65,14 @@ def drapes(rng: np.random.Generator, h: int, w: int, texel_m: float, fold_contra
     return to_uint8(shade[..., None] * np.array(base_rgb, np.float32))
 
 
-def rich(rng: np.random.Generator, h: int, w: int, texel_m: float) -> np.ndarray:
-    """Colourful multi-scale texture with posters, discs and strokes: the easy case."""
+def rich(rng: np.random.Generator, h: int, w: int, texel_m: float, density: float = 25.0) -> np.ndarray:
+    """Colourful multi-scale texture with posters, discs and strokes: the easy case.
+
+    ``density``: shapes per square metre (20 to 1500 in all); the ``varied`` preset draws it.
+    """
     img = 128.0 + 150.0 * fractal_noise(rng, h, w, 0.5 / texel_m, 4, channels=3)
     img = to_uint8(img)
-    n_shapes = int(np.clip(h * w * texel_m ** 2 * 25.0, 20, 1500))
+    n_shapes = int(np.clip(h * w * texel_m ** 2 * density, 20, 1500))
     for _ in range(n_shapes):
         colour = tuple(int(c) for c in rng.integers(0, 256, 3))
         x, y = int(rng.integers(0, w)), int(rng.integers(0, h))

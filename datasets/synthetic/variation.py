@@ -40,6 +40,7 @@ FIXATION_SCALE = (0.5, 2.0)         # fixation durations, log-uniform
 # Surface looks: one for all surfaces, or "mixed" (each surface its own of the first four).
 STYLES = ("lab", "textured", "blank", "tinted", "mixed")
 STYLE_PROBS = (0.2, 0.2, 0.15, 0.2, 0.25)
+SHAPE_DENSITY = (2.0, 12.0)         # shapes per square metre on textured surfaces, log-uniform
 PHOTO_PROB = 0.4                    # a sequence puts photo posters on some surfaces
 PHOTO_SURFACE_PROB = 0.5            # ... on each surface with this probability (at least one)
 SURFACES = ("wall-front", "wall-back", "wall-left", "wall-right", "floor", "ceiling", "table")
@@ -64,6 +65,7 @@ class Look:
         styles: surface name -> ``lab``, ``textured``, ``blank`` or ``tinted``.
         tint_rgb: (3,) base colour of ``tinted`` surfaces (coloured drapes and table).
         fold_contrast: depth of the drapes' folds on ``tinted`` walls.
+        shape_density: shapes per square metre on ``textured`` surfaces (the preset: 25).
         photo_surfaces: surfaces that get posters cut from ``photos``.
         photos: the photographs available (empty: procedural textures only).
     """
@@ -71,6 +73,7 @@ class Look:
     styles: dict[str, str]
     tint_rgb: tuple[float, float, float]
     fold_contrast: float
+    shape_density: float
     photo_surfaces: frozenset[str]
     photos: tuple[Photo, ...]
 
@@ -129,6 +132,7 @@ def draw(cfg: SyntheticConfig, seed_seq: np.random.SeedSequence) -> Variation:
     styles = dict(zip(SURFACES, mixed if style == "mixed" else [style] * len(SURFACES)))
     tint = tuple(float(v) for v in 250.0 * rng.uniform(0.5, 1.0, 3))
     fold_contrast = float(rng.uniform(0.04, 0.2))
+    shape_density = _log_uniform(rng, SHAPE_DENSITY)
     with_photos = bool(rng.random() < PHOTO_PROB)
     on_surface = rng.random(len(SURFACES)) < PHOTO_SURFACE_PROB
     on_surface[int(rng.integers(0, len(SURFACES)))] = True
@@ -144,7 +148,7 @@ def draw(cfg: SyntheticConfig, seed_seq: np.random.SeedSequence) -> Variation:
         values["hand_count"] = 0
     return Variation(noise_sigma=sigma, jpeg_quality=quality, gain_amplitude=gain, exposure_fraction=fraction,
                      speed_scale=speed_scale, fixation_scale=fixation_scale,
-                     look=Look(styles, tint, fold_contrast, photo_surfaces, photos), **values)
+                     look=Look(styles, tint, fold_contrast, shape_density, photo_surfaces, photos), **values)
 
 
 def _log_uniform(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
