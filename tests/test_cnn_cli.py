@@ -126,3 +126,19 @@ def test_train_with_flownet_weights_fills_the_cache_run_uses(cli, tmp_path):
     assert job["estimator_info"]["training"]["flownets"]["file_sha256"]
     result = cli.invoke(main, ["train", "flownet-last", *TINY_RUN, "--option", "nope.key=1"])
     assert result.exit_code == 2 and "not among the selected estimators" in result.output
+
+
+def test_transfer_flags_reach_every_learned_estimator_and_key_its_training(cli, tmp_path):
+    """--speed-loss, --natural-share and --input-camera are one flag each for all nine, not --option per estimator."""
+    out = tmp_path / "run"
+    result = cli.invoke(main, ["run", "-e", "vgg-flow,zero", *TINY_RUN, "--out", str(out), "--speed-loss", "log",
+                               "--natural-share", "0.5"])
+    assert result.exit_code == 0, result.output
+    jobs = _jobs(out)
+    config = jobs["vgg-flow"]["estimator_info"]["config"]
+    assert config["speed_loss"] == "log" and config["natural_share"] == 0.5
+    assert jobs["zero"]["status"] == "ok"  # an estimator that takes none of them is built as before
+    result = cli.invoke(main, ["run", "-e", "vgg-flow", *TINY_RUN, "--natural-share", "1.5"])
+    assert result.exit_code == 1 and "natural_share must be a number in [0, 1)" in result.output
+    result = cli.invoke(main, ["run", "-e", "vgg-flow", *TINY_RUN, "--input-camera", "fisheye"])
+    assert result.exit_code == 1 and "fisheye" in result.output

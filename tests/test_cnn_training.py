@@ -69,9 +69,10 @@ def test_mixed_epoch_adds_the_stream_distribution_and_keeps_the_epoch_length():
 
 
 def test_natural_share_is_checked_and_trains():
-    for bad in (-0.1, 1.0, float("nan"), "half"):
+    for bad in (-0.1, 1.0, float("nan"), "half", True, None):
         with pytest.raises(HmbenchError, match="natural_share"):
             training.check_natural_share(bad)
+    assert training.check_natural_share("0.5") == 0.5  # as --natural-share gives it
     deg = np.linspace(0, 20, 64)
     data = training.TrainingData(deg_per_dt=deg, is_val=np.arange(64) % 8 == 0,
                                  inputs=lambda idx: torch.zeros(len(idx), 1, 4, 4))

@@ -80,8 +80,8 @@ class VggEstimator(Estimator):
         training.speed_loss(speed_loss, 1.0)  # an unknown name fails here, before any training
         self.speed_loss = speed_loss
         self.camera = canonical.check_camera_mode(camera)
-        training.check_natural_share(natural_share)  # out of [0, 1) fails here, before any training
-        self.natural_share = float(natural_share)
+        # out of [0, 1) fails here, before any training
+        self.natural_share = training.check_natural_share(natural_share)
         super().__init__(profile=self.profile.name, weights=None if weights is None else str(weights), seed=int(seed))
         # each only when not the default: the paper's configuration keys every existing cache entry as before
         if speed_loss != "linear":

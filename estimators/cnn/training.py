@@ -163,11 +163,20 @@ def natural_mae(truth_deg: np.ndarray, pred_deg: np.ndarray, stream_bin_counts: 
     return float(np.sum(weights * per_bin) / weights.sum())
 
 
-def check_natural_share(natural_share: float) -> None:
-    """Raise ``HmbenchError`` unless ``natural_share`` is a number in [0, 1)."""
-    if not (isinstance(natural_share, (int, float)) and 0.0 <= float(natural_share) < 1.0):
+def check_natural_share(natural_share: float | str) -> float:
+    """``natural_share`` as a float in [0, 1) (a number, or its text as ``--natural-share`` gives it).
+
+    Raises:
+        HmbenchError: anything else.
+    """
+    try:
+        value = float(natural_share) if isinstance(natural_share, (int, float, str)) else math.nan
+    except ValueError:
+        value = math.nan
+    if isinstance(natural_share, bool) or not 0.0 <= value < 1.0:  # also rejects NaN
         raise HmbenchError(f"natural_share must be a number in [0, 1), got {natural_share!r}",
-                           hint="e.g. --option NAME.natural_share=0.3 (0: the paper's even draw over speed bins)")
+                           hint="e.g. --natural-share 0.5 (0: the paper's even draw over speed bins)")
+    return value
 
 
 def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_dt: float, *,
@@ -206,7 +215,7 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
             without ``stream_bin_counts``.
     """
     progress = progress or TrainingProgress()
-    check_natural_share(natural_share)
+    natural_share = check_natural_share(natural_share)
     if natural_share > 0.0 and not stream_bin_counts:
         raise HmbenchError("natural_share needs the train stream's bin counts", hint="pass stream_bin_counts")
     natural_counts = {int(b): int(n) for b, n in (stream_bin_counts or {}).items()}
