@@ -59,7 +59,7 @@ def register_run_options(register):
     register("--natural-share", "natural_share", metavar="SHARE",
              help="share in [0, 1) of each training epoch drawn at the train split's own speed distribution "
                   "(0, the paper's: evenly per 5° bin)")
-    register("--input-camera", "camera", metavar="native|canonical",
+    register("--input-camera", "input_camera", metavar="native|canonical",
              help="learned estimators' input: native frames (the paper's) or resampled to one canonical "
                   "70° camera with the pair's intrinsics (needs the camera)")
 

@@ -102,7 +102,7 @@ def test_raw_parts_refuses_a_pair_without_a_camera_in_canonical_mode():
     pair.camera = None
     with pytest.raises(HmbenchError, match="camera"):
         inputs.raw_parts([pair], inputs.DOUBLE_VISUAL, 32, camera="canonical")
-    with pytest.raises(HmbenchError, match="unknown camera option"):
+    with pytest.raises(HmbenchError, match="unknown input_camera"):
         inputs.raw_parts([pair], inputs.DOUBLE_VISUAL, 32, camera="fisheye")
 
 
@@ -112,21 +112,21 @@ def test_raw_parts_refuses_a_pair_without_a_camera_in_canonical_mode():
 @pytest.mark.parametrize("cls", NINE, ids=lambda c: c.name)
 def test_the_default_options_key_nothing_new(cls):
     paper = cls(profile="tiny")
-    same = cls(profile="tiny", camera="native", natural_share=0.0)
+    same = cls(profile="tiny", input_camera="native", natural_share=0.0)
     assert same.describe() == paper.describe()
-    assert "camera" not in paper.config and "natural_share" not in paper.config
+    assert "input_camera" not in paper.config and "natural_share" not in paper.config
     assert cache.cache_key(same.describe()) == cache.cache_key(paper.describe())
     assert paper.needs == type(paper).needs and "camera" not in paper.needs
-    canon = cls(profile="tiny", camera="canonical", natural_share=0.25)
-    assert canon.config["camera"] == "canonical" and canon.config["natural_share"] == 0.25
-    assert canon.describe()["training"]["camera"]["fov_deg"] == canonical.CANONICAL_FOV_DEG
+    canon = cls(profile="tiny", input_camera="canonical", natural_share=0.25)
+    assert canon.config["input_camera"] == "canonical" and canon.config["natural_share"] == 0.25
+    assert canon.describe()["training"]["input_camera"]["fov_deg"] == canonical.CANONICAL_FOV_DEG
     assert canon.describe()["training"]["natural_share"] == 0.25
     assert "camera" in canon.needs and "camera" not in type(canon).needs  # per instance, not per class
-    assert canon.training_options() == {"speed_loss": "linear", "camera": "canonical", "natural_share": 0.25}
+    assert canon.training_options() == {"speed_loss": "linear", "input_camera": "canonical", "natural_share": 0.25}
 
 
 def test_flownet_first_stage_gets_every_training_option():
-    only = flownet_estimators.FlowNetOnly(profile="tiny", camera="canonical", natural_share=0.5, speed_loss="log")
+    only = flownet_estimators.FlowNetOnly(profile="tiny", input_camera="canonical", natural_share=0.5, speed_loss="log")
     last = only._first_stage()
     assert last.name == "flownet-last" and last.training_options() == only.training_options()
 
@@ -143,8 +143,8 @@ def test_natural_share_out_of_range_is_refused_when_built(bad):
 
 
 def test_an_unknown_camera_mode_is_refused_when_built():
-    with pytest.raises(HmbenchError, match="unknown camera option 'wide'"):
-        flownet_estimators.FlowNetWhole(profile="tiny", camera="wide")
+    with pytest.raises(HmbenchError, match="unknown input_camera 'wide'"):
+        flownet_estimators.FlowNetWhole(profile="tiny", input_camera="wide")
 
 
 # -- needs: skipped without a camera, NaN for a pair without one ----------------------------------
@@ -163,7 +163,7 @@ def test_a_dataset_without_a_camera_skips_canonical_but_not_native(tmp_path):
         plan = runner.RunPlan(estimators=plugins.estimator_registry().select("vgg-flow"),
                               datasets=[(plugins.dataset_registry().get("no-camera"), "4")],
                               protocol=Protocol(width=16, height=16), out_dir=tmp_path / "run",
-                              estimator_options={"vgg-flow": {"profile": "tiny", "camera": "canonical"}})
+                              estimator_options={"vgg-flow": {"profile": "tiny", "input_camera": "canonical"}})
         _, results = runner.run(plan)
     finally:
         plugins.unregister_plugin(module.__name__)
@@ -188,7 +188,7 @@ def trained_canonical(tmp_path_factory):
         mp.setenv("HMBENCH_CACHE_DIR", str(tmp_path_factory.mktemp("cache")))
         torch.set_num_threads(1)
         try:
-            est = estimators.VggFlow(profile="tiny", camera="canonical")
+            est = estimators.VggFlow(profile="tiny", input_camera="canonical")
             est.fit(iter(_train_pairs()))
         finally:
             torch.set_num_threads(before)
@@ -203,7 +203,7 @@ def test_canonical_training_and_a_pair_without_a_camera_is_nan(trained_canonical
     assert np.isfinite(out[[0, 2]]).all() and np.isnan(out[1])
     assert np.isnan(est.estimate_batch([blind])).all()
     est.save_fitted(tmp_path)
-    again = estimators.VggFlow(profile="tiny", camera="canonical", weights=tmp_path / "model.pt")
+    again = estimators.VggFlow(profile="tiny", input_camera="canonical", weights=tmp_path / "model.pt")
     assert np.allclose(again.estimate_batch(pairs), est.estimate_batch(pairs), rtol=1e-4, atol=1e-4)
 
 
@@ -212,15 +212,15 @@ def test_a_checkpoint_of_another_camera_mode_is_refused_with_the_fix(trained_can
     path = tmp_path / "canonical.pt"
     checkpoint.save_checkpoint(path, est.model.state_dict(), est._meta())
     assert checkpoint.load_checkpoint(path, est._expected_meta())[1]["camera"] == "canonical"
-    with pytest.raises(HmbenchError, match=r"canonical\.pt was trained with camera='canonical', not camera='native'") \
+    with pytest.raises(HmbenchError, match=r"canonical\.pt was trained with input_camera='canonical', not input_camera='native'") \
             as caught:
         estimators.VggFlow(profile="tiny", weights=path)
-    assert "--option vgg-flow.camera=canonical" in caught.value.hint
+    assert "--option vgg-flow.input_camera=canonical" in caught.value.hint
     older = tmp_path / "older.pt"  # made before the option: native
     meta = {k: v for k, v in est._meta().items() if k not in ("camera", "canonical_fov_deg")}
     checkpoint.save_checkpoint(older, est.model.state_dict(), meta)
-    with pytest.raises(HmbenchError, match="camera='native', not camera='canonical'"):
-        estimators.VggFlow(profile="tiny", camera="canonical", weights=older)
+    with pytest.raises(HmbenchError, match="input_camera='native', not input_camera='canonical'"):
+        estimators.VggFlow(profile="tiny", input_camera="canonical", weights=older)
     estimators.VggFlow(profile="tiny", weights=older)  # loads as native
 
 

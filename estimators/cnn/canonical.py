@@ -3,7 +3,7 @@
 A network trained on the synthetic lab's 70° camera learns how many degrees a pixel of
 flow is for that lens only; a GoPro HERO5 wide (about 118° horizontal at 16:9) or a phone
 (about 70° at 4:3) sees the same head rotation as other pixel motion. With
-``camera=canonical`` each frame is first resampled to one canonical camera, a pure change
+``input_camera=canonical`` each frame is first resampled to one canonical camera, a pure change
 of intrinsics (``H = K_canonical · K_pair⁻¹``, no rotation), so that a pixel of the network's
 input stands for the same angle whatever camera filmed the pair:
 
@@ -40,8 +40,8 @@ def check_camera_mode(mode: str) -> str:
         HmbenchError: any other value.
     """
     if mode not in CAMERA_MODES:
-        raise HmbenchError(f"unknown camera option {mode!r}",
-                           hint=f"use one of {', '.join(CAMERA_MODES)} (e.g. --option NAME.camera=canonical)")
+        raise HmbenchError(f"unknown input_camera {mode!r}",
+                           hint=f"use one of {', '.join(CAMERA_MODES)} (--input-camera canonical, or --option NAME.input_camera=canonical)")
     return mode
 
 
@@ -105,6 +105,6 @@ def canonical_frames(first: np.ndarray, second: np.ndarray, camera: Camera | Non
             one at estimate time is answered NaN before this is called).
     """
     if camera is None:
-        raise HmbenchError("camera=canonical needs the pair's camera intrinsics, and this pair has none",
+        raise HmbenchError("input_camera=canonical needs the pair's camera intrinsics, and this pair has none",
                            hint="give the dataset a camera (e.g. --camera or --hfov), or use camera=native")
     return canonical_frame(first, camera, size_px), canonical_frame(second, camera, size_px)

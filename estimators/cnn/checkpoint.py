@@ -115,9 +115,10 @@ def _check_camera(path: Path, meta: Mapping[str, Any], expected: Mapping[str, An
     want, have = expected["camera"], meta.get("camera", DEFAULT_CAMERA)
     arch = meta.get("architecture", "NAME")
     if have != want:
-        raise HmbenchError(f"checkpoint {path} was trained with camera={have!r}, not camera={want!r}: its network "
-                           f"reads other inputs", hint=f"load it with --option {arch}.camera={have}, or retrain with "
-                                                       f"camera={want} (hmbench train)")
+        raise HmbenchError(f"checkpoint {path} was trained with input_camera={have!r}, not input_camera={want!r}: "
+                           f"its network reads other inputs",
+                           hint=f"load it with --option {arch}.input_camera={have} (or --input-camera {have}), "
+                                f"or retrain with input_camera={want} (hmbench train)")
     want_fov = expected.get("canonical_fov_deg")
     have_fov = meta.get("canonical_fov_deg")
     if want != DEFAULT_CAMERA and want_fov is not None and have_fov != want_fov:

@@ -18,7 +18,7 @@ the estimate in deg/s is that times the scale, divided by the pair's ``dt``. Deg
 Δt rather than per second because flow measures motion per Δt.
 
 Options beyond the paper, each keyed into ``describe()`` only when not its default (so
-the paper's configuration keeps every existing cache entry): ``speed_loss``, ``camera``
+the paper's configuration keeps every existing cache entry): ``speed_loss``, ``input_camera``
 (``canonical``: frames resampled to one canonical 70° camera before any input is made,
 see ``canonical``; the estimator then needs the dataset's camera) and ``natural_share``
 (``training.train``).
@@ -61,7 +61,7 @@ class VggEstimator(Estimator):
         speed_loss: ``linear`` (default, the paper's L2 on the normalised speed) or ``log``
             (L2 on log(1 + speed): precise near still, where real head-camera footage mostly
             is; not the paper's, opt-in: ``--option NAME.speed_loss=log``); see ``training``.
-        camera: ``native`` (default, the paper's: the whole frame resized) or ``canonical``
+        input_camera: ``native`` (default, the paper's: the whole frame resized) or ``canonical``
             (each pair's frames resampled to the canonical camera, ``canonical``, before
             training and inference: the estimator then needs the dataset's camera, and a
             pair without one is answered NaN).
@@ -75,11 +75,11 @@ class VggEstimator(Estimator):
     late_fusion: ClassVar[bool] = False
 
     def __init__(self, profile: str = DEFAULT_PROFILE, weights: str | Path | None = None, seed: int = 0,
-                 speed_loss: str = "linear", camera: str = canonical.NATIVE, natural_share: float = 0.0) -> None:
+                 speed_loss: str = "linear", input_camera: str = canonical.NATIVE, natural_share: float = 0.0) -> None:
         self.profile = get_profile(profile)
         training.speed_loss(speed_loss, 1.0)  # an unknown name fails here, before any training
         self.speed_loss = speed_loss
-        self.camera = canonical.check_camera_mode(camera)
+        self.camera = canonical.check_camera_mode(input_camera)
         # out of [0, 1) fails here, before any training
         self.natural_share = training.check_natural_share(natural_share)
         super().__init__(profile=self.profile.name, weights=None if weights is None else str(weights), seed=int(seed))
@@ -87,7 +87,7 @@ class VggEstimator(Estimator):
         if speed_loss != "linear":
             self.config["speed_loss"] = speed_loss
         if self.camera != canonical.NATIVE:
-            self.config["camera"] = self.camera
+            self.config["input_camera"] = self.camera
             self.needs = frozenset(type(self).needs | {"camera"})  # type: ignore[misc]  # per instance: by option
         if self.natural_share != 0.0:
             self.config["natural_share"] = self.natural_share
@@ -114,7 +114,7 @@ class VggEstimator(Estimator):
     def training_options(self) -> dict[str, Any]:
         """The options that change what training does, as keyword arguments of the constructor:
         a second estimator built from them (FlowNet⁺'s first stage) trains the same way."""
-        return {"speed_loss": self.speed_loss, "camera": self.camera, "natural_share": self.natural_share}
+        return {"speed_loss": self.speed_loss, "input_camera": self.camera, "natural_share": self.natural_share}
 
     def describe(self) -> dict[str, Any]:
         info = super().describe()
@@ -125,7 +125,7 @@ class VggEstimator(Estimator):
         if self.natural_share != 0.0:  # recorded only when not the paper's, like config
             info["training"]["natural_share"] = self.natural_share
         if self.camera != canonical.NATIVE:
-            info["training"]["camera"] = {"mode": self.camera, "fov_deg": canonical.CANONICAL_FOV_DEG,
+            info["training"]["input_camera"] = {"mode": self.camera, "fov_deg": canonical.CANONICAL_FOV_DEG,
                                           "size_px": self.profile.input_px}
         if self._weights_sha256:
             info["weights_sha256"] = self._weights_sha256
@@ -227,7 +227,7 @@ class VggEstimator(Estimator):
     def estimate_batch(self, pairs: Sequence[Pair]) -> np.ndarray:
         """(B,) float64 deg/s for B pairs (frames (H, W, 3) uint8 RGB, any sizes, resized to the profile's input).
 
-        With ``camera=canonical`` a pair without a camera is NaN.
+        With ``input_camera=canonical`` a pair without a camera is NaN.
 
         Raises:
             HmbenchError: the estimator is neither trained nor given weights.

@@ -62,7 +62,7 @@ class FlowNetEstimator(VggEstimator):
         flownet_weights: a FlowNetS state-dict file (``flownet`` module docstring) used
             instead of hmbench's own pretraining (ignored by ``flownet-whole``).
         speed_loss: as for the VGG estimators (``linear``, the paper's, or ``log``).
-        camera: as for the VGG estimators (``native``, the paper's, or ``canonical``).
+        input_camera: as for the VGG estimators (``native``, the paper's, or ``canonical``).
         natural_share: as for the VGG estimators (0, the paper's undersampler, to below 1).
     """
 
@@ -73,7 +73,7 @@ class FlowNetEstimator(VggEstimator):
     learning_rate_factor: ClassVar[float] = 1.0
 
     def __init__(self, profile: str = DEFAULT_PROFILE, weights: str | Path | None = None, seed: int = 0,
-                 flownet_weights: str | Path | None = None, speed_loss: str = "linear", camera: str = "native",
+                 flownet_weights: str | Path | None = None, speed_loss: str = "linear", input_camera: str = "native",
                  natural_share: float = 0.0) -> None:
         # flownet-whole starts from random weights: a FlowNetS file means nothing to it (and keys nothing)
         self.flownet_weights = None if flownet_weights is None or self.start == "random" else Path(flownet_weights)
@@ -83,7 +83,7 @@ class FlowNetEstimator(VggEstimator):
                 raise HmbenchError(f"no FlowNetS weights file at {self.flownet_weights}",
                                    hint="give the path of a state-dict file (flownet_weights)")
             self._flownet_sha256 = checkpoint.file_sha256(self.flownet_weights)
-        super().__init__(profile=profile, weights=weights, seed=seed, speed_loss=speed_loss, camera=camera,
+        super().__init__(profile=profile, weights=weights, seed=seed, speed_loss=speed_loss, input_camera=input_camera,
                          natural_share=natural_share)
         if self.flownet_weights is not None:
             self.config["flownet_weights"] = str(self.flownet_weights)

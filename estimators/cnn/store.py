@@ -13,7 +13,7 @@ written once, with all parts, under ``<cache>/cnn-data/<key>/`` and shared: the 
 estimators, and a training resumed after an interruption, read it instead of streaming
 and computing flow again.
 
-With the estimators' ``camera=canonical`` option the raw inputs are made from frames
+With the estimators' ``input_camera=canonical`` option the raw inputs are made from frames
 resampled to the canonical camera (``inputs.raw_parts``); such a store is keyed apart from
 the native one (``store_key``), so the two never mix.
 
