@@ -9,6 +9,7 @@ job exits 1.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -66,7 +67,8 @@ class _Option:
 
 #: Options ``run`` and ``train`` share: what the plan is made of.
 _SHARED = (
-    _Option("--datasets", "-d", default="synthetic", show_default=True, help="comma-separated NAME[:ARG]"),
+    _Option("--datasets", "-d", multiple=True, default=("synthetic",), show_default=True,
+            help="comma-separated NAME[:ARG]; repeat -d for more (-d a -d b is -d a,b)"),
     _Option("--limit", type=click.IntRange(min=1), default=None,
             help="at most N pairs per split (quick runs; part of the trained state's cache key)"),
     _Option("--seed", type=int, default=0, show_default=True, help="seed of the estimators (and of run's bootstrap)"),
@@ -160,10 +162,13 @@ def _plan(params: dict[str, Any], entries: list[Any], datasets: list[tuple[Any, 
                           threads=budget.usable_cores() if threads is None else threads, **run_fields)
 
 
-def _dataset_entries(datasets: str) -> list[tuple[Any, str | None]]:
-    """``--datasets NAME[:ARG],...`` -> (registry entry, ARG) per dataset; unknown names fail here."""
+def _dataset_entries(datasets: str | Sequence[str]) -> list[tuple[Any, str | None]]:
+    """``--datasets NAME[:ARG],...`` (once or repeated) -> (registry entry, ARG) per dataset;
+    unknown names fail here."""
     from hmbench import plugins, runner
 
+    if not isinstance(datasets, str):  # -d given several times: each adds its datasets
+        datasets = ",".join(datasets)
     registry = plugins.dataset_registry()
     return [(registry.get(name), arg) for name, arg in runner.parse_dataset_specs(datasets)]
 

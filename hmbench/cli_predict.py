@@ -28,7 +28,7 @@ _FROM_SHARED = tuple(o for o in _SHARED if "--datasets" not in o.flags)
 _FROM_RUN = tuple(o for o in _RUN_ONLY if o.flags[0] in
                   ("--weights", "--batch-size", "--executor", "--workers", "--scheduler", "--retries", "--shard-size"))
 #: Where run trains by default: the example a learned estimator's error gives for --train-on.
-_DEFAULT_DATASETS = next(o for o in _SHARED if "--datasets" in o.flags).attrs["default"]
+_DEFAULT_DATASETS = ",".join(next(o for o in _SHARED if "--datasets" in o.flags).attrs["default"])
 
 _PREDICT_ONLY = (
     _Option("--estimator", "-e", required=True, metavar="NAME", help="the estimator to run (see hmbench list)"),
