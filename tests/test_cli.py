@@ -33,6 +33,15 @@ def test_unknown_dataset_lists_the_valid_ones(cli, tmp_path):
     assert "synthetic" in result.output
 
 
+def test_repeated_datasets_add_up(cli, tmp_path):
+    out = tmp_path / "r"
+    result = cli.invoke(main, ["run", "-e", "zero", "-d", "synthetic:lab:test_pairs=8", "-d",
+                               "synthetic:blank:test_pairs=6", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    datasets = [job["dataset"] for job in json.loads((out / "run.json").read_text())["results"]]
+    assert datasets == ["synthetic:lab:test_pairs=8", "synthetic:blank:test_pairs=6"]
+
+
 def test_bad_resolution_is_a_usage_error(cli, tmp_path):
     result = cli.invoke(main, ["run", "--resolution", "big", "--out", str(tmp_path / "r")])
     assert result.exit_code == 2 and "WIDTHxHEIGHT" in result.output
