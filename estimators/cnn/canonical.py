@@ -1,4 +1,4 @@
-"""The learned estimators' ``camera`` option: frames resampled to one canonical pinhole camera.
+"""The learned estimators' ``input_camera`` option: frames resampled to one canonical pinhole camera.
 
 A network trained on the synthetic lab's 70° camera learns how many degrees a pixel of
 flow is for that lens only; a GoPro HERO5 wide (about 118° horizontal at 16:9) or a phone
@@ -24,7 +24,7 @@ import numpy as np
 from hmbench.errors import HmbenchError
 from hmbench.pair import Camera
 
-#: The camera option's values; the first is the default.
+#: The input_camera option's values; the first is the default.
 CAMERA_MODES = ("native", "canonical")
 NATIVE = "native"
 CANONICAL = "canonical"
@@ -106,5 +106,5 @@ def canonical_frames(first: np.ndarray, second: np.ndarray, camera: Camera | Non
     """
     if camera is None:
         raise HmbenchError("input_camera=canonical needs the pair's camera intrinsics, and this pair has none",
-                           hint="give the dataset a camera (e.g. --camera or --hfov), or use camera=native")
+                           hint="give the dataset a camera (e.g. --camera or --hfov), or use input_camera=native")
     return canonical_frame(first, camera, size_px), canonical_frame(second, camera, size_px)

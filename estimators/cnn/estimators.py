@@ -79,15 +79,15 @@ class VggEstimator(Estimator):
         self.profile = get_profile(profile)
         training.speed_loss(speed_loss, 1.0)  # an unknown name fails here, before any training
         self.speed_loss = speed_loss
-        self.camera = canonical.check_camera_mode(input_camera)
+        self.input_camera = canonical.check_camera_mode(input_camera)
         # out of [0, 1) fails here, before any training
         self.natural_share = training.check_natural_share(natural_share)
         super().__init__(profile=self.profile.name, weights=None if weights is None else str(weights), seed=int(seed))
         # each only when not the default: the paper's configuration keys every existing cache entry as before
         if speed_loss != "linear":
             self.config["speed_loss"] = speed_loss
-        if self.camera != canonical.NATIVE:
-            self.config["input_camera"] = self.camera
+        if self.input_camera != canonical.NATIVE:
+            self.config["input_camera"] = self.input_camera
             self.needs = frozenset(type(self).needs | {"camera"})  # type: ignore[misc]  # per instance: by option
         if self.natural_share != 0.0:
             self.config["natural_share"] = self.natural_share
@@ -114,7 +114,7 @@ class VggEstimator(Estimator):
     def training_options(self) -> dict[str, Any]:
         """The options that change what training does, as keyword arguments of the constructor:
         a second estimator built from them (FlowNet⁺'s first stage) trains the same way."""
-        return {"speed_loss": self.speed_loss, "input_camera": self.camera, "natural_share": self.natural_share}
+        return {"speed_loss": self.speed_loss, "input_camera": self.input_camera, "natural_share": self.natural_share}
 
     def describe(self) -> dict[str, Any]:
         info = super().describe()
@@ -124,8 +124,8 @@ class VggEstimator(Estimator):
                             "layout": self.layout.name, "fusion": "late" if self.late_fusion else "early"}
         if self.natural_share != 0.0:  # recorded only when not the paper's, like config
             info["training"]["natural_share"] = self.natural_share
-        if self.camera != canonical.NATIVE:
-            info["training"]["input_camera"] = {"mode": self.camera, "fov_deg": canonical.CANONICAL_FOV_DEG,
+        if self.input_camera != canonical.NATIVE:
+            info["training"]["input_camera"] = {"mode": self.input_camera, "fov_deg": canonical.CANONICAL_FOV_DEG,
                                           "size_px": self.profile.input_px}
         if self._weights_sha256:
             info["weights_sha256"] = self._weights_sha256
@@ -162,7 +162,7 @@ class VggEstimator(Estimator):
 
     def _camera_meta(self) -> dict[str, Any]:
         """What a checkpoint records, and loading checks, of the camera option."""
-        return {"camera": self.camera, "canonical_fov_deg": canonical.CANONICAL_FOV_DEG}
+        return {"camera": self.input_camera, "canonical_fov_deg": canonical.CANONICAL_FOV_DEG}
 
     def _expected_meta(self, architecture: str | None = None) -> dict[str, Any]:
         """What ``checkpoint.load_checkpoint`` checks a checkpoint of this estimator against."""
@@ -178,9 +178,9 @@ class VggEstimator(Estimator):
         device = self._torch_device()
         progress = self._progress or RichProgress(self.name)
         if self._train_key is not None:
-            kept = store.shared_store(train_pairs, self._train_key, self.profile, self.seed, camera=self.camera)
+            kept = store.shared_store(train_pairs, self._train_key, self.profile, self.seed, camera=self.input_camera)
         else:
-            kept = store.temporary_store(train_pairs, self.layout.parts, self.profile, self.seed, camera=self.camera)
+            kept = store.temporary_store(train_pairs, self.layout.parts, self.profile, self.seed, camera=self.input_camera)
         with kept:
             bin_deg = self.profile.bin_deg
             self.scale_deg_per_dt = max(bin_deg, math.ceil(kept.info["p999_deg_per_dt"] / bin_deg) * bin_deg)
@@ -236,7 +236,7 @@ class VggEstimator(Estimator):
             raise HmbenchError(f"{self.name} has no trained weights",
                                hint="train it first (hmbench train), or pass --weights PATH")
         speed = np.full(len(pairs), np.nan, dtype=np.float64)
-        usable = [i for i, p in enumerate(pairs) if self.camera == canonical.NATIVE or p.camera is not None]
+        usable = [i for i, p in enumerate(pairs) if self.input_camera == canonical.NATIVE or p.camera is not None]
         if not usable:
             return speed
         device = self._torch_device()
@@ -245,7 +245,7 @@ class VggEstimator(Estimator):
         with torch.inference_mode():
             for lo in range(0, len(usable), _INFER_BATCH):
                 chunk = [pairs[i] for i in usable[lo:lo + _INFER_BATCH]]
-                raw = inputs.raw_parts(chunk, self.layout, self.profile.input_px, camera=self.camera)
+                raw = inputs.raw_parts(chunk, self.layout, self.profile.input_px, camera=self.input_camera)
                 out.append(net(inputs.to_tensor(raw, self.layout, device)).double().cpu().numpy())
         dt_s = np.array([pairs[i].dt for i in usable], dtype=np.float64)
         speed[usable] = np.concatenate(out) * self.scale_deg_per_dt / dt_s
