@@ -46,8 +46,11 @@ _PREDICT_ONLY = (
     _Option("--stride", type=click.IntRange(min=1), default=1, show_default=True,
             help="frames between the first frames of consecutive pairs (1: every frame starts a pair)"),
 )
-#: Plugins' run options, less any that would take one of predict's own flags.
-_PLUGIN_OPTIONS = [o for o in _RUN_OPTIONS if o.flag not in {f for opt in _PREDICT_ONLY for f in opt.flags}]
+#: Plugins' run options, less any that would take one of predict's own flags or keywords (a
+#: plugin's ``camera`` keyword would swallow predict's --camera).
+_OWN_FLAGS = {f for opt in _PREDICT_ONLY for f in opt.flags}
+_OWN_KEYWORDS = {click.Option(list(opt.decls), **opt.attrs).name for opt in _PREDICT_ONLY}
+_PLUGIN_OPTIONS = [o for o in _RUN_OPTIONS if o.flag not in _OWN_FLAGS and o.keyword not in _OWN_KEYWORDS]
 
 
 @main.command("predict")
