@@ -60,7 +60,7 @@ class VggEstimator(Estimator):
         seed: seeds weight initialisation, the reservoir and the epoch schedule.
         speed_loss: ``linear`` (default, the paper's L2 on the normalised speed) or ``log``
             (L2 on log(1 + speed): precise near still, where real head-camera footage mostly
-            is; not the paper's, opt-in: ``--option NAME.speed_loss=log``); see ``training``.
+            is; not the paper's, opt-in: ``--speed-loss log``); see ``training``.
         input_camera: ``native`` (default, the paper's: the whole frame resized) or ``canonical``
             (each pair's frames resampled to the canonical camera, ``canonical``, before
             training and inference: the estimator then needs the dataset's camera, and a
@@ -126,7 +126,7 @@ class VggEstimator(Estimator):
             info["training"]["natural_share"] = self.natural_share
         if self.input_camera != canonical.NATIVE:
             info["training"]["input_camera"] = {"mode": self.input_camera, "fov_deg": canonical.CANONICAL_FOV_DEG,
-                                          "size_px": self.profile.input_px}
+                                                "size_px": self.profile.input_px}
         if self._weights_sha256:
             info["weights_sha256"] = self._weights_sha256
         return info

@@ -20,10 +20,9 @@ epoch reuses the flow; ``to_tensor`` turns them into the network's normalised in
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-
-import dataclasses
 
 import cv2
 import numpy as np
