@@ -108,10 +108,10 @@ class SyntheticConfig:
         if not self.vary:
             d.pop("vary")
             d.pop("pinned")
-        if not self.sequence_pairs:
-            d.pop("sequence_pairs")
         else:
             d["pinned"] = list(self.pinned)
+        if not self.sequence_pairs:
+            d.pop("sequence_pairs")
         return d
 
 
