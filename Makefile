@@ -11,7 +11,7 @@ STAMP := $(VENV)/.installed
 # wheel, 47 MB installed). A user who wants the whole package: pip install 'hmbench[aria]'.
 ARIA := projectaria-tools==2.3.0
 
-.PHONY: setup run test bench clean
+.PHONY: setup run test bench sim-to-real clean
 
 setup: $(STAMP)
 
@@ -30,6 +30,17 @@ run: setup
 	$(BIN)/hmbench run --estimators all --out results/make-run
 	$(BIN)/hmbench report results/make-run --out reports/synthetic.md --with-paper
 	$(BIN)/hmbench figure flow-difference --limit 2000 --out reports/synthetic-figures/flow-difference.png
+
+# Every estimator trained on synthetic data only, scored on the real files in ../shared/data (a
+# GoPro HERO5 clip, a Project Aria sample): the paper's recipe, then the transfer recipe, which
+# trains on the varied synthetic world with the three opt-in departures from the paper (README,
+# "Trained on synthetic, scored on real footage"); one report of both.
+REAL := -d gopro:../shared/data/gopro/hero5-karma.mp4 -d aria:../shared/data/aria/aea-sample.vrs
+TRANSFER := --train-on synthetic:varied --speed-loss log --natural-share 0.5 --input-camera canonical
+sim-to-real: setup
+	$(BIN)/hmbench run --estimators all --train-on synthetic $(REAL) --out results/sim-to-real-paper
+	$(BIN)/hmbench run --estimators all $(TRANSFER) $(REAL) -d synthetic --out results/sim-to-real-transfer
+	$(BIN)/hmbench report results/sim-to-real-paper results/sim-to-real-transfer --out reports/sim-to-real.md
 
 # Benchmarks run once each as correctness checks here; `make bench` times them.
 test: setup
