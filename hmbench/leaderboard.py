@@ -284,8 +284,8 @@ def _board(sources: Sequence[Source], dataset: str) -> _Board:
     notes = [f"† {labels[-1]}: pairs at or above {protocol.bin_edges_deg[-1]:g}° per Δt; reported, not in the WME.",
              "WME: mean of the per-bin mean errors over the non-empty bins (Bins used); 95% CI from a bootstrap "
              "stratified by bin. MAE: mean absolute error over all pairs, overflow included (on footage that is "
-             "mostly still, as real recordings are, it is what a user meets). Coverage: share of pairs with an answer; the others are scored as 0. "
-             "ms/pair: median over batches of wall time per pair; pairs/s: over the whole test split."]
+             "mostly still, as real recordings are, it is what a user meets). Coverage: share of pairs with an "
+             "answer; the others are scored as 0. ms/pair: median over batches of wall time per pair; pairs/s: over the whole test split."]
     if parallel:
         notes.append("wall pairs/s (workers): for a job that ran on several workers (`--executor process|dask`), "
                      "its test pairs over the wall time of the whole parallel estimate step (the workers reading "
