@@ -33,6 +33,11 @@ CANONICAL = "canonical"
 CANONICAL_FOV_DEG = 70.0
 
 
+def key_fields(mode: str) -> dict[str, object]:
+    """What keys a cache entry made in camera ``mode`` (``canonical``): the mode and the FOV."""
+    return {"mode": mode, "fov_deg": CANONICAL_FOV_DEG}
+
+
 def check_camera_mode(mode: str) -> str:
     """``mode`` if it is one of ``CAMERA_MODES``.
 

@@ -125,7 +125,7 @@ class VggEstimator(Estimator):
         if self.natural_share != 0.0:  # recorded only when not the paper's, like config
             info["training"]["natural_share"] = self.natural_share
         if self.input_camera != canonical.NATIVE:
-            info["training"]["input_camera"] = {"mode": self.input_camera, "fov_deg": canonical.CANONICAL_FOV_DEG,
+            info["training"]["input_camera"] = {**canonical.key_fields(self.input_camera),
                                                 "size_px": self.profile.input_px}
         if self._weights_sha256:
             info["weights_sha256"] = self._weights_sha256

@@ -56,6 +56,11 @@ def balanced_epoch(bins: np.ndarray, per_bin: int, rng: np.random.Generator) -> 
     return rng.permutation(np.concatenate(chosen)).astype(np.int64)
 
 
+def stream_weights(present_bins: np.ndarray, stream_bin_counts: dict[int, int]) -> np.ndarray:
+    """(K,) float64 stream count of each of K bins (0 for a bin the stream did not have)."""
+    return np.array([float(stream_bin_counts.get(int(b), 0)) for b in present_bins])
+
+
 def natural_draw(bins: np.ndarray, stream_bin_counts: dict[int, int], count: int,
                  rng: np.random.Generator) -> np.ndarray:
     """(count,) int64 indices into ``bins`` drawn at the stream's own speed distribution.
@@ -68,7 +73,7 @@ def natural_draw(bins: np.ndarray, stream_bin_counts: dict[int, int], count: int
     """
     bins = np.asarray(bins)
     present = np.unique(bins)
-    weights = np.array([float(stream_bin_counts.get(int(b), 0)) for b in present])
+    weights = stream_weights(present, stream_bin_counts)
     if count <= 0 or present.size == 0 or weights.sum() <= 0:
         return np.zeros(0, dtype=np.int64)
     picked = rng.choice(present.size, size=count, p=weights / weights.sum())

@@ -192,7 +192,7 @@ def store_key(train_key: str, profile: Profile, seed: int, camera: str = canonic
                               "val_block_pairs": profile.val_block_pairs, "bin_deg": profile.bin_deg,
                               "flow_method": inputs.FLOW_METHOD}
     if canonical.check_camera_mode(camera) != canonical.NATIVE:
-        fields["camera"] = {"mode": camera, "fov_deg": canonical.CANONICAL_FOV_DEG}
+        fields["camera"] = canonical.key_fields(camera)
     return cache.cache_key(fields)
 
 

@@ -36,7 +36,7 @@ from hmbench.errors import HmbenchError
 
 from hmbench_estimators.cnn.profiles import Profile
 from hmbench_estimators.cnn.progress import TrainingProgress
-from hmbench_estimators.cnn.sampling import mixed_epoch, speed_bins
+from hmbench_estimators.cnn.sampling import mixed_epoch, speed_bins, stream_weights
 
 #: Validation WME covers the benchmark's bins: [0, 5), ..., [45, 50) degrees per Δt.
 VALIDATION_MAX_DEG = 50.0
@@ -98,9 +98,15 @@ def validation_wme(truth_deg: np.ndarray, pred_deg: np.ndarray, bin_deg: float =
     inside = truth_deg < max_deg
     if not inside.any():
         return None
-    bins = speed_bins(truth_deg[inside], bin_deg)
-    err = np.abs(truth_deg[inside] - pred_deg[inside])
-    return float(np.mean([err[bins == b].mean() for b in np.unique(bins)]))
+    return float(np.mean(_bin_mean_errors(truth_deg[inside], pred_deg[inside], bin_deg)[1]))
+
+
+def _bin_mean_errors(truth_deg: np.ndarray, pred_deg: np.ndarray, bin_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """(K,) non-empty speed bins of (N,) truth and (K,) mean absolute error in each, degrees per Δt."""
+    bins = speed_bins(truth_deg, bin_deg)
+    err = np.abs(truth_deg - pred_deg)
+    present = np.unique(bins)
+    return present, np.array([err[bins == b].mean() for b in present])
 
 
 def default_optimizer(model: nn.Module, profile: Profile) -> torch.optim.Optimizer:
@@ -153,13 +159,10 @@ def natural_mae(truth_deg: np.ndarray, pred_deg: np.ndarray, stream_bin_counts: 
     truth_deg, pred_deg = np.asarray(truth_deg, float), np.asarray(pred_deg, float)
     if truth_deg.size == 0:
         return None
-    bins = speed_bins(truth_deg, bin_deg)
-    err = np.abs(truth_deg - pred_deg)
-    present = np.unique(bins)
-    weights = np.array([float(stream_bin_counts.get(int(b), 0)) for b in present])
+    present, per_bin = _bin_mean_errors(truth_deg, pred_deg, bin_deg)
+    weights = stream_weights(present, stream_bin_counts)
     if weights.sum() <= 0:
         return None
-    per_bin = np.array([err[bins == b].mean() for b in present])
     return float(np.sum(weights * per_bin) / weights.sum())
 
 
