@@ -247,7 +247,7 @@ class KorniaRotationEstimator(Estimator):
         for i, p in enumerate(pairs):
             by_shape.setdefault(tuple(p.first.shape[:2]), []).append(i)
         dev = torch.device(self.device)
-        with _torch_threads(dev):
+        with torch_threads(dev):
             for idx in by_shape.values():
                 # One share of the pairs per flow thread, each estimated on its own (flow and
                 # solver), so that the solver too runs on both cores. Shares interleave
@@ -417,7 +417,7 @@ class KorniaRotationEstimator(Estimator):
 
 
 @contextlib.contextmanager
-def _torch_threads(device: torch.device):
+def torch_threads(device: torch.device):
     """One torch thread per caller for the (small) CPU solves: OpenMP workers competing
     with the flow threads cost ~10x the CPU time of a single thread. CUDA is left alone."""
     if device.type != "cpu":

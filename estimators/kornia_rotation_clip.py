@@ -51,7 +51,7 @@ from hmbench import geometry
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
 from hmbench_estimators.kornia_rotation import DEFAULTS as PAIR_DEFAULTS
-from hmbench_estimators.kornia_rotation import KorniaRotationEstimator, _torch_threads
+from hmbench_estimators.kornia_rotation import KorniaRotationEstimator, torch_threads
 from hmbench_estimators.rotation_retry import preferred_candidate
 from hmbench_estimators.image_matching import photometric_agreement, prealigned_flow, warp_points_px
 
@@ -147,7 +147,7 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         self._prepared = {}
         omega = KorniaRotationEstimator.estimate_angular_velocity_batch(self, steps)
         rotvec = omega * np.array([s.dt for s in steps])[:, None]
-        with _torch_threads(torch.device(self.device)):
+        with torch_threads(torch.device(self.device)):
             if self.opts["second_motion"]:
                 self._second_motion(steps, rotvec)
             if self.opts["neighbour_retry"]:

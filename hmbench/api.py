@@ -41,7 +41,7 @@ def predict(path: PathLike | Sequence[PathLike], estimator: str, **options: Any)
     Raises:
         HmbenchError: as the command (an unknown option names the valid ones).
     """
-    from hmbench import cli_predict
+    from hmbench.cli import predict as cli_predict
 
     paths = [path] if isinstance(path, (str, os.PathLike)) else list(path)
     _, params = _command_params(cli_predict.predict, {"paths": [str(p) for p in paths], "estimator": estimator,
@@ -67,22 +67,24 @@ def run(estimators: str | Sequence[str] | None = None, datasets: str | Sequence[
     Raises:
         HmbenchError: as the command; ``RunFailed`` when the run was interrupted.
     """
-    from hmbench import cli, results
+    from hmbench import results
+    from hmbench.cli import benchmark
+    from hmbench.cli.options import given_arguments
 
     given = dict(options)
     for name, value in (("estimators", estimators), ("datasets", datasets)):
         if value is not None:
             given[name] = value if isinstance(value, str) else ",".join(value)
-    ctx, params = _command_params(cli.run, given)
+    ctx, params = _command_params(benchmark.run, given)
     resume_dir = params.pop("resume_dir")
     if resume_dir is None and params["out_dir"] is None:
-        params["out_dir"] = cli.default_run_dir()
+        params["out_dir"] = benchmark.default_run_dir()
     out_dir = Path(resume_dir or params["out_dir"])
     try:
         if resume_dir is not None:
-            cli._resume(ctx, Path(resume_dir))
+            benchmark.resume_run(ctx, Path(resume_dir))
         else:
-            cli._run(params, resume=False, command=["hmbench", "run", *cli._given_arguments(ctx)])
+            benchmark.run_new(params, command=["hmbench", "run", *given_arguments(ctx)])
     except RunFailed as exc:
         if results.read_meta(out_dir).get("status") == "interrupted":
             raise

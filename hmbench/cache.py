@@ -37,6 +37,7 @@ from typing import Any
 import platformdirs
 
 from hmbench.errors import HmbenchError
+from hmbench.files import write_dir_atomically  # noqa: F401 (re-exported: plugins write their entries with it)
 
 CACHE_ENV = "HMBENCH_CACHE_DIR"
 # A partial entry written to this recently may belong to a run that is still going.
@@ -64,24 +65,6 @@ def cache_key(parts: dict[str, Any], length: int = 20) -> str:
 def fitted_dir(estimator_name: str, key: str) -> Path:
     """Where the fitted state of one estimator for one key lives (may not exist yet)."""
     return cache_dir() / "fitted" / estimator_name / key
-
-
-def write_dir_atomically(final: Path, write: Callable[[Path], None]) -> None:
-    """Call ``write(tmp_dir)`` and then move ``tmp_dir`` to ``final`` in one rename."""
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
-    try:
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o777 & ~mask)  # mkdtemp makes 0700; the folder is for sharing like any other
-        write(tmp)
-        if final.exists():  # a concurrent run finished first; keep its entry
-            shutil.rmtree(tmp)
-            return
-        os.replace(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 @dataclass(frozen=True)

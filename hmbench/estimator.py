@@ -12,6 +12,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from hmbench.pair import Pair
+from hmbench.reporter import Reporter
 
 
 @dataclass(frozen=True)
@@ -72,11 +73,11 @@ class Estimator:
     def fit(self, train_pairs: Iterable[Pair]) -> None:
         """Learn from the train split; pairs carry ``truth``. Streams: iterate once."""
 
-    def prepare_fit(self, reporter: Any, dataset_label: str, train_key: str | None = None) -> None:
+    def prepare_fit(self, reporter: Reporter, dataset_label: str, train_key: str | None = None) -> None:
         """Called by the runner just before ``fit`` (optional; the default does nothing).
 
         Args:
-            reporter: the run's ``runner.Reporter``, to show training progress through
+            reporter: the run's ``hmbench.reporter.Reporter``, to show training progress through
                 (``job_started``, ``advance``, ``message``).
             dataset_label: the dataset trained on, for messages.
             train_key: a cache key of the train split (dataset fingerprint, protocol,

@@ -17,7 +17,7 @@ import pandas as pd
 
 import hmbench
 from hmbench import plugins, results
-from hmbench.metrics import score
+from hmbench.results.metrics import score
 from hmbench.protocol import Protocol
 from tests.helpers_images import DT_S, random_pairs
 

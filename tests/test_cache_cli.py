@@ -8,7 +8,8 @@ import pytest
 from click.testing import CliRunner
 
 import hmbench
-from hmbench import cache, plugins, runner
+from hmbench import cache, plugins
+from hmbench.engine import runner
 from hmbench.cli import main
 from hmbench.protocol import Protocol
 from tests import fakes

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 import hmbench
-from hmbench import cache, plugins, runner
+from hmbench import cache, plugins
+from hmbench.engine import runner
 from hmbench.errors import HmbenchError
 from hmbench.pair import Camera, Pair
 from hmbench.protocol import Protocol

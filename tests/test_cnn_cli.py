@@ -7,7 +7,8 @@ import pytest
 from click.testing import CliRunner
 
 import hmbench
-from hmbench import cache, options, plugins, runner
+from hmbench import cache, plugins
+from hmbench.engine import options, runner
 from hmbench.cli import main
 from hmbench.registry import Entry
 from tests import fakes

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from hmbench import figures, plugins, results
+from hmbench.results import figures
+from hmbench import plugins, results
 from hmbench.cli import main
 from hmbench.protocol import Protocol
 from tests import fakes

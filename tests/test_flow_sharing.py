@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from hmbench import flow
-from hmbench.evaluation import evaluate
+from hmbench.engine.evaluation import evaluate
 from hmbench.estimator import Estimator
 from tests.helpers_images import RotatingScene, shifted_pair
 
@@ -90,7 +90,8 @@ def test_a_run_computes_each_test_pair_flow_once_for_all_its_estimators(tmp_path
     import types
 
     import hmbench
-    from hmbench import plugins, runner
+    from hmbench import plugins
+    from hmbench.engine import runner
     from hmbench.protocol import Protocol
     from tests import fakes
 

@@ -7,8 +7,9 @@ import pandas as pd
 import pytest
 from rich.console import Console
 
-from hmbench import leaderboard, results
-from hmbench.metrics import score
+from hmbench.results import leaderboard
+from hmbench import results
+from hmbench.results.metrics import score
 from hmbench.protocol import Protocol
 
 PROTOCOL = Protocol(bin_edges_deg=(0.0, 5.0, 10.0, 15.0))

@@ -8,7 +8,7 @@ import warnings
 import numpy as np
 import pytest
 
-from hmbench.metrics import BinError, Scores, axis_errors, score
+from hmbench.results.metrics import BinError, Scores, axis_errors, score
 
 EDGES = (0.0, 5.0, 10.0, 15.0)
 

@@ -26,7 +26,7 @@ def test_estimators_of_no_paper_method_declare_none():
 
 
 def test_a_run_records_the_paper_row_of_each_job_for_the_leaderboard(tmp_path):
-    from hmbench import runner
+    from hmbench.engine import runner
     from hmbench.protocol import Protocol
     from tests import fakes
 

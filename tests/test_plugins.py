@@ -155,7 +155,7 @@ def test_register_commands_hook_adds_a_subcommand(registered):
 
 
 def test_register_run_options_hook_reaches_the_estimators_that_name_the_keyword(registered):
-    from hmbench import options
+    from hmbench.engine import options
     from hmbench.registry import Entry
 
     class TakesDepth(Oracle):

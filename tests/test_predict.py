@@ -18,10 +18,11 @@ import pytest
 from click.testing import CliRunner
 
 import hmbench
-from hmbench import geometry, plugins, prediction, runner
+from hmbench import geometry, plugins
+from hmbench.engine import prediction, runner
 from hmbench.cli import main
 from hmbench.dataset import PREDICT_SPLIT
-from hmbench.predict_figure import nan_spans, pearson_r
+from hmbench.results.predict_figure import nan_spans, pearson_r
 from hmbench.protocol import Protocol
 from tests import fakes
 from tests.helpers_images import HFOV_DEG, RotatingScene

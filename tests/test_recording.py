@@ -289,7 +289,8 @@ def test_no_train_split_fails_with_a_fix(tmp_path):
 
 
 def test_runner_scores_a_recording_and_a_broken_dataset_fails_alone(tmp_path):
-    from hmbench import plugins, runner
+    from hmbench import plugins
+    from hmbench.engine import runner
 
     good = make_recording(tmp_path / "good")
     bad = tmp_path / "bad"

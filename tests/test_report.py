@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from hmbench import leaderboard, results
+from hmbench.results import leaderboard
+from hmbench import results
 from hmbench.estimator import PaperResult
 from hmbench.cli import main
 from hmbench.protocol import Protocol

@@ -10,9 +10,10 @@ import pandas as pd
 import pytest
 
 import hmbench
-from hmbench import environment, results
+from hmbench.engine import environment
+from hmbench import results
 from hmbench.errors import HmbenchError
-from hmbench.metrics import score
+from hmbench.results.metrics import score
 from hmbench.protocol import Protocol
 
 PROTOCOL = Protocol(bin_edges_deg=(0.0, 5.0, 10.0))

@@ -9,7 +9,8 @@ import pandas as pd
 import pytest
 
 import hmbench
-from hmbench import plugins, runner
+from hmbench import plugins
+from hmbench.engine import runner
 from hmbench.protocol import Protocol
 from tests import fakes
 
@@ -93,7 +94,7 @@ def test_pairs_that_raise_become_nan_and_are_counted_without_failing_the_job(tmp
     assert (predictions[~raised].prediction_deg_s == 1.0).all()  # the rest of each batch kept its answers
     assert result.metrics["coverage"] == pytest.approx(0.9)
     assert _run_json(tmp_path)["results"][0]["raised_pairs"]["count"] == 10
-    from hmbench import leaderboard
+    from hmbench.results import leaderboard
 
     board = leaderboard.markdown_report(_run_json(tmp_path))
     assert "raises-on-some ‡" in board and "10 pair(s) raised" in board and "test/0003" in board
@@ -256,7 +257,7 @@ def test_train_on_fits_learned_estimators_once_on_another_dataset_and_scores_the
     assert on_tiny.timing["fit_cache"] == "hit" and on_tiny.timing["fit_key"] == on_test_only.timing["fit_key"]
     saved = _run_json(tmp_path)
     assert saved["train_on"] == {"label": "tiny:40", "fingerprint": fakes.TinyDataset("40").fingerprint()}
-    from hmbench import leaderboard
+    from hmbench.results import leaderboard
 
     assert "Trained on tiny:40's train split (`--train-on`), not on test-only's: `counting-mean`." in \
         leaderboard.markdown_report(saved)

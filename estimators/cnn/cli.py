@@ -74,7 +74,8 @@ def flow_difference_cmd(dataset_spec: str, profile: str, seed: int, limit: int |
     Uses the two estimators' cached fitted state (hmbench train flownet-last,flownet-only
     with the same options first).
     """
-    from hmbench import cache, fitting, plugins, runner
+    from hmbench import cache, plugins
+    from hmbench.engine import fitting, runner
     from hmbench.errors import HmbenchError
     from hmbench.protocol import from_command_line
 

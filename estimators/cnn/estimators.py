@@ -132,7 +132,7 @@ class VggEstimator(Estimator):
         return info
 
     def prepare_fit(self, reporter: Any, dataset_label: str, train_key: str | None = None) -> None:
-        """Called by ``hmbench.runner`` before ``fit``: show progress through the run's reporter,
+        """Called by ``hmbench.engine.fitting`` before ``fit``: show progress through the run's reporter,
         and ``train_key`` names the train split, so its kept pairs can be shared (see ``store``)."""
         self._progress = ReporterProgress(reporter, self.name, dataset_label)
         self._train_key = train_key

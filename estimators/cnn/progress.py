@@ -1,7 +1,7 @@
 """Training progress on stderr: one bar over all epochs (ETA included) and a line per epoch.
 
 Inside ``hmbench run`` / ``hmbench train`` progress goes through the run's own reporter
-(``hmbench.runner.Reporter``), so there is one live display; used on its own, training
+(``hmbench.reporter.Reporter``), so there is one live display; used on its own, training
 draws its own transient rich bar, hidden when stderr is not a terminal.
 """
 
@@ -38,7 +38,7 @@ def _epoch_line(name: str, epoch: int, epochs: int, train_loss: float, val_wme_d
 
 
 class ReporterProgress(TrainingProgress):
-    """Progress through an ``hmbench.runner.Reporter``: a "train" bar and a line per epoch."""
+    """Progress through an ``hmbench.reporter.Reporter``: a "train" bar and a line per epoch."""
 
     def __init__(self, reporter: Any, estimator: str, dataset: str) -> None:
         self.reporter = reporter

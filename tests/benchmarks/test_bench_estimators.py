@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hmbench import plugins, runner
+from hmbench import plugins
+from hmbench.engine import runner
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 from tests.helpers_images import random_pairs

@@ -23,7 +23,8 @@ import numpy as np
 import pytest
 
 import hmbench
-from hmbench import executors, plugins, runner
+from hmbench.engine import executors, runner
+from hmbench import plugins
 from hmbench.protocol import Protocol
 from tests.fakes import TinyDataset
 

@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 import hmbench
-from hmbench import runner
+from hmbench.engine import runner
 from hmbench.protocol import Protocol
 from tests.fakes import TinyDataset
 

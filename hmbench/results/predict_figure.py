@@ -16,9 +16,9 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
-from hmbench import metrics
-from hmbench.figures import save_png
-from hmbench.prediction import TRUTH_COLUMN
+from hmbench.results import metrics
+from hmbench.results.figures import save_png
+from hmbench.results.store import PREDICT_TRUTH_COLUMN as TRUTH_COLUMN
 
 _ESTIMATE_COLOUR, _TRUTH_COLOUR, _NAN_COLOUR = "#1f77b4", "#222222", "#d62728"
 _PANEL_HEIGHT_IN, _WIDTH_IN = 2.8, 8.0
@@ -27,7 +27,7 @@ _PANEL_HEIGHT_IN, _WIDTH_IN = 2.8, 8.0
 def pearson_r(x: np.ndarray, y: np.ndarray) -> float:
     """Pearson r of (N,) arrays over the pairs where both are finite (NaN as ``metrics`` gives it)."""
     ok = np.isfinite(x) & np.isfinite(y)
-    return metrics._pearson_r(x[ok], y[ok]) if ok.sum() >= 2 else float("nan")
+    return metrics.pearson_r(x[ok], y[ok]) if ok.sum() >= 2 else float("nan")
 
 
 def nan_spans(t_s: np.ndarray, values: np.ndarray) -> list[tuple[float, float]]:

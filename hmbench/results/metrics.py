@@ -166,7 +166,7 @@ def score(truth_deg: np.ndarray, pred_deg: np.ndarray, bin_edges_deg: Sequence[f
         nonempty_bins=int(nonempty.sum()),
         mae_deg=float(errors.mean()),
         rmse_deg=float(np.sqrt(np.mean(errors**2))),
-        pearson_r=_pearson_r(truth, np.where(finite, pred, 0.0)),
+        pearson_r=pearson_r(truth, np.where(finite, pred, 0.0)),
         per_bin=bins[:n_bins],
         overflow=bins[n_bins],
     )
@@ -191,7 +191,7 @@ def _bootstrap_wme_ci95(errors: np.ndarray, index: np.ndarray, n_bins: int, seed
     return (float(lo), float(hi))
 
 
-def _pearson_r(x: np.ndarray, y: np.ndarray) -> float:
+def pearson_r(x: np.ndarray, y: np.ndarray) -> float:
     """Pearson correlation of (N,) arrays; NaN when either is constant (or N < 2)."""
     dx, dy = x - x.mean(), y - y.mean()
     denom = math.sqrt(float(np.dot(dx, dx)) * float(np.dot(dy, dy)))

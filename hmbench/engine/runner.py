@@ -1,4 +1,4 @@
-"""Plans estimator x dataset jobs, fits, estimates, times and scores them, isolating failures.
+"""Runs a plan's estimator x dataset jobs: fits, estimates, times and scores them, isolating failures.
 
 One job is one estimator on one dataset: fit on the train split (or load the fitted state
 from the cache), estimate the test split in batches, score it. A job that raises, returns
@@ -18,110 +18,30 @@ import importlib.metadata
 import time
 import uuid
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from hmbench import cache, environment, executors, fitting, metrics, resume, results, threads
+from hmbench import cache, results, threads
 from hmbench import flow as hflow
 from hmbench.clip import input_frames
 from hmbench.dataset import Dataset, dataset_label, open_range, wants_clip
+from hmbench.engine import environment, executors, fitting, resume
+from hmbench.engine.evaluation import Evaluation, InvalidPredictions, evaluate  # noqa: F401 (re-exported)
+from hmbench.engine.executors import Executor, TaskInterrupted, TaskOutcome
+from hmbench.engine.plan import RunPlan, check_shard_size, effective_retries, parse_dataset_specs  # noqa: F401
+from hmbench.engine.replay import TEST_SPLIT, Stream, TestPairs
+from hmbench.engine.scoring import BOOTSTRAP_RESAMPLES, predictions_frame, score_evaluation
+from hmbench.engine.shards import (FittedState, Shard, ShardStore, ShardTask, auto_shard_size, evaluate_in_process,
+                                   failure_text, plan_shards, run_shard)
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
-from hmbench.evaluation import Evaluation, InvalidPredictions, evaluate  # noqa: F401 (re-exported)
-from hmbench.executors import Executor, TaskInterrupted, TaskOutcome
 from hmbench.pair import Pair
-from hmbench.protocol import Protocol
 from hmbench.registry import Entry
-from hmbench.replay import TEST_SPLIT, Stream, TestPairs
-from hmbench.shards import (FittedState, Shard, ShardStore, ShardTask, auto_shard_size, evaluate_in_process,
-                            failure_text, plan_shards, run_shard)
-
-BOOTSTRAP_RESAMPLES = 1000
-
-
-def score_evaluation(ev: Evaluation, protocol: Protocol, seed: int) -> dict[str, Any]:
-    """Metrics of an evaluation in degrees per Δt (the paper's unit), JSON-safe."""
-    truth_deg = ev.truth_deg_s * ev.dt_s
-    pred_deg = ev.prediction_deg_s * ev.dt_s
-    scores = metrics.score(truth_deg, pred_deg, protocol.bin_edges_deg, seed=seed,
-                           n_boot=BOOTSTRAP_RESAMPLES).to_dict()
-    if ev.truth_omega_rad_s is not None and ev.prediction_omega_rad_s is not None:
-        to_deg = np.degrees(ev.dt_s)[:, None]
-        scores["axis"] = metrics.axis_errors(ev.truth_omega_rad_s * to_deg, ev.prediction_omega_rad_s * to_deg)
-    return scores
-
-
-def predictions_frame(ev: Evaluation, estimator: str, dataset: str, split: str) -> pd.DataFrame:
-    """The rows of predictions.csv for one job."""
-    frame = pd.DataFrame({
-        "estimator": estimator,
-        "dataset": dataset,
-        "split": split,
-        "pair_id": ev.pair_ids,
-        "dt_s": ev.dt_s,
-        "truth_deg_s": ev.truth_deg_s,
-        "prediction_deg_s": ev.prediction_deg_s,
-    })
-    for name, arr in (("truth", ev.truth_omega_rad_s), ("pred", ev.prediction_omega_rad_s)):
-        if arr is not None:
-            for i, axis in enumerate("xyz"):
-                frame[f"{name}_w{axis}_rad_s"] = arr[:, i]
-    return frame
-
-
-@dataclass
-class RunPlan:
-    """What ``run`` does: estimators x datasets under one protocol."""
-
-    estimators: list[Entry]
-    datasets: list[tuple[Entry, str | None]]
-    protocol: Protocol
-    out_dir: Path
-    limit: int | None = None
-    seed: int = 0
-    device: str = "cpu"
-    batch_size: int = 64
-    command: list[str] = field(default_factory=list)
-    #: Keyword arguments for estimator factories, by estimator name (``"*"``: every estimator),
-    #: e.g. ``{"*": {"profile": "cpu"}, "vgg-flow": {"weights": "w.pt"}}``. A factory gets only
-    #: those its signature names (see ``construct_estimator``).
-    estimator_options: dict[str, dict[str, Any]] = field(default_factory=dict)
-    #: Keep a dataset's test pairs in memory after the first estimator's pass, up to this
-    #: many MB, so the others do not render or decode them again (0: always stream).
-    pair_cache_mb: int = 2048
-    #: Where tasks run (``executors.create``): ``"local"``, ``"process"`` or ``"dask"``,
-    #: with ``workers`` (process pool or LocalCluster size) and ``scheduler`` (dask).
-    executor: str = "local"
-    workers: int | None = None
-    scheduler: str | None = None
-    #: Tries after a task's first failure (None: ``executors.DEFAULT_RETRIES``, none on local).
-    retries: int | None = None
-    #: Pairs per task, a multiple of ``batch_size`` (None: the whole split on local, about
-    #: four tasks per worker elsewhere).
-    shard_size: int | None = None
-    #: Threads for torch, OpenCV and hmbench's pool in this process (``hmbench.threads``;
-    #: None: leave this process's settings alone; the CLI's default is the CPU cores).
-    #: Pool workers of ``process``/``dask`` use one each.
-    threads: int | None = None
-    #: Continue the run already in ``out_dir`` (``hmbench.resume``) instead of replacing it.
-    resume: bool = False
-    #: Where learned estimators train (``--train-on``): this dataset's train split for
-    #: every dataset scored; None: each dataset's own.
-    train_on: tuple[Entry, str | None] | None = None
-
-
-class Reporter:
-    """What the runner tells the user as it goes; the CLI supplies a rich implementation."""
-
-    def job_started(self, estimator: str, dataset: str, phase: str, total: int | None) -> None: ...
-    def advance(self, n: int) -> None: ...
-    def tasks_done(self, done: int, total: int) -> None: ...
-    def job_finished(self, result: results.JobResult) -> None: ...
-    def message(self, text: str) -> None: ...
+from hmbench.reporter import Reporter
 
 
 def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
@@ -297,23 +217,6 @@ def _dataset_meta(dataset: Dataset, plan: RunPlan) -> dict[str, Any]:
             "test_pairs": dataset.count(TEST_SPLIT, plan.protocol, plan.limit), "seekable": dataset.seekable}
 
 
-def effective_retries(plan: RunPlan, executor: Executor) -> int:
-    """``plan.retries``, or the default: none in this process, ``executors.DEFAULT_RETRIES`` elsewhere."""
-    if plan.retries is not None:
-        return plan.retries
-    return 0 if executor.in_process else executors.DEFAULT_RETRIES
-
-
-def check_shard_size(plan: RunPlan) -> None:
-    """Shards are cut at batch boundaries, so every executor batches pairs the same way."""
-    size, batch = plan.shard_size, plan.batch_size
-    if size is not None and (size < 1 or size % batch):
-        multiple = max(1, -(-size // batch)) * batch
-        raise HmbenchError(f"--shard-size {size} is not a multiple of --batch-size {batch}",
-                           hint=f"shards are cut at batch boundaries so that every executor gives the same "
-                                f"predictions; e.g. --shard-size {multiple}")
-
-
 def run(plan: RunPlan, reporter: Reporter | None = None,
         executor: Executor | None = None) -> tuple[str, list[results.JobResult]]:
     """Run every job of the plan; returns the final status and the job results (a resumed
@@ -397,17 +300,3 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
         status = "failed"
     writer.finish(status)
     return status, done
-
-
-def parse_dataset_specs(spec: str) -> list[tuple[str, str | None]]:
-    """``"synthetic,recording:/data/x"`` -> ``[("synthetic", None), ("recording", "/data/x")]``."""
-    out: list[tuple[str, str | None]] = []
-    for raw in spec.split(","):
-        raw = raw.strip()
-        if not raw:
-            continue
-        name, sep, arg = raw.partition(":")
-        out.append((name, arg if sep else None))
-    if not out:
-        raise HmbenchError(f"no dataset named in {spec!r}", hint="e.g. --datasets synthetic")
-    return out

@@ -11,7 +11,7 @@ import click
 from rich.table import Table
 from rich.text import Text
 
-from hmbench.cli_output import err, out
+from hmbench.cli.output import err, out
 from hmbench.errors import HmbenchError
 
 @click.group("cache", invoke_without_command=True)

@@ -38,7 +38,7 @@ from rich.table import Table
 from rich.text import Text
 
 from hmbench.errors import HmbenchError
-from hmbench.metrics import Scores
+from hmbench.results.metrics import Scores
 from hmbench.results import JobResult
 from hmbench.protocol import PAPER, PAPER_BIN_COUNTS, PAPER_CITATION, PAPER_LABEL, Protocol
 

@@ -17,29 +17,26 @@ import uuid
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from hmbench import cache, executors, fitting, threads
+from hmbench import cache, threads
+from hmbench.engine import executors, fitting
 from hmbench.dataset import PREDICT_SPLIT, Dataset, open_pairs, wants_clip
 from hmbench.errors import HmbenchError
-from hmbench.evaluation import Evaluation, evaluate_batches
-from hmbench.executors import Executor
+from hmbench.engine.evaluation import Evaluation, evaluate_batches
+from hmbench.engine.executors import Executor
 from hmbench.protocol import Protocol
 from hmbench.registry import Entry, Registry
-from hmbench.shards import FittedState, ShardTask, auto_shard_size, plan_shards, run_shard
+from hmbench.engine.plan import RunPlan, effective_retries
+from hmbench.reporter import Reporter
+from hmbench.results.store import (PREDICT_BASE_COLUMNS as BASE_COLUMNS, PREDICT_DIRECTION_COLUMNS as DIRECTION_COLUMNS,
+                                   PREDICT_TAIL_COLUMNS as TAIL_COLUMNS, PREDICT_TRUTH_COLUMN as TRUTH_COLUMN)
+from hmbench.engine.shards import FittedState, ShardTask, auto_shard_size, plan_shards, run_shard
 
-if TYPE_CHECKING:
-    from hmbench.runner import Reporter, RunPlan
 
-#: The CSV's columns; ``wx/wy/wz`` only for estimators that give direction, ``truth_deg_s``
-#: only when a source has a sensor. The protocol's resolution closes every row.
-BASE_COLUMNS = ("source", "pair_id", "t0_s", "t1_s", "speed_deg_s")
-DIRECTION_COLUMNS = ("wx_rad_s", "wy_rad_s", "wz_rad_s")
-TRUTH_COLUMN = "truth_deg_s"
-TAIL_COLUMNS = ("estimator", "width_px", "height_px")
 _KINDS = ("a video file, a folder of frames (with frames.csv, or --fps), a recording directory "
           "(with recording.json) or a GoPro MP4")
 
@@ -190,8 +187,6 @@ def predict(plan: RunPlan, sources: Sequence[Source], write: Callable[[pd.DataFr
             cannot run on it (no camera, nothing to train on); while streaming, for a
             source that turns out unreadable (e.g. frames of mixed sizes).
     """
-    from hmbench.runner import Reporter, effective_retries
-
     reporter = reporter or Reporter()
     executor = executor or executors.LocalExecutor()
     if plan.threads is not None:

@@ -13,19 +13,20 @@ import shutil
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from hmbench import cache, options, threads
+from hmbench import cache, threads
+from hmbench.engine import options
 from hmbench.dataset import Dataset, dataset_label, open_pairs, wants_clip
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 from hmbench.registry import Entry
-from hmbench.shards import failure_text
+from hmbench.engine.plan import RunPlan
+from hmbench.engine.shards import failure_text
+from hmbench.reporter import Reporter
 
-if TYPE_CHECKING:  # the runner imports this module
-    from hmbench.runner import Reporter, RunPlan
 
 TRAIN_SPLIT = "train"
 
@@ -112,8 +113,6 @@ def train(plan: RunPlan, reporter: Reporter | None = None) -> list[dict[str, Any
     split. Returns one row per estimator x dataset: ``status`` (ok, skipped or failed),
     ``error``, and for ok rows ``fit_s``, ``fit_cache`` (hit or miss), ``fit_key``, ``fitted_dir``.
     """
-    from hmbench.runner import Reporter
-
     reporter = reporter or Reporter()
     if plan.threads is not None:
         threads.configure(plan.threads)

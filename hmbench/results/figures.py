@@ -32,7 +32,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
-from hmbench.leaderboard import DatasetGroup, FigureRef, dataset_groups
+from hmbench.results.leaderboard import DatasetGroup, FigureRef, dataset_groups
 from hmbench.protocol import Protocol
 from hmbench import results
 from hmbench.results import Run

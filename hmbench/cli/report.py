@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
-from hmbench.cli_output import err, out
+from hmbench.cli.output import err, out
 from hmbench.errors import HmbenchError
 
 def write_run_figures(out_dir: Path) -> bool:
@@ -23,7 +23,8 @@ def write_run_figures(out_dir: Path) -> bool:
         True when leaderboard.md was written (with the figures that could be drawn).
     """
     try:
-        from hmbench import figures, leaderboard, results
+        from hmbench.results import figures, leaderboard
+        from hmbench import results
 
         run_ = results.load(out_dir)
         refs = figures.write_figures([(None, run_)], out_dir / "figures", out_dir,
@@ -56,7 +57,8 @@ def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, 
 
     Runs must share one protocol; rows of several runs are named ESTIMATOR (RUN).
     """
-    from hmbench import leaderboard, results
+    from hmbench.results import leaderboard
+    from hmbench import results
 
     if with_figures and out_path is None:
         raise HmbenchError("--figures needs --out: the figures are written next to the report",
@@ -68,7 +70,7 @@ def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, 
     if out_path is not None:
         out_path.parent.mkdir(parents=True, exist_ok=True)
         if with_figures is not False:
-            from hmbench import figures
+            from hmbench.results import figures
 
             figure_refs = figures.write_figures(list(zip(tags, runs)), out_path.parent / f"{out_path.stem}-figures",
                                                 out_path.parent, log=lambda text: err.print(text, highlight=False))
@@ -94,7 +96,7 @@ def compare(base_run: Path, new_run: Path, fail_specs: tuple[str, ...], as_json:
     Refuses runs that scored different pairs (protocol, dataset fingerprint, --limit); warns
     when machines, thread counts or library versions differ, since timings then do not compare.
     """
-    from hmbench import compare as compare_mod
+    from hmbench.results import compare as compare_mod
     from hmbench import results
 
     thresholds = compare_mod.parse_fail(fail_specs)

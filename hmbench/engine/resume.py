@@ -14,7 +14,9 @@ from pathlib import Path
 from typing import Any
 
 import hmbench
-from hmbench import options, results
+from hmbench.engine import options
+from hmbench.engine.plan import RunPlan
+from hmbench import results
 from hmbench.dataset import Dataset, dataset_label
 from hmbench.errors import HmbenchError
 
@@ -44,12 +46,12 @@ def recorded_arguments(meta: dict[str, Any], run_file: Path) -> list[str]:
     return command[2:]
 
 
-def check_unchanged(plan: Any, meta: dict[str, Any], run_file: Path,
+def check_unchanged(plan: RunPlan, meta: dict[str, Any], run_file: Path,
                     train_dataset: Dataset | None = None) -> dict[str, Dataset]:
     """Refuse to resume when what made the kept jobs' numbers has changed.
 
     Args:
-        plan: the resumed ``runner.RunPlan`` (its estimators, datasets and options).
+        plan: the resumed ``RunPlan`` (its estimators, datasets and options).
         meta: the run.json document being resumed; run_file: its path, for messages.
         train_dataset: the opened ``--train-on`` dataset, if the run has one.
 

@@ -35,8 +35,8 @@ import numpy as np
 from hmbench.dataset import Dataset, open_pairs, open_range
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
-from hmbench.evaluation import Evaluation, InvalidPredictions, RaisedPairs, evaluate
-from hmbench.executors import TaskError, TaskInterrupted
+from hmbench.engine.evaluation import Evaluation, InvalidPredictions, RaisedPairs, evaluate
+from hmbench.engine.executors import TaskError, TaskInterrupted
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 from hmbench.results import atomic_write_bytes, atomic_write_json, json_safe

@@ -33,7 +33,8 @@ import pandas as pd
 
 import hmbench
 from hmbench.errors import HmbenchError
-from hmbench.metrics import Scores
+from hmbench.files import atomic_write_bytes, atomic_write_json, atomic_write_text, json_safe  # noqa: F401 (re-exported)
+from hmbench.results.metrics import Scores
 from hmbench.protocol import Protocol
 
 SCHEMA_VERSION = 1
@@ -45,6 +46,12 @@ PREDICTION_COLUMNS = ("estimator", "dataset", "split", "pair_id", "dt_s", "truth
 OMEGA_COLUMNS = tuple(f"{who}_w{axis}_rad_s" for who in ("truth", "pred") for axis in "xyz")
 CSV_COLUMNS = (*PREDICTION_COLUMNS, *OMEGA_COLUMNS)
 FINAL_STATUSES = ("complete", "failed", "interrupted")
+#: ``hmbench predict``'s CSV: these columns, ``wx/wy/wz`` only for estimators that give direction,
+#: ``truth_deg_s`` only when a source has a sensor; the protocol's resolution closes every row.
+PREDICT_BASE_COLUMNS = ("source", "pair_id", "t0_s", "t1_s", "speed_deg_s")
+PREDICT_DIRECTION_COLUMNS = ("wx_rad_s", "wy_rad_s", "wz_rad_s")
+PREDICT_TRUTH_COLUMN = "truth_deg_s"
+PREDICT_TAIL_COLUMNS = ("estimator", "width_px", "height_px")
 _REQUIRED_RUN_KEYS = ("schema_version", "status", "protocol", "datasets", "results")
 _REQUIRED_JOB_KEYS = ("estimator", "dataset", "status")
 _WRITER_KEYS = ("schema_version", "hmbench_version", "created", "finished", "status", "results", "predictions_bytes",
@@ -135,57 +142,6 @@ class JobResult:
             return cls(**{k: v for k, v in job.items() if k in known})
         except (TypeError, ValueError) as exc:
             raise HmbenchError(f"{where} is malformed: {exc}", hint=rerun) from None
-
-
-def json_safe(obj: Any) -> Any:
-    """``obj`` with NaN/inf floats as None, numpy values as Python ones, tuples and Paths as lists and str."""
-    if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return json_safe(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` (UTF-8) so that ``path`` holds either its old content or all of the new."""
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` so that ``path`` holds either its old content or all of the new."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; results are for sharing
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def atomic_write_json(path: Path, obj: Any) -> None:
-    """Write ``obj`` as indented JSON, atomically; NaN and inf become null."""
-    atomic_write_text(path, json.dumps(json_safe(obj), indent=2, ensure_ascii=False, allow_nan=False) + "\n")
 
 
 def _now() -> str:

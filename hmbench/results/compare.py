@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hmbench.errors import HmbenchError
-from hmbench.leaderboard import require_same_protocol
+from hmbench.results.leaderboard import require_same_protocol
 from hmbench.results import RUN_FILE, Run
 
 METRICS = ("wme", "speed")

@@ -1,8 +1,8 @@
 """``hmbench predict PATH... --estimator NAME``: head speed of the user's own footage, as CSV.
 
-The command takes ``run``'s shared options (declared once in ``cli``: protocol, seed,
+The command takes ``run``'s shared options (declared once in ``cli.options``: protocol, seed,
 device, ``--option``, ``--train-on``, ``--weights``, executors, plugins' run options) and
-builds the same ``RunPlan`` with ``cli._plan``; ``prediction`` does the work. Rows are
+builds the same ``RunPlan`` with ``cli.options.make_plan``; ``prediction`` does the work. Rows are
 streamed to stdout, or to a temporary file beside ``--out`` that is renamed into place
 only when every pair is done, so a failure leaves no half-written CSV. ``hmbench.predict``
 (``hmbench.api``) runs the same body from Python.
@@ -19,46 +19,46 @@ from typing import IO, Any
 import click
 import pandas as pd
 
-from hmbench import results
-from hmbench.cli import _RUN_ONLY, _RUN_OPTIONS, _SHARED, _Option, _plan, _with, main
-from hmbench.cli_output import RichReporter, err, progress
+from hmbench import files
+from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, Option, make_plan, with_options
+from hmbench.cli.output import RichReporter, err, progress
 
 #: ``run``'s shared options that predict takes: all but --datasets (the PATHs say what to read).
-_FROM_SHARED = tuple(o for o in _SHARED if "--datasets" not in o.flags)
-_FROM_RUN = tuple(o for o in _RUN_ONLY if o.flags[0] in
+_FROM_SHARED = tuple(o for o in SHARED if "--datasets" not in o.flags)
+_FROM_RUN = tuple(o for o in RUN_ONLY if o.flags[0] in
                   ("--weights", "--batch-size", "--executor", "--workers", "--scheduler", "--retries", "--shard-size"))
 #: Where run trains by default: the example a learned estimator's error gives for --train-on.
-_DEFAULT_DATASETS = ",".join(next(o for o in _SHARED if "--datasets" in o.flags).attrs["default"])
+_DEFAULT_DATASETS = ",".join(next(o for o in SHARED if "--datasets" in o.flags).attrs["default"])
 
 _PREDICT_ONLY = (
-    _Option("--estimator", "-e", required=True, metavar="NAME", help="the estimator to run (see hmbench list)"),
-    _Option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="FILE.csv",
+    Option("--estimator", "-e", required=True, metavar="NAME", help="the estimator to run (see hmbench list)"),
+    Option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="FILE.csv",
             help="write the CSV here, atomically  [default: stdout]"),
-    _Option("--plot", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="FILE.png",
+    Option("--plot", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="FILE.png",
             help="also draw head speed over time (with the sensor's truth, where there is one)"),
-    _Option("--camera", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+    Option("--camera", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
             metavar="camera.json", help="intrinsics: width, height and fx, fy, cx, cy (or hfov_deg); over the "
                                         "source's own"),
-    _Option("--hfov", type=click.FloatRange(0, 180, min_open=True, max_open=True), default=None, metavar="DEG",
+    Option("--hfov", type=click.FloatRange(0, 180, min_open=True, max_open=True), default=None, metavar="DEG",
             help="horizontal field of view of a centred pinhole camera; over the source's own"),
-    _Option("--fps", type=click.FloatRange(0, min_open=True), default=None, metavar="N",
+    Option("--fps", type=click.FloatRange(0, min_open=True), default=None, metavar="N",
             help="frame rate of a folder of frames that has no frames.csv"),
-    _Option("--stride", type=click.IntRange(min=1), default=1, show_default=True,
+    Option("--stride", type=click.IntRange(min=1), default=1, show_default=True,
             help="frames between the first frames of consecutive pairs (1: every frame starts a pair)"),
 )
 #: Plugins' run options, less any that would take one of predict's own flags or keywords (a
 #: plugin's ``camera`` keyword would swallow predict's --camera).
 _OWN_FLAGS = {f for opt in _PREDICT_ONLY for f in opt.flags}
 _OWN_KEYWORDS = {click.Option(list(opt.decls), **opt.attrs).name for opt in _PREDICT_ONLY}
-_PLUGIN_OPTIONS = [o for o in _RUN_OPTIONS if o.flag not in _OWN_FLAGS and o.keyword not in _OWN_KEYWORDS]
+_PLUGIN_OPTIONS = [o for o in RUN_OPTIONS if o.flag not in _OWN_FLAGS and o.keyword not in _OWN_KEYWORDS]
 
 
-@main.command("predict")
+@click.command("predict")
 @click.argument("paths", nargs=-1, required=True, metavar="PATH...")
-@_with(_PREDICT_ONLY)
-@_with(_FROM_RUN)
-@_with(_FROM_SHARED)
-@_with(_PLUGIN_OPTIONS)
+@with_options(_PREDICT_ONLY)
+@with_options(_FROM_RUN)
+@with_options(_FROM_SHARED)
+@with_options(_PLUGIN_OPTIONS)
 def predict(**params: Any) -> None:
     """Estimate head speed for every pair of your own footage: no IMU needed.
 
@@ -76,7 +76,9 @@ def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
 
     ``keep``: return the rows as a DataFrame, and write a CSV only to ``out`` (never stdout).
     """
-    from hmbench import executors, plugins, prediction, runner
+    from hmbench.engine import executors, prediction
+    from hmbench.engine.plan import check_shard_size
+    from hmbench import plugins
 
     paths, name = params.pop("paths"), params.pop("estimator")
     out_path, plot = params.pop("out"), params.pop("plot")
@@ -90,9 +92,9 @@ def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
     sources = [prediction.open_source(str(p), registry, query) for p in paths]
     executor, workers, scheduler = params.pop("executor"), params.pop("workers"), params.pop("scheduler")
     run_fields = {key: params.pop(key) for key in ("batch_size", "retries", "shard_size")}
-    plan = _plan(params, [entry], datasets=[(s.entry, s.arg) for s in sources], out_dir=Path("."),
+    plan = make_plan(params, [entry], datasets=[(s.entry, s.arg) for s in sources], out_dir=Path("."),
                  executor=executor, workers=workers, scheduler=scheduler, **run_fields)
-    runner.check_shard_size(plan)
+    check_shard_size(plan)
     train_hint = (f"give --weights PATH (a checkpoint), or --train-on DATASET to use the state `hmbench train "
                   f"{name} --datasets DATASET` cached (it trains first when nothing is), e.g. --train-on "
                   f"{_DEFAULT_DATASETS}")
@@ -108,7 +110,7 @@ def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
                                reporter=RichReporter(bars), executor=pool, train_hint=train_hint)
     frame = pd.concat(kept, ignore_index=True) if kept else pd.DataFrame(columns=csv.columns)
     if plot is not None:
-        from hmbench import predict_figure
+        from hmbench.results import predict_figure
 
         plot.parent.mkdir(parents=True, exist_ok=True)
         predict_figure.write_plot(frame, name, plot)
@@ -159,7 +161,7 @@ class _CsvOut:
         finally:
             self._file.close()
         if exc_type is None:
-            os.chmod(self._tmp, 0o666 & ~results._umask())  # mkstemp makes 0600; results are for sharing
+            os.chmod(self._tmp, 0o666 & ~files.umask())  # mkstemp makes 0600; results are for sharing
             os.replace(self._tmp, self.path)
         else:
             Path(self._tmp).unlink(missing_ok=True)

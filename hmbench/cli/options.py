@@ -1,0 +1,177 @@
+"""The options ``run``, ``train`` and ``predict`` share, declared once, and the plan made of them.
+
+``SHARED`` are the options of ``run`` and ``train`` (what a plan is made of), ``RUN_ONLY``
+those of ``run`` alone; ``predict`` takes most of both. ``RUN_OPTIONS`` are the options
+plugins registered (``hookspecs.register_run_options``). ``make_plan`` turns a command's
+parameters into a ``RunPlan``; ``given_arguments`` is what run.json records of a command
+line, so that ``--resume`` can parse it again.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import click
+
+from hmbench.engine.plan import RunPlan
+from hmbench.errors import HmbenchError
+from hmbench.protocol import from_command_line
+from hmbench.registry import Entry
+
+
+class Option:
+    """A click option kept as data, so commands declare shared options once and plugin options
+    can be checked against them."""
+
+    def __init__(self, *decls: str, **attrs: Any):
+        self.decls, self.attrs = decls, attrs
+        self.flags = [d for d in decls if d.startswith("-")]
+
+    def __call__(self, fn: Any) -> Any:
+        return click.option(*self.decls, **self.attrs)(fn)
+
+
+#: Options ``run`` and ``train`` share: what the plan is made of.
+SHARED = (
+    Option("--datasets", "-d", multiple=True, default=("synthetic",), show_default=True,
+           help="comma-separated NAME[:ARG]; repeat -d for more (-d a -d b is -d a,b)"),
+    Option("--limit", type=click.IntRange(min=1), default=None,
+           help="at most N pairs per split (quick runs; part of the trained state's cache key)"),
+    Option("--seed", type=int, default=0, show_default=True, help="seed of the estimators (and of run's bootstrap)"),
+    Option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True),
+    Option("--frame-step", type=click.IntRange(min=1), default=5, show_default=True, help="Δt in frames"),
+    Option("--resolution", default="128x128", show_default=True, help="WIDTHxHEIGHT frames are resized to"),
+    Option("--profile", default=None, metavar="NAME",
+           help="training profile of the learned estimators that take one (see their docs)  "
+                "[default: each estimator's own]"),
+    Option("--option", "estimator_option", multiple=True, metavar="NAME.KEY=VALUE",
+           help="an option for one estimator, e.g. kornia-rotation.assume_hfov_deg=70 (repeatable; "
+                "VALUE is read as JSON when it parses, else as text)"),
+    Option("--threads", type=click.IntRange(min=1), default=None, metavar="N",
+           help="threads for torch, OpenCV and hmbench's own pool together  [default: the CPU cores]"),
+    Option("--train-on", default=None, metavar="NAME[:ARG]",
+           help="learned estimators train on this dataset's train split, then are scored on each --datasets "
+                "test split (e.g. --train-on synthetic -d gopro:clip.mp4)  [default: each dataset its own]"),
+)
+#: Options of ``run`` alone.
+RUN_ONLY = (
+    Option("--estimators", "-e", default="all", show_default=True, help="all, or comma-separated names"),
+    Option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+           help="results directory [default: results/<timestamp>]"),
+    Option("--weights", multiple=True, metavar="[NAME=]PATH",
+           help="use this checkpoint instead of training; NAME=PATH for one estimator (repeatable)"),
+    Option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True),
+    Option("--pair-cache-mb", type=click.IntRange(min=0), default=2048, show_default=True,
+           help="MB: keep a test split this small in memory after the first estimator, and up to as much of the "
+                "flows the estimators share (0: stream every time, share nothing)"),
+    Option("--executor", type=click.Choice(["local", "process", "dask"]), default="local", show_default=True,
+           help="where the estimate tasks run: this process, a local process pool, or a Dask cluster"),
+    Option("--workers", type=click.IntRange(min=1), default=None,
+           help="processes for --executor process or dask --scheduler local  [default: CPU cores]"),
+    Option("--scheduler", default=None, metavar="ADDRESS",
+           help="--executor dask: a running scheduler (tcp://HOST:8786), or local for a LocalCluster"),
+    Option("--retries", type=click.IntRange(min=0), default=None,
+           help="tries after a task fails before it is recorded as failed  [default: 2; 0 on local]"),
+    Option("--shard-size", type=click.IntRange(min=1), default=None, metavar="PAIRS",
+           help="pairs per task, a multiple of --batch-size  [default: whole split on local, "
+                "about 4 tasks per worker otherwise]"),
+    Option("--resume", "resume_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+           metavar="RUN_DIR", help="finish an interrupted or partly failed run with its own command: finished "
+                                   "jobs are kept, the rest run (give no other option)"),
+)
+
+
+def _plugin_run_options() -> list[Any]:
+    """The run options plugins registered (``hookspecs.register_run_options``); they must not
+    take the flags of ``run`` or ``train`` themselves."""
+    from hmbench import plugins
+
+    own = {opt for command in (RUN_ONLY, SHARED) for decorator in command for opt in decorator.flags}
+    return plugins.run_options(reserved=own)
+
+
+#: The options plugins registered for ``run``, ``train`` and ``predict``.
+RUN_OPTIONS = _plugin_run_options()
+
+
+def with_options(options: Iterable[Any]) -> Callable[[Any], Any]:
+    """A decorator adding ``options`` (``Option``s, or plugins' ``RunOption``s) to a command."""
+    def decorate(fn: Any) -> Any:
+        for option in reversed(list(options)):
+            if isinstance(option, Option):
+                fn = option(fn)
+            else:
+                kind = click.Path(exists=True, dir_okay=False) if option.path else str
+                fn = click.option(option.flag, option.keyword, type=kind, default=None, metavar=option.metavar,
+                                  help=f"{option.help} (plugin {option.plugin})")(fn)
+        return fn
+    return decorate
+
+
+def make_plan(params: dict[str, Any], entries: list[Entry], datasets: list[tuple[Entry, str | None]] | None = None,
+              **run_fields: Any) -> RunPlan:
+    """The ``RunPlan`` of ``run``/``train``/``predict`` from the shared options in ``params``
+    (consumed), for the selected estimator ``entries``; ``run_fields`` are the run's own
+    fields. ``datasets``: (entry, ARG) pairs for a command without ``--datasets`` (predict's PATHs)."""
+    from hmbench import threads as budget
+    from hmbench.engine import options
+
+    device = params.pop("device")
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise HmbenchError("--device cuda was given but torch sees no CUDA device",
+                               hint="install a CUDA build of torch, or use --device cpu")
+    protocol = from_command_line(params.pop("frame_step"), params.pop("resolution"))
+    seed, threads, train_on = params.pop("seed"), params.pop("threads"), params.pop("train_on")
+    if train_on is not None:
+        trains = dataset_entries(train_on)
+        if len(trains) != 1:
+            raise HmbenchError(f"--train-on {train_on} names {len(trains)} datasets; training uses one",
+                               hint="e.g. --train-on synthetic")
+        run_fields["train_on"] = trains[0]
+    estimator_options = options.from_command_line(
+        entries, seed=seed, profile=params.pop("profile"), named=params.pop("estimator_option"),
+        weights=params.pop("weights", ()), shared={o.keyword: params.pop(o.keyword) for o in RUN_OPTIONS})
+    if datasets is None:
+        datasets = dataset_entries(params.pop("datasets"))
+    return RunPlan(estimators=entries, datasets=datasets, protocol=protocol, limit=params.pop("limit"), seed=seed,
+                   device=device, estimator_options=estimator_options,
+                   threads=budget.usable_cores() if threads is None else threads, **run_fields)
+
+
+def dataset_entries(datasets: str | Sequence[str]) -> list[tuple[Entry, str | None]]:
+    """``--datasets NAME[:ARG],...`` (once or repeated) -> (registry entry, ARG) per dataset;
+    unknown names fail here."""
+    from hmbench import plugins
+    from hmbench.engine.plan import parse_dataset_specs
+
+    if not isinstance(datasets, str):  # -d given several times: each adds its datasets
+        datasets = ",".join(datasets)
+    registry = plugins.dataset_registry()
+    return [(registry.get(name), arg) for name, arg in parse_dataset_specs(datasets)]
+
+
+def given_options(ctx: click.Context) -> list[click.Option]:
+    """The options of this command the user gave (not left at their defaults)."""
+    return [p for p in ctx.command.params if isinstance(p, click.Option) and p.name is not None
+            and ctx.get_parameter_source(p.name) is not click.core.ParameterSource.DEFAULT]
+
+
+def given_arguments(ctx: click.Context) -> list[str]:
+    """The options the user gave this command, as arguments that reproduce it (what run.json
+    records, and ``--resume`` parses again; sys.argv is not the command when called from Python)."""
+    args: list[str] = []
+    for param in given_options(ctx):
+        assert param.name is not None
+        value = ctx.params[param.name]
+        if param.is_flag:
+            args += [param.opts[0]] if value else list(param.secondary_opts[:1])
+        elif param.multiple:
+            args += [a for v in value for a in (param.opts[0], str(v))]
+        elif value is not None:
+            args += [param.opts[0], str(value)]
+    return args
