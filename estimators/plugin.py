@@ -49,14 +49,14 @@ def register_estimators(register):
 
 @hmbench.hookimpl
 def register_run_options(register):
-    register("--flownet-weights", "flownet_weights", metavar="PATH", path=True,
+    register("--flownet-weights", "flownet_weights", metavar="PATH", path=True, training=True,
              help="FlowNetS weights (a state dict, see hmbench_estimators.cnn.flownet) for the flownet-* "
                   "estimators instead of hmbench's own pretraining")
     # The three departures from the paper that make the learned estimators transfer to real
     # footage (README, "Trained on synthetic, scored on real footage"); each defaults to the paper.
-    register("--speed-loss", "speed_loss", metavar="linear|log",
+    register("--speed-loss", "speed_loss", metavar="linear|log", training=True,
              help="training loss of the learned estimators: linear (the paper's) or log (precise near still)")
-    register("--natural-share", "natural_share", metavar="SHARE",
+    register("--natural-share", "natural_share", metavar="SHARE", training=True,
              help="share in [0, 1) of each training epoch drawn at the train split's own speed distribution "
                   "(0, the paper's: evenly per 5° bin)")
     register("--input-camera", "input_camera", metavar="native|canonical",

@@ -84,6 +84,16 @@ class Estimator:
                 limit), for data derived from it that several estimators can share.
         """
 
+    def typical_fit_s(self, profile: str) -> float | None:
+        """Seconds ``fit`` takes with this configuration on hmbench's reference machine (optional).
+
+        Only for the cost notice before the first training on a machine (``hmbench run``,
+        ``--dry-run``; ``hmbench.engine.rates`` scales it to this machine's speed); once a fit
+        ran here, its measured time is used instead. ``profile``: the training profile
+        (``"-"`` for an estimator without profiles). None (the default): unknown.
+        """
+        return None
+
     def estimate(self, pair: Pair) -> float:
         """Angular head speed in deg/s for one pair (no truth attached); NaN if unknown."""
         raise NotImplementedError(f"estimator {self.name!r} implements neither estimate() nor estimate_batch()")

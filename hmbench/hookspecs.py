@@ -78,7 +78,7 @@ def register_commands(cli: Any) -> None:
 class RegisterRunOption(TypingProtocol):
     """The callback ``register_run_options`` receives.
 
-    ``register(flag, keyword, help, *, metavar="VALUE", path=False)``
+    ``register(flag, keyword, help, *, metavar="VALUE", path=False, training=False)``
 
     Args:
         flag: the option as users type it, e.g. ``"--flownet-weights"``; unique across
@@ -87,10 +87,13 @@ class RegisterRunOption(TypingProtocol):
         help: one line for ``--help``.
         metavar: how ``--help`` names the value.
         path: True when the value is a file that must exist (checked before anything runs).
+        training: True when the option changes only how an estimator trains (a loss, a
+            pretrained start): ``hmbench predict`` then accepts it only to find a training
+            that ``hmbench train`` cached, and leaves it out of its ``--help``.
     """
 
     def __call__(self, flag: str, keyword: str, help: str, *, metavar: str = "VALUE",
-                 path: bool = False) -> None: ...
+                 path: bool = False, training: bool = False) -> None: ...
 
 
 @hookspec

@@ -142,6 +142,8 @@ class RunOption:
     metavar: str
     path: bool
     plugin: str
+    #: Changes only how estimators train (``hookspecs.RegisterRunOption``).
+    training: bool = False
 
 
 def run_options(reserved: Collection[str] = ()) -> list[RunOption]:
@@ -153,12 +155,13 @@ def run_options(reserved: Collection[str] = ()) -> list[RunOption]:
         info = _infos.get(impl.plugin_name)
         distribution = info.distribution if info else impl.plugin_name
 
-        def register(flag: str, keyword: str, help: str, *, metavar: str = "VALUE", path: bool = False) -> None:
+        def register(flag: str, keyword: str, help: str, *, metavar: str = "VALUE", path: bool = False,
+                     training: bool = False) -> None:
             taken = set(reserved) | {o.flag for o in found}
             if not (flag.startswith("--") and len(flag) > 2) or flag in taken or not keyword.isidentifier():
                 why = "is taken" if flag in taken else "is not --NAME with a keyword that is a Python name"
                 raise ValueError(f"run option {flag!r} ({keyword!r}) {why}")
-            found.append(RunOption(flag, keyword, help, metavar, path, distribution))
+            found.append(RunOption(flag, keyword, help, metavar, path, distribution, training))
 
         try:
             impl.function(register=register)

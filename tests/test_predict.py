@@ -218,7 +218,7 @@ def test_predict_returns_the_csv_columns_and_writes_out_when_asked(footage, tmp_
 
 def test_run_returns_the_loaded_results(tmp_path):
     run = hmbench.run(estimators=["zero"], datasets="synthetic:lab:test_pairs=16", limit=16,
-                      out_dir=tmp_path / "run")
+                      out=tmp_path / "run")
     assert list(run.results["estimator"]) == ["zero"] and len(run.predictions) == 16
     assert json.loads((tmp_path / "run" / "run.json").read_text())["command"][:2] == ["hmbench", "run"]
 
@@ -300,7 +300,8 @@ def test_a_path_nothing_reads_or_that_does_not_exist(tmp_path):
 def test_run_refuses_the_video_adapter_with_a_pointer_to_predict(footage, tmp_path):
     result = CliRunner().invoke(main, ["run", "-e", "zero", "-d", f"video:{footage['clip']}",
                                        "--out", str(tmp_path / "r")])
-    assert result.exit_code == 1 and "hmbench predict" in result.output
+    assert result.exit_code == 2 and "hmbench predict" in result.output  # refused before the run starts
+    assert not (tmp_path / "r").exists()
 
 
 def test_a_video_too_short_for_one_pair(footage, tmp_path):

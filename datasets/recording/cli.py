@@ -31,11 +31,16 @@ def sync(path: Path, write: bool, force: bool, max_offset_s: float, start_s: flo
     --fit-camera the camera's focal length.
 
     Correlates the image's rotation speed (optical flow) with the sensor's over candidate
-    offsets and prints the best (``time_offset_s``: t_video = t_sensor - offset) with Pearson's
+    offsets and prints the best (time_offset_s: t_video = t_sensor - offset) with Pearson's
     r at the peak and its margin over the next peak. PATH is a recording directory, a
     directory of recordings, or a GoPro MP4. --fit-camera then finds, at that offset, the
     focal length (square pixels) under which the gyro's rotations best predict the flow, and
     --write stores it as camera.json (a recording) or NAME.camera.json beside a GoPro file.
+
+    \b
+    Examples:
+      hmbench sync recordings/walk01                    # print the offset and its verdict
+      hmbench sync clip.mp4 --fit-camera --write        # a GoPro file: offset and focal length
     """
     from rich.console import Console
     from rich.table import Table

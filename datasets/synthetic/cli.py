@@ -25,7 +25,7 @@ def _open(spec: str):
 
 _common = [
     click.argument("dataset", default="synthetic"),
-    click.option("--split", type=SPLITS, default="test", show_default=True),
+    click.option("--split", type=SPLITS, default="test", show_default=True, help="which split's pairs"),
     click.option("--frame-step", type=click.IntRange(min=1), default=5, show_default=True, help="Δt in frames"),
     click.option("--resolution", default="128x128", show_default=True, help="WIDTHxHEIGHT"),
 ]
@@ -40,12 +40,17 @@ def _with_common(fn):
 @click.command("export")
 @_with_common
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="at most N pairs")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="folder for the recording (frames, recording.json, camera, flow, truth)")
 def export(dataset: str, split: str, frame_step: int, resolution: str, limit: int | None, out_dir: Path) -> None:
     """Write synthetic pairs in the recording format (frames, orientation, camera, flow, truth).
 
     DATASET is synthetic[:PRESET[:key=value...]]; the result reads back with
     --datasets recording:OUT.
+
+    \b
+    Example:
+      hmbench export synthetic:textured --split test --limit 200 --out /tmp/textured
     """
     from hmbench_datasets.synthetic.export import export_recording
 
@@ -58,10 +63,16 @@ def export(dataset: str, split: str, frame_step: int, resolution: str, limit: in
 @click.option("--pairs", "n_pairs", type=click.IntRange(min=1, max=12), default=6, show_default=True,
               help="pairs in the montage")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="histogram of the first N pairs only")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True)
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="folder for the montage and histogram PNGs")
 def inspect(dataset: str, split: str, frame_step: int, resolution: str, n_pairs: int, limit: int | None,
             out_dir: Path) -> None:
-    """Write a montage of sample pairs (frames, flow, hand masks) and the speed histogram (Fig. 2a)."""
+    """Write a montage of sample pairs (frames, flow, hand masks) and the speed histogram (Fig. 2a).
+
+    \b
+    Example:
+      hmbench inspect synthetic:lab --pairs 6 --out /tmp/lab-pictures
+    """
     from hmbench_datasets.synthetic.inspect import write_montage, write_speed_histogram
 
     ds, protocol = _open(dataset), from_command_line(frame_step, resolution)

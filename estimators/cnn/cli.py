@@ -11,7 +11,12 @@ import click
 
 @click.group()
 def pretrain() -> None:
-    """Pretrain networks that learned estimators start from (cached; shared by them)."""
+    """Pretrain networks that learned estimators start from (cached; shared by them).
+
+    \b
+    Example:
+      hmbench pretrain flownet --profile cpu
+    """
 
 
 @pretrain.command("flownet")
@@ -22,8 +27,12 @@ def pretrain() -> None:
 def pretrain_flownet(profile: str, seed: int, force: bool, as_json: bool) -> None:
     """Pretrain FlowNetS on the synthetic generator's exact flow; print held-out endpoint errors.
 
-    ``flownet-last``, ``flownet-finetune`` and ``flownet-only`` with the same --profile and
-    --seed then start from these weights (see hmbench_estimators.cnn.pretrain).
+    flownet-last, flownet-finetune and flownet-only with the same --profile and --seed then
+    start from these weights (see hmbench_estimators.cnn.pretrain).
+
+    \b
+    Example:
+      hmbench pretrain flownet --profile cpu --seed 0
     """
     from rich.console import Console
     from rich.table import Table
@@ -53,26 +62,37 @@ def pretrain_flownet(profile: str, seed: int, force: bool, as_json: bool) -> Non
 
 @click.group()
 def figure() -> None:
-    """Figures that need trained estimators."""
+    """Figures that need trained estimators.
+
+    \b
+    Example:
+      hmbench figure flow-difference --limit 2000 --out figures/flow-difference.png
+    """
 
 
 @figure.command("flow-difference")
 @click.option("--datasets", "-d", "dataset_spec", default="synthetic", show_default=True, help="NAME[:ARG]")
-@click.option("--profile", default="cpu", show_default=True, metavar="NAME")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--profile", default="cpu", show_default=True, metavar="NAME",
+              help="the training profile the two estimators were trained with")
+@click.option("--seed", type=int, default=0, show_default=True, help="the seed they were trained with")
 @click.option("--limit", type=click.IntRange(min=1), default=None, help="at most N test pairs")
 @click.option("--train-limit", type=click.IntRange(min=1), default=None,
               help="the --limit the two estimators were trained with (keys their cached state)")
-@click.option("--frame-step", type=click.IntRange(min=1), default=5, show_default=True)
-@click.option("--resolution", default="128x128", show_default=True)
+@click.option("--frame-step", type=click.IntRange(min=1), default=5, show_default=True,
+              help="Δt in frames, as trained")
+@click.option("--resolution", default="128x128", show_default=True, help="WIDTHxHEIGHT, as trained")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=Path("figures/flow-difference.png"), show_default=True)
+              default=Path("figures/flow-difference.png"), show_default=True, help="the PNG to write")
 def flow_difference_cmd(dataset_spec: str, profile: str, seed: int, limit: int | None, train_limit: int | None,
                         frame_step: int, resolution: str, out_path: Path) -> None:
     """Heatmap of the mean |flow| of flownet-only minus flownet-last over the test split (Fig. 4c).
 
     Uses the two estimators' cached fitted state (hmbench train flownet-last,flownet-only
     with the same options first).
+
+    \b
+    Example:
+      hmbench figure flow-difference --limit 2000 --out figures/flow-difference.png
     """
     from hmbench import cache, plugins
     from hmbench.engine import fitting, runner

@@ -6,8 +6,8 @@ calls them too, with parameters click has converted and checked as on the comman
 
 from __future__ import annotations
 
+import dataclasses
 import os
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,10 @@ from hmbench.cli.output import RichReporter, err, out, progress
 from hmbench.cli.report import write_run_figures
 from hmbench.errors import HmbenchError, RunFailed
 
+#: Flags about this invocation, not the run: run.json's command leaves them out, so --resume
+#: never replays them.
+_INVOCATION_ONLY = ("--overwrite", "--dry-run")
+
 
 @click.command()
 @with_options(RUN_ONLY)
@@ -29,21 +33,39 @@ from hmbench.errors import HmbenchError, RunFailed
 def run(**params: Any) -> None:
     """Run estimators on datasets and score them the way the paper does.
 
-    Learned estimators train on the train split first, unless their fitted state is in the
-    cache (see ``hmbench train``) or ``--weights`` names a checkpoint. With ``--executor
-    process`` or ``dask`` the test split is cut into shards that run in parallel; the
-    predictions are the same as with ``local``. ``--resume RUN_DIR`` continues a run that
-    was interrupted or had failed jobs.
+    Every estimator runs on each dataset's test split; the terminal shows one leaderboard
+    per dataset, and the results folder (--out) holds run.json, predictions.csv and
+    leaderboard.md. Learned estimators train on the train split first unless their fitted
+    state is in the cache (see hmbench train) or --weights names a checkpoint; the run says
+    which will train, and about how long that takes, before it starts. Everything given is
+    checked before the results folder is made. With --executor process or dask the test
+    split is cut into shards that run in parallel, with the same predictions.
+
+    \b
+    Examples:
+      hmbench run -e zero,linreg,homography                  # the paper's baselines, synthetic lab
+      hmbench run -e kornia-rotation -d synthetic:textured --out results/textured
+      hmbench run --dry-run                                  # what `run` would train and run, and how long
+      hmbench run --resume results/textured                  # finish an interrupted run
     """
     ctx = click.get_current_context()
     resume_dir = params.pop("resume_dir")
     if resume_dir is not None:
-        return resume_run(ctx, resume_dir)
-    run_new(params, command=["hmbench", "run", *given_arguments(ctx)])
+        resume_run(ctx, resume_dir)
+        return
+    run_new(params, command=["hmbench", "run", *recorded_arguments(ctx)])
 
 
-def resume_run(ctx: click.Context, run_dir: Path) -> None:
-    """``run --resume RUN_DIR``: the recorded command again, in its own working directory."""
+def recorded_arguments(ctx: click.Context) -> list[str]:
+    """The arguments run.json records of this ``hmbench run`` (what ``--resume`` parses again)."""
+    return [a for a in given_arguments(ctx) if a not in _INVOCATION_ONLY]
+
+
+def resume_run(ctx: click.Context, run_dir: Path) -> Path:
+    """``run --resume RUN_DIR``: the recorded command again, in its own working directory.
+
+    Returns the run's folder (resolved).
+    """
     from hmbench import results
     from hmbench.engine import resume
 
@@ -60,44 +82,59 @@ def resume_run(ctx: click.Context, run_dir: Path) -> None:
         os.chdir(recorded_cwd)
     try:
         params = run.make_context("run", list(args)).params
-        params.pop("resume_dir", None)
+        for name in ("resume_dir", "overwrite", "dry_run"):
+            params.pop(name, None)
         params["out_dir"] = run_dir
-        _run(params, resume=True, command=meta["command"])
+        done = _run(params, resume=True, command=meta["command"])
+        assert done is not None
+        return done
     finally:
         os.chdir(before)
 
 
-def default_run_dir() -> Path:
-    """Where a run without ``--out`` writes: ``results/<timestamp>``."""
-    return Path("results") / datetime.now().strftime("%Y%m%d-%H%M%S")
-
-
-def run_new(params: dict[str, Any], command: list[str]) -> None:
+def run_new(params: dict[str, Any], command: list[str]) -> Path | None:
     """The body of a new ``hmbench run``: ``params`` as the command's (consumed, ``resume_dir``
-    left out); ``command`` is what run.json records."""
-    _run(params, resume=False, command=command)
+    left out); ``command`` is what run.json records.
+
+    Returns the run's folder (None for ``--dry-run``, which writes nothing).
+    """
+    return _run(params, resume=False, command=command)
 
 
-def _run(params: dict[str, Any], resume: bool, command: list[str]) -> None:
+def _run(params: dict[str, Any], resume: bool, command: list[str]) -> Path | None:
     """A new run, or a resumed one in ``out_dir``; ``command`` is what run.json records (a
-    resumed run keeps its own)."""
+    resumed run keeps its own). Returns the run's folder (None for a dry run)."""
     from hmbench import plugins, results
-    from hmbench.engine import executors, runner
+    from hmbench.cli.forecast import forecast_line, forecast_table
+    from hmbench.engine import costs, executors, runner
     from hmbench.engine.plan import check_shard_size
-    from hmbench.results import leaderboard
+    from hmbench.results import folders, leaderboard
 
+    requested = params.pop("out_dir")
+    overwrite, dry_run = params.pop("overwrite", False), params.pop("dry_run", False)
+    if not resume and requested is not None and not dry_run:  # before anything slow: a wrong --out fails first
+        folders.check_new_run_dir(requested, overwrite)
     entries = plugins.estimator_registry().select(params.pop("estimators"))
-    out_dir = params.pop("out_dir") or default_run_dir()
     executor, workers, scheduler = params.pop("executor"), params.pop("workers"), params.pop("scheduler")
     run_fields = {name: params.pop(name) for name in ("batch_size", "pair_cache_mb", "retries", "shard_size")}
-    plan = make_plan(params, entries, out_dir=out_dir, command=command, resume=resume, executor=executor,
-                     workers=workers, scheduler=scheduler, **run_fields)
+    plan = make_plan(params, entries, out_dir=requested or Path("results"), command=command, resume=resume,
+                     executor=executor, workers=workers, scheduler=scheduler, **run_fields)
     check_shard_size(plan)
+    forecast = costs.forecast(plan)
+    if dry_run:
+        out.print(forecast_table(forecast))
+        err.print(f"{forecast_line(forecast)}; nothing was run (--dry-run)", highlight=False, soft_wrap=True)
+        return None
+    if not resume:
+        plan = dataclasses.replace(plan, out_dir=folders.new_run_dir(requested, overwrite))
+    out_dir = plan.out_dir
     with executors.create(executor, workers, scheduler) as pool:
         where = "" if pool.in_process else f" on {executor} ({pool.workers} worker(s))"
         verb = "resuming" if resume else "->"
         err.print(f"hmbench {hmbench.__version__}: {len(entries)} estimator(s) x "
                   f"{len(plan.datasets)} dataset(s){where} {verb} {out_dir}", highlight=False)
+        if forecast.trainings:
+            err.print(f"{forecast_line(forecast)} (--dry-run shows the plan)", highlight=False, soft_wrap=True)
         with progress() as bars:
             status, job_results = runner.run(plan, RichReporter(bars), pool)
     meta = results.read_meta(out_dir)
@@ -111,11 +148,12 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> None:
     failed = [f"{r.estimator} on {r.dataset}" for r in job_results if r.status in ("failed", "interrupted")]
     if status == "interrupted":
         raise RunFailed("run interrupted; finished jobs are saved",
-                        hint=f"continue it with: hmbench run --resume {out_dir}")
+                        hint=f"continue it with: hmbench run --resume {out_dir}", run_dir=out_dir)
     if failed:
         raise RunFailed(f"{len(failed)} job(s) failed: {', '.join(failed)}",
                         hint=f"errors are recorded in {out_dir / 'run.json'}; after a fix, "
-                             f"hmbench run --resume {out_dir} runs only those")
+                             f"hmbench run --resume {out_dir} runs only those", run_dir=out_dir)
+    return out_dir
 
 
 @click.command()
@@ -123,11 +161,16 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> None:
 @with_options(SHARED)
 @with_options(RUN_OPTIONS)
 def train(names: str, **params: Any) -> None:
-    """Train learned estimators NAME[,NAME...] and cache their fitted state.
+    """Train learned estimators NAMES (comma-separated) and cache their fitted state.
 
-    ``hmbench run`` with the same datasets, protocol, --profile, --seed and --limit then
-    uses the cached state instead of training. An interrupted training resumes from its
-    last finished epoch.
+    hmbench run (and predict --train-on) with the same datasets, protocol, --profile,
+    --seed, --limit and training options then use the cached state instead of training.
+    An interrupted training resumes from its last finished epoch.
+
+    \b
+    Examples:
+      hmbench train vgg-flow,flownet-only                      # on the synthetic lab's train split
+      hmbench train vgg-flow --datasets synthetic:varied --speed-loss log
     """
     from hmbench import plugins
     from hmbench.engine import fitting

@@ -20,8 +20,14 @@ from hmbench.errors import HmbenchError
 def cache_(ctx: click.Context, as_json: bool) -> None:
     """List the cache's entries with kind, estimator, size, age and path, and their total.
 
-    `hmbench cache clear` removes entries. The cache is $HMBENCH_CACHE_DIR, by default the
-    user cache directory.
+    The cache holds trained estimators' state, the learned estimators' training data and
+    the rates a forecast reads; hmbench cache clear removes entries. It is
+    $HMBENCH_CACHE_DIR, by default the user cache directory.
+
+    \b
+    Examples:
+      hmbench cache
+      hmbench cache clear vgg-flow --dry-run
     """
     if ctx.invoked_subcommand is not None:
         return
@@ -60,6 +66,11 @@ def cache_clear(names: tuple[str, ...], older_than_days: float | None, all_entri
     Never asks: with neither NAME nor --older-than it removes nothing unless --all is given.
     Partial entries written to in the last hour are kept (another run may be writing them)
     unless --include-in-progress; links are never removed.
+
+    \b
+    Examples:
+      hmbench cache clear flownet-only          # one estimator's trained state
+      hmbench cache clear --older-than 30       # whatever was not written for a month
     """
     import time
 

@@ -12,7 +12,13 @@ from hmbench.cli.output import err, print_rows
 @click.command("list")
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
 def list_(as_json: bool) -> None:
-    """List the registered estimators and datasets with their plugin and needs."""
+    """List the registered estimators and datasets with their plugin and needs.
+
+    \b
+    Examples:
+      hmbench list
+      hmbench list --json | jq '.[] | select(.kind == "estimator") | .name'
+    """
     from hmbench import plugins
 
     rows = []
@@ -46,7 +52,12 @@ def _warn_broken_plugins() -> None:
 @click.command("plugins")
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
 def plugins_(as_json: bool) -> None:
-    """List the installed plugins, with the error of any that failed to load."""
+    """List the installed plugins, with the error of any that failed to load.
+
+    \b
+    Example:
+      hmbench plugins
+    """
     from hmbench import plugins
 
     infos = plugins.plugin_infos()

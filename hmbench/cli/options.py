@@ -37,12 +37,17 @@ class Option:
 SHARED = (
     Option("--datasets", "-d", multiple=True, default=("synthetic",), show_default=True,
            help="comma-separated NAME[:ARG]; repeat -d for more (-d a -d b is -d a,b)"),
-    Option("--limit", type=click.IntRange(min=1), default=None,
-           help="at most N pairs per split (quick runs; part of the trained state's cache key)"),
-    Option("--seed", type=int, default=0, show_default=True, help="seed of the estimators (and of run's bootstrap)"),
-    Option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True),
-    Option("--frame-step", type=click.IntRange(min=1), default=5, show_default=True, help="Δt in frames"),
-    Option("--resolution", default="128x128", show_default=True, help="WIDTHxHEIGHT frames are resized to"),
+    Option("--limit", type=click.IntRange(min=1), default=None, metavar="N",
+           help="at most N pairs per split: a quick run, whose WME leaves out the bins its pairs do not "
+                "reach (part of the trained state's cache key)"),
+    Option("--seed", type=int, default=0, show_default=True, metavar="N",
+           help="seed of the estimators' training (and of run's bootstrap intervals)"),
+    Option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True,
+           help="where torch runs the learned estimators and kornia-rotation (cuda: a CUDA build of torch)"),
+    Option("--frame-step", type=click.IntRange(min=1), default=5, show_default=True, metavar="N",
+           help="Δt: frames between a pair's two frames (the paper: 5)"),
+    Option("--resolution", default="128x128", show_default=True, metavar="WxH",
+           help="frames are resized to WIDTHxHEIGHT before any estimator sees them (the paper: 128x128)"),
     Option("--profile", default=None, metavar="NAME",
            help="training profile of the learned estimators that take one (see their docs)  "
                 "[default: each estimator's own]"),
@@ -57,22 +62,29 @@ SHARED = (
 )
 #: Options of ``run`` alone.
 RUN_ONLY = (
-    Option("--estimators", "-e", default="all", show_default=True, help="all, or comma-separated names"),
-    Option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-           help="results directory [default: results/<timestamp>]"),
+    Option("--estimators", "-e", default="all", show_default=True, metavar="NAMES",
+           help="all, or comma-separated names (hmbench list shows them); all trains the learned ones first"),
+    Option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None, metavar="DIR",
+           help="a new or empty folder for the run's files (a folder that holds a run is refused: see --resume "
+                "and --overwrite)  [default: results/<timestamp>]"),
+    Option("--overwrite", is_flag=True, default=False,
+           help="replace the run already in --out: it is deleted whole once the new run's checks pass"),
+    Option("--dry-run", is_flag=True, default=False,
+           help="print the plan (jobs, cached states, trainings, a time estimate) and run nothing"),
     Option("--weights", multiple=True, metavar="[NAME=]PATH",
            help="use this checkpoint instead of training; NAME=PATH for one estimator (repeatable)"),
-    Option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True),
-    Option("--pair-cache-mb", type=click.IntRange(min=0), default=2048, show_default=True,
+    Option("--batch-size", type=click.IntRange(min=1), default=64, show_default=True, metavar="N",
+           help="pairs handed to an estimator at once (memory against speed; predictions do not change)"),
+    Option("--pair-cache-mb", type=click.IntRange(min=0), default=2048, show_default=True, metavar="MB",
            help="MB: keep a test split this small in memory after the first estimator, and up to as much of the "
                 "flows the estimators share (0: stream every time, share nothing)"),
     Option("--executor", type=click.Choice(["local", "process", "dask"]), default="local", show_default=True,
            help="where the estimate tasks run: this process, a local process pool, or a Dask cluster"),
-    Option("--workers", type=click.IntRange(min=1), default=None,
+    Option("--workers", type=click.IntRange(min=1), default=None, metavar="N",
            help="processes for --executor process or dask --scheduler local  [default: CPU cores]"),
     Option("--scheduler", default=None, metavar="ADDRESS",
            help="--executor dask: a running scheduler (tcp://HOST:8786), or local for a LocalCluster"),
-    Option("--retries", type=click.IntRange(min=0), default=None,
+    Option("--retries", type=click.IntRange(min=0), default=None, metavar="N",
            help="tries after a task fails before it is recorded as failed  [default: 2; 0 on local]"),
     Option("--shard-size", type=click.IntRange(min=1), default=None, metavar="PAIRS",
            help="pairs per task, a multiple of --batch-size  [default: whole split on local, "
@@ -96,15 +108,22 @@ def _plugin_run_options() -> list[Any]:
 RUN_OPTIONS = _plugin_run_options()
 
 
-def with_options(options: Iterable[Any]) -> Callable[[Any], Any]:
-    """A decorator adding ``options`` (``Option``s, or plugins' ``RunOption``s) to a command."""
+def with_options(options: Iterable[Any], hide_training: bool = False) -> Callable[[Any], Any]:
+    """A decorator adding ``options`` (``Option``s, or plugins' ``RunOption``s) to a command.
+
+    ``hide_training``: plugins' options that only change training are accepted but left out
+    of ``--help`` (``hmbench predict``).
+    """
+    options = list(options)
+
     def decorate(fn: Any) -> Any:
-        for option in reversed(list(options)):
+        for option in reversed(options):
             if isinstance(option, Option):
                 fn = option(fn)
             else:
                 kind = click.Path(exists=True, dir_okay=False) if option.path else str
                 fn = click.option(option.flag, option.keyword, type=kind, default=None, metavar=option.metavar,
+                                  hidden=hide_training and option.training,
                                   help=f"{option.help} (plugin {option.plugin})")(fn)
         return fn
     return decorate

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import click
@@ -19,6 +21,18 @@ from rich.text import Text
 # Piped output keeps wide tables whole instead of squeezing them to 80 columns.
 out = Console(width=None if sys.stdout.isatty() else 240)
 err = Console(stderr=True)
+
+
+@contextmanager
+def quiet(enabled: bool = True) -> Iterator[None]:
+    """Silence both consoles for the block (``hmbench.run(quiet=True)``); nested blocks restore them."""
+    before = out.quiet, err.quiet
+    if enabled:
+        out.quiet = err.quiet = True
+    try:
+        yield
+    finally:
+        out.quiet, err.quiet = before
 
 
 class RichReporter:

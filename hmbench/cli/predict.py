@@ -23,31 +23,53 @@ from hmbench import files
 from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, Option, make_plan, with_options
 from hmbench.cli.output import RichReporter, err, progress
 
-#: ``run``'s shared options that predict takes: all but --datasets (the PATHs say what to read).
+#: Options that change only how an estimator trains: predict takes them to find a training
+#: that ``hmbench train`` cached (``--train-on``), but its help leaves them out.
+_TRAINING_FLAGS = ("--profile",)
+#: ``run``'s options that predict takes, in its own words where they mean something else here.
+_REWORDED = {
+    "--limit": "at most N pairs per source (with --train-on: also the --limit the training used)",
+    "--seed": "seed of a learned estimator (with --train-on: the --seed the training used)",
+    "--frame-step": "Δt: frames between a pair's two frames",
+    "--train-on": "for a learned estimator without --weights: the state `hmbench train NAME --datasets DATASET` "
+                  "cached (trained first when there is none); give the same training options as then "
+                  "(--seed, --limit, --profile, --speed-loss, --natural-share, ...: see `hmbench train --help`)",
+}
 _FROM_SHARED = tuple(o for o in SHARED if "--datasets" not in o.flags)
 _FROM_RUN = tuple(o for o in RUN_ONLY if o.flags[0] in
                   ("--weights", "--batch-size", "--executor", "--workers", "--scheduler", "--retries", "--shard-size"))
 #: Where run trains by default: the example a learned estimator's error gives for --train-on.
 _DEFAULT_DATASETS = ",".join(next(o for o in SHARED if "--datasets" in o.flags).attrs["default"])
 
+
+def _in_predicts_words(option: Option) -> Option:
+    """``option`` as predict lists it: reworded where it means something else here, hidden where it only trains."""
+    attrs = dict(option.attrs)
+    if option.flags[0] in _REWORDED:
+        attrs["help"] = _REWORDED[option.flags[0]]
+    if option.flags[0] in _TRAINING_FLAGS:
+        attrs["hidden"] = True
+    return Option(*option.decls, **attrs)
+
+
 _PREDICT_ONLY = (
     Option("--estimator", "-e", required=True, metavar="NAME", help="the estimator to run (see hmbench list)"),
     Option("--out", "out", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="FILE.csv",
-            help="write the CSV here, atomically  [default: stdout]"),
+           help="write the CSV here, atomically  [default: stdout]"),
     Option("--plot", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="FILE.png",
-            help="also draw head speed over time (with the sensor's truth, where there is one)"),
+           help="also draw head speed over time (with the sensor's truth, where there is one)"),
     Option("--camera", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
-            metavar="camera.json", help="intrinsics: width, height and fx, fy, cx, cy (or hfov_deg); over the "
-                                        "source's own"),
+           metavar="camera.json", help="intrinsics: width, height and fx, fy, cx, cy (or hfov_deg); over the "
+                                       "source's own"),
     Option("--hfov", type=click.FloatRange(0, 180, min_open=True, max_open=True), default=None, metavar="DEG",
-            help="horizontal field of view of a centred pinhole camera; over the source's own"),
+           help="horizontal field of view of a centred pinhole camera; over the source's own"),
     Option("--fps", type=click.FloatRange(0, min_open=True), default=None, metavar="N",
-            help="frame rate of a folder of frames that has no frames.csv"),
-    Option("--stride", type=click.IntRange(min=1), default=1, show_default=True,
-            help="frames between the first frames of consecutive pairs (1: every frame starts a pair)"),
+           help="frame rate of a folder of frames that has no frames.csv"),
+    Option("--stride", type=click.IntRange(min=1), default=1, show_default=True, metavar="N",
+           help="frames between the first frames of consecutive pairs (1: every frame starts a pair)"),
 )
 #: Plugins' run options, less any that would take one of predict's own flags or keywords (a
-#: plugin's ``camera`` keyword would swallow predict's --camera).
+#: plugin's ``camera`` keyword would swallow predict's --camera); training-only ones hidden.
 _OWN_FLAGS = {f for opt in _PREDICT_ONLY for f in opt.flags}
 _OWN_KEYWORDS = {click.Option(list(opt.decls), **opt.attrs).name for opt in _PREDICT_ONLY}
 _PLUGIN_OPTIONS = [o for o in RUN_OPTIONS if o.flag not in _OWN_FLAGS and o.keyword not in _OWN_KEYWORDS]
@@ -56,17 +78,25 @@ _PLUGIN_OPTIONS = [o for o in RUN_OPTIONS if o.flag not in _OWN_FLAGS and o.keyw
 @click.command("predict")
 @click.argument("paths", nargs=-1, required=True, metavar="PATH...")
 @with_options(_PREDICT_ONLY)
-@with_options(_FROM_RUN)
-@with_options(_FROM_SHARED)
-@with_options(_PLUGIN_OPTIONS)
+@with_options(_in_predicts_words(o) for o in _FROM_RUN)
+@with_options(_in_predicts_words(o) for o in _FROM_SHARED)
+@with_options(_PLUGIN_OPTIONS, hide_training=True)
 def predict(**params: Any) -> None:
     """Estimate head speed for every pair of your own footage: no IMU needed.
 
     PATH is a video file, a folder of frames (with frames.csv, or --fps), a recording
-    directory, a GoPro MP4, or NAME:ARG for a dataset. One CSV row per pair: source,
-    pair_id, t0_s, t1_s, speed_deg_s, the angular velocity where the estimator gives it
-    (wx_rad_s, wy_rad_s, wz_rad_s), truth_deg_s where the source has a sensor, and the
-    estimator and resolution. Pairs are --frame-step frames apart, one every --stride frames.
+    directory, a GoPro MP4, or NAME:ARG for a dataset; several PATHs give one CSV. One row
+    per pair: source, pair_id, t0_s, t1_s, speed_deg_s, the angular velocity where the
+    estimator gives it (wx_rad_s, wy_rad_s, wz_rad_s; camera axes: x right, y down, z
+    forward), truth_deg_s where the source has a sensor, then the estimator and the
+    resolution. Pairs are --frame-step frames apart, one every --stride frames. Estimators
+    that need a camera take it from --camera, --hfov or the source's own intrinsics.
+
+    \b
+    Examples:
+      hmbench predict clip.mp4 -e kornia-rotation --hfov 90 --out speeds.csv --plot speeds.png
+      hmbench predict frames/ --fps 30 -e homography --camera camera.json
+      hmbench predict gopro.mp4 -e vgg-flow --train-on synthetic
     """
     predict_rows(params, keep=False)
 

@@ -55,7 +55,13 @@ def _run_tags(run_dirs: tuple[Path, ...]) -> list[str]:
 def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, with_figures: bool | None) -> None:
     """Write the Markdown leaderboard of finished runs: one table per dataset across the runs.
 
-    Runs must share one protocol; rows of several runs are named ESTIMATOR (RUN).
+    Runs must share one protocol; rows of several runs are named ESTIMATOR (RUN). Without
+    --out the Markdown goes to stdout; with --out, figures are drawn beside it.
+
+    \b
+    Examples:
+      hmbench report results/make-run
+      hmbench report results/a results/b --out reports/ab.md --with-paper
     """
     from hmbench.results import leaderboard
     from hmbench import results
@@ -94,7 +100,13 @@ def compare(base_run: Path, new_run: Path, fail_specs: tuple[str, ...], as_json:
     """Per-estimator change in WME and speed from BASE_RUN to NEW_RUN.
 
     Refuses runs that scored different pairs (protocol, dataset fingerprint, --limit); warns
-    when machines, thread counts or library versions differ, since timings then do not compare.
+    when machines, thread counts or library versions differ, since timings then do not
+    compare. With --fail it exits 1 on a regression beyond the thresholds (for CI).
+
+    \b
+    Examples:
+      hmbench compare results/before results/after
+      hmbench compare results/before results/after --fail wme:5%,speed:20%
     """
     from hmbench.results import compare as compare_mod
     from hmbench import results

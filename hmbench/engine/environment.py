@@ -39,7 +39,7 @@ def environment(cwd: Path | None = None) -> dict[str, Any]:
     return {
         "versions": versions,
         "platform": platform.platform(),
-        "cpu_model": _cpu_model(),
+        "cpu_model": cpu_model(),
         "logical_cpus": os.cpu_count(),
         **threads.counts(),
         "hostname": socket.gethostname(),
@@ -55,7 +55,7 @@ def _try_import(module: str) -> Any:
         return None
 
 
-def _cpu_model() -> str | None:
+def cpu_model() -> str | None:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             key, _, value = line.partition(":")

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hmbench import cache, threads
-from hmbench.engine import options
+from hmbench.engine import options, rates
 from hmbench.dataset import Dataset, dataset_label, open_pairs, wants_clip
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
@@ -103,6 +103,7 @@ def fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporte
                                      with_clip=wants_clip(dataset, estimator.needs))))
     fit_s = time.perf_counter() - t0
     cache.write_dir_atomically(directory, estimator.save_fitted)
+    rates.record_fit(estimator, fit_s, dataset.count(TRAIN_SPLIT, plan.protocol, plan.limit))
     return {"fit_s": fit_s, "fit_cache": "miss", "fit_key": key}
 
 

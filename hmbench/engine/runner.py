@@ -29,7 +29,7 @@ from hmbench import cache, results, threads
 from hmbench import flow as hflow
 from hmbench.clip import input_frames
 from hmbench.dataset import Dataset, dataset_label, open_range, wants_clip
-from hmbench.engine import environment, executors, fitting, resume
+from hmbench.engine import environment, executors, fitting, rates, resume
 from hmbench.engine.evaluation import Evaluation, InvalidPredictions, evaluate  # noqa: F401 (re-exported)
 from hmbench.engine.executors import Executor, TaskInterrupted, TaskOutcome
 from hmbench.engine.plan import RunPlan, check_shard_size, effective_retries, parse_dataset_specs  # noqa: F401
@@ -92,6 +92,8 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         result.metrics = score_evaluation(ev, plan.protocol, plan.seed)
         result.split, result.dt_s = TEST_SPLIT, float(np.median(ev.dt_s))
         result.timing = {"setup_s": setup.setup_s, **fit_info, **ev.timing(), **threads.counts()}
+        if executor.in_process and not plan.resume:  # the next forecast's rate; not a worker's or a part's
+            rates.record_estimate(entry.name, ev.n, result.tasks.get("estimate_wall_s") or 0.0)
         return result, predictions_frame(ev, entry.name, dataset.label, TEST_SPLIT)
     except (KeyboardInterrupt, TaskInterrupted):
         result.status, result.error = "interrupted", "interrupted by the user"
