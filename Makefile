@@ -33,8 +33,8 @@ run: setup
 
 # Every estimator trained on synthetic data only, scored on the real files in ../shared/data (a
 # GoPro HERO5 clip, a Project Aria sample): the paper's recipe, then the transfer recipe, which
-# trains on the varied synthetic world with the three opt-in departures from the paper (README,
-# "Trained on synthetic, scored on real footage"); one report of both.
+# trains on the varied synthetic world with the three opt-in departures from the paper
+# (docs/sim-to-real.md); one report of both.
 REAL := -d gopro:../shared/data/gopro/hero5-karma.mp4 -d aria:../shared/data/aria/aea-sample.vrs
 TRANSFER := --train-on synthetic:varied --speed-loss log --natural-share 0.5 --input-camera canonical
 sim-to-real: setup

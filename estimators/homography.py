@@ -34,12 +34,11 @@ class HomographyEstimator(Estimator):
     camera rotation's (``is_rotation_homography``: not finite, singular, or folding the
     view, as a mirror does).
 
-    The ORB settings suit 128x128 frames: OpenCV's defaults (31 px border and patch,
-    8 levels) leave almost no usable image at that size and find no keypoints on most
-    pairs. With a 15 px patch, 8 px border, 3 levels and FAST threshold 10, the median
-    error on rotating textured test scenes is below 0.1 degrees per pair for rotations up
-    to 20 degrees per pair. Upscaling the frames 2x first was no faster, found fewer
-    inliers (median 35 against 105) and was less accurate, so frames are used as they are.
+    The ORB settings (``orb_params``: a 15 px patch, 8 px border, 3 levels, FAST threshold
+    10) suit 128x128 frames: OpenCV's defaults (31 px border and patch, 8 levels) leave
+    almost no usable image at that size and find no keypoints on most pairs. Frames are
+    used at the protocol's resolution, not upscaled. Measurements behind both choices:
+    docs/estimators/baselines.md.
     """
 
     name = "homography"

@@ -1,100 +1,85 @@
 """``kornia-rotation``: the camera rotation fitted robustly to dense optical flow.
 
-Per pair (thresholds are the ``DEFAULTS``, all options of the estimator):
+Per pair, in seven steps (option names are the keys of ``DEFAULTS``, defaults in brackets):
 
-1. **Flow** (CPU): OpenCV DIS through ``hmbench.flow`` (``flow_method``, the medium
-   preset), sampled every ``grid_step_px`` = 4 pixels (32 x 32 vectors at 128 x 128).
-2. **Trust weights** in [0, 1]: ``min(1, lambda / min_texture)``, ``lambda`` the smaller
-   eigenvalue of the first frame's 5 x 5 structure tensor (OpenCV ``cornerMinEigenVal``
-   on the uint8 frame, ``min_texture`` = 1e-4; flat walls count little), and 0 for
-   vectors that leave the frame.
-   A forward-backward check was tried and left out: it doubles the flow cost and did not
-   help on the test scenes.
-3. **Rotation** (torch, batched, ``hmbench_estimators.rotation_fit``): 3 parameters, the
-   rotation of a head camera turning about the neck (step 6; with ``scene_distance_m``
-   unset, the rotation-only model ``x_second ~ K R_rel^T K^-1 x_first``, exact at any
-   angle and linear in ``omega`` for small rotations). RANSAC over 2-vector minimal samples (64
-   hypotheses) scores MSAC credit, residuals truncated at ``ransac_threshold_px`` = 1 px,
-   summed per image block (4 x 4 blocks, each full once ``block_cap`` = 30 % of its
-   vectors agree), so the winner explains many parts of the image rather than one large
-   hand. Gauss-Newton on SO(3) with Tukey-biweight IRLS then refines it (3 steps,
-   ``tukey_c_px`` = 1.5 px: vectors further from the model, such as hands, toys and people
+1. **Flow**: OpenCV DIS through ``hmbench.flow`` (``flow_method`` [dis, the medium preset]),
+   sampled every ``grid_step_px`` [4] pixels (32 x 32 vectors at 128 x 128).
+2. **Trust weights** in [0, 1]: ``min(1, lambda / min_texture)`` [1e-4], ``lambda`` the
+   smaller eigenvalue of the first frame's 5 x 5 structure tensor (OpenCV
+   ``cornerMinEigenVal`` on the uint8 frame: flat walls count little); 0 for vectors that
+   leave the frame.
+3. **Rotation** (torch, batched, ``hmbench_estimators.rotation_fit``), three parameters in
+   step 6's motion model. RANSAC over 2-vector minimal samples (``n_hypotheses`` [64])
+   scores MSAC credit, residuals truncated at ``ransac_threshold_px`` [1], summed per cell
+   of a ``blocks`` x ``blocks`` [4] grid, each cell full once ``block_cap`` [0.3] of its
+   vectors agree: the winner explains many parts of the image rather than one large hand.
+   ``irls_iterations`` [3] Gauss-Newton steps on SO(3) with Tukey-biweight weights then
+   refine it (``tukey_c_px`` [1.5]: vectors further off, such as hands, toys and people
    moving on their own, get weight 0).
-4. **Large motion** (``hmbench_estimators.rotation_retry``, its matching in
+4. **Large motion** (``prealign`` [true]; ``hmbench_estimators.rotation_retry``, matching in
    ``image_matching``). DIS loses motion beyond ~25 px (about 15 degrees per ``Δt`` at a 70
    degree field of view) and then often settles on a small wrong rotation. So
-   ``template_grid`` ** 2 = 16 coarse template matches (normalised cross-correlation of
-   ``template_patch_px`` = 8 pixel patches, the frames reduced to ``template_frame_px`` =
-   32 pixels square; any length; a match counts above ``template_min_ncc`` = 0.6) are
-   made for every pair, and a pair is tried again when the fit explains less than
-   ``retry_below`` = 60 % of its trusted flow or fewer than 60 % of the matched templates
-   agree with it within ``template_agree_px`` = 8 px (``check_templates``; off, only the
-   first test is made, and templates only for the pairs it sends back: ~1.2x the pairs
-   per second on the lab, but a pair whose flow DIS lost with a wrong rotation that
-   explains it well is no longer caught; 1 of 380 textured dev pairs, and the lab's WME
-   goes from 10.37 to 10.54). The retry computes DIS again after
-   pre-aligning the second frame by each candidate: the global shifts of the two largest
-   clusters of template displacements (displacements within ``shift_cluster_px`` = 10 px
-   vote together; shifts under ``min_shift_px`` = 8 px are left to DIS), and the
-   rotations over ``min_candidate_deg`` = 2 degrees fitted to the template and to ORB
-   matches (rotation invariant, for fast roll; RANSAC threshold
-   ``match_ransac_threshold_px`` = 6 px, Tukey ``match_tukey_c_px`` = 8 px, and ORB needs
-   ``orb_min_inliers`` = 8 inliers). A candidate that moves the frame's corners and centre
-   within ``same_warp_px`` = 8 px of where the first fit or an earlier candidate moves
-   them is skipped (DIS follows such a residual by itself, so its flow would repeat the
-   other's). DIS recovers only part of a residual over ~10 px, and the lab's periodic
-   drapes hold it ~25 % short, so the candidate kept (below), when it is not the first
-   fit, is refined ``winner_refinements`` = 1 time: warp by it, DIS again with
-   ``retry_flow_method``, IRLS from it (a 22-28 degree turn then comes out within ~0.2
-   degrees, against up to ~0.7 without). Opt-in, ``retry_iterations`` refines every
-   candidate that many times (RANSAC again) before the choice: on the synthetic lab's
-   test split two of them and a 4 px ``same_warp_px`` (the earlier defaults) scored WME
-   10.52 against 10.37 now (all pairs over 5 degrees per ``Δt`` and every 8th below), at
-   ~2.5x the retry's flows. The candidate whose
-   rotation best aligns the frames (texture-weighted share of pixels whose
-   ``photometric_window_px`` = 7 pixel square normalised cross-correlation exceeds
-   ``photometric_min_ncc`` = 0.8) wins, except that a larger rotation within
-   ``prefer_motion_margin`` = 0.1 of that score is preferred: a region that stays put
-   while the view streams by is more likely the wearer's hand than the world.
-5. **Roll refinement.** DIS's smoothness term shrinks flow gradients, so a roll of 4
-   degrees per pair comes out ~3 % short. Pairs with more than ``refine_roll_deg`` = 1.5
-   degrees of roll are fitted again (IRLS from the first estimate) on the flow computed
-   after warping the second frame by the first estimate, where only a small residual is
-   left for DIS (``refine_flow_method``, the fast preset, suffices).
-6. **Pivot model.** A head camera turns about ``pivot_m`` (default 10 cm below and 9 cm
-   behind it, the neck), so it also translates, by ``t = (I - R_rel^T) pivot``, and the
-   scene's parallax adds to the rotation's flow: read as rotation, it makes speeds ~2-3 %
-   too high in a room. The fit therefore assumes the scene at ``scene_distance_m`` = 3 m
-   (a fronto-parallel plane, so the motion is the homography ``K (R_rel^T + t e_z^T / d)
-   K^-1``; RANSAC's minimal solutions take the parallax out in two fixed-point steps).
-   The distance cannot be read from the flow itself: fitted as a fourth parameter, even
-   on exact flow of the textured synthetic room it removed only half of the bias. On the
-   synthetic textured room (hands and effects off) WME fell from 0.57 to 0.13 degrees per
-   ``Δt`` on the test split (0.49 to 0.13 on a dev seed, 0.13-0.30 there for an assumed
-   2-4 m); a camera that turns about its own centre (a gimbal) should set
-   ``scene_distance_m`` to None (JSON ``null``): with 3 m its speeds come out ~2 % low.
-   Opt-in instead,
-   ``max_inverse_depth_m`` > 0 gives each vector the inverse depth in
-   ``[0, max_inverse_depth_m]`` that explains its parallax, but a yaw about a pivot
-   behind the camera is nearly a sideways translation, so on pure rotation it takes ~10 %
-   of the yaw as parallax.
-7. ``omega = rotvec(R_rel) / dt`` (rad/s, first camera frame, as ``Pair.angular_velocity``);
-   the speed is its norm in deg/s. **NaN** where the inliers' block coverage is below
-   ``min_support`` = 5 %: too little trustworthy flow (a textureless view, a hand
-   filling the frame), and where the data cannot fix the rotation (fewer than 3 inliers,
-   singular or ill-conditioned normal equations, non-finite flow; ``RotationFit.determined``).
-   No input makes the estimator raise: degenerate pairs get NaN.
+   ``template_grid`` ** 2 [16] template matches (normalised cross-correlation of
+   ``template_patch_px`` [8] pixel patches in the frames reduced to ``template_frame_px``
+   [32] pixels square; any length; a match counts above ``template_min_ncc`` [0.6]) are made
+   per pair, and a pair is retried when the fit explains less than ``retry_below`` [0.6] of
+   its trusted flow or, with ``check_templates`` [true], when fewer than that share of the
+   matched templates agree with it within ``template_agree_px`` [8] (off: only the first
+   test, and templates only for the pairs it sends back). Candidates: the global shifts of
+   the two largest clusters of template displacements (within ``shift_cluster_px`` [10]
+   they vote together; shifts under ``min_shift_px`` [8] are left to DIS), and the rotations
+   over ``min_candidate_deg`` [2] degrees fitted to the template and to ORB matches (for
+   fast roll; RANSAC threshold ``match_ransac_threshold_px`` [6], Tukey ``match_tukey_c_px``
+   [8], at least ``orb_min_inliers`` [8] inliers). A candidate that moves the frame's
+   corners and centre within ``same_warp_px`` [8] of where the first fit or an earlier
+   candidate moves them is skipped (DIS follows such a residual by itself). Each
+   pre-aligns the second frame, DIS runs again and the rotation is refitted;
+   ``retry_iterations`` [0] refines every candidate that many times (RANSAC again) before
+   the choice. The candidate whose rotation best aligns the frames (the
+   texture-weighted share of pixels whose ``photometric_window_px`` [7] square normalised
+   cross-correlation exceeds ``photometric_min_ncc`` [0.8]) wins, except that a larger
+   rotation within ``prefer_motion_margin`` [0.1] of that score is preferred: a region that
+   stays put while the view streams by is more likely the wearer's hand than the world. A
+   winner that is not the first fit is refined ``winner_refinements`` [1] times: warp by it,
+   DIS again with ``retry_flow_method`` [dis], IRLS from it.
+5. **Roll refinement.** DIS's smoothness term shrinks flow gradients, so rolls come out
+   short: pairs with more than ``refine_roll_deg`` [1.5] degrees of roll are fitted again
+   (IRLS from the first estimate) on the flow computed after warping the second frame by
+   the first estimate (``refine_flow_method`` [dis-fast]: only a small residual is left).
+6. **Motion model.** A head camera turns about ``pivot_m`` [(0, 0.10, -0.09) m: 10 cm below
+   and 9 cm behind it, the neck], so it also translates, by ``t = (I - R_rel^T) pivot``, and
+   the scene's parallax adds to the rotation's flow. The fit assumes a fronto-parallel scene
+   at ``scene_distance_m`` [3 m], so the motion is the homography ``K (R_rel^T + t e_z^T /
+   d) K^-1`` (RANSAC's minimal solutions take the parallax out in two fixed-point steps).
+   ``scene_distance_m=None`` (JSON ``null``) is the rotation-only model
+   ``x_second ~ K R_rel^T K^-1 x_first``, exact at any angle whatever the depth: for a
+   camera that turns about its own centre (a gimbal). ``max_inverse_depth_m`` [0: off] > 0
+   instead gives each vector the inverse depth in ``[0, max_inverse_depth_m]`` that explains
+   its parallax.
+7. **Answer**: ``omega = rotvec(R_rel) / dt``, the speed its norm in deg/s. **NaN** where the
+   inliers' block coverage is below ``min_support`` [0.05] (too little trustworthy flow: a
+   textureless view, a hand filling the frame), and where the data cannot fix the rotation
+   (fewer than 3 inliers, singular or ill-conditioned normal equations, non-finite flow;
+   ``RotationFit.determined``). No input makes the estimator raise: degenerate pairs get NaN.
+
+A pair without intrinsics is an error unless ``assume_hfov_deg`` [None] gives the
+horizontal field of view (degrees) of a centred camera with square pixels to assume.
+``seed`` [0] seeds RANSAC's samples, the same for every pair, so a pair's answer does not
+depend on its batch.
+
+Convention: ``omega`` is in rad/s in the first camera's frame, x right, y down, z forward,
+with ``R_rel = R_first^T R_second`` (as ``Pair.angular_velocity``).
 
 The solver (steps 3 and 6, ``angular_velocity_from_flow``) runs on ``self.device``
 ("cpu" or "cuda", one code path) and is differentiable with respect to the flow. On the
 CPU each flow thread fits its own share of the batch, with one torch thread each.
 
-Fails when: the view is textureless (white walls: NaN, or the few textured things decide);
-a hand or another object moving on its own covers as much of the view as the static
-background does (it may be followed instead); the camera translates more than a turn
-about the neck explains, or the scene is much nearer than ``scene_distance_m`` (a toy
-held 40 cm away moves more than the model expects); and very fast rotations leave too
-little overlap between the frames.
+Fails when the view is textureless (NaN, or the few textured things decide); when a hand or
+another object moving on its own covers as much of the view as the static background (it
+may be followed instead); when the camera translates more than a turn about the neck
+explains, or the scene is much nearer than ``scene_distance_m``; and when very fast turns
+leave too little overlap between the frames. Measured results, why each default is what it
+is, and the alternatives tried and left out: docs/estimators/kornia-rotation.md.
 """
 
 from __future__ import annotations

@@ -22,11 +22,11 @@ frame, within what DIS follows, where the two-frame fit of the pair often is not
    by ``second_min_gain_deg`` = 2 degrees per frame: of two motions that each explain a
    part of the view, the larger is taken for the world's (``kornia-rotation``'s
    ``prefer_motion_margin`` argument, made per step). It fails where a hand moves on its
-   own over a static view (the hand's motion is then taken). The README has the figures.
+   own over a static view (the hand's motion is then taken).
    Opt-in, ``neighbour_retry`` refits a step much smaller than a neighbouring step
    (below ``neighbour_ratio`` of it, the neighbour over ``neighbour_min_deg`` degrees per
    frame) from the neighbours' rotations and keeps the photometrically preferred
-   candidate; it did not help on the dev seed (4.30 against 4.24) and costs ~40 % speed.
+   candidate.
 3. **Composition.** ``R = R_1 R_2 ... R_Δt`` (each step's relative rotation, in the
    earlier camera's frame, so the product is the pair's ``R_first^T R_second``). The
    angular velocity is ``rotvec(R) / dt`` (rad/s, first camera frame), the speed its norm.
@@ -37,6 +37,7 @@ frame, within what DIS follows, where the two-frame fit of the pair often is not
 Fails where ``kornia-rotation`` fails, step by step: motion blur (every step of a fast
 turn is blurred; composing does not sharpen them), a hand filling the view for the
 length of the clip, textureless walls (NaN steps, then the two-frame fallback).
+Measured results, and the alternatives tried: docs/estimators/kornia-rotation.md.
 """
 
 from __future__ import annotations

@@ -33,8 +33,7 @@ class LinearRegressionEstimator(Estimator):
 
     Flow: DIS medium preset (``flow_method="dis"``). The paper used Sun et al.'s
     Classic+NL, which OpenCV lacks; of OpenCV's methods DIS medium has the lowest error on
-    rotating 128x128 test scenes (about 3 degrees per Δt against 5 for the fast DIS presets
-    and Farneback, see ``hmbench.flow``) at ~1.5 ms per pair.
+    rotating 128x128 test scenes (``hmbench.flow``; docs/estimators/baselines.md).
 
     Args:
         flow_method: one of ``hmbench.flow.METHODS``.

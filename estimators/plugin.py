@@ -53,7 +53,7 @@ def register_run_options(register):
              help="FlowNetS weights (a state dict, see hmbench_estimators.cnn.flownet) for the flownet-* "
                   "estimators instead of hmbench's own pretraining")
     # The three departures from the paper that make the learned estimators transfer to real
-    # footage (README, "Trained on synthetic, scored on real footage"); each defaults to the paper.
+    # footage (docs/sim-to-real.md, docs/estimators/cnn.md); each defaults to the paper.
     register("--speed-loss", "speed_loss", metavar="linear|log",
              help="training loss of the learned estimators: linear (the paper's) or log (precise near still)")
     register("--natural-share", "natural_share", metavar="SHARE",

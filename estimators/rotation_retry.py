@@ -16,7 +16,7 @@ and then often settles on a small wrong rotation. Per group of pairs:
 3. **Refinement** (opt-in): each candidate is refined ``retry_iterations`` times (warp by
    it, DIS again with ``retry_flow_method``, refit): DIS recovers only part of a residual
    over ~10 px, and periodic texture such as the lab's drapes holds it ~25 % short; on
-   the synthetic lab it did not pay for its flows (``kornia_rotation``, step 4).
+   the synthetic lab it did not pay for its flows (docs/estimators/kornia-rotation.md).
 4. **Choice** (``preferred_candidate``): the candidate (the first fit among them) whose
    rotation best aligns the frames (``image_matching.photometric_agreement``) wins, except
    that a larger rotation within ``prefer_motion_margin`` of that score is preferred. A

@@ -41,7 +41,7 @@ class SensorSpec:
 
 @dataclass
 class Manifest:
-    """A parsed ``recording.json``; see the module docstring and the README for the keys."""
+    """A parsed ``recording.json``; see the module docstring and docs/recordings.md for the keys."""
 
     path: Path
     name: str

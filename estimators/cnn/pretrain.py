@@ -77,7 +77,7 @@ class PretrainSettings:
             peaking at ``coarse_learning_rate``; then the ``steps`` at ``net_px``. A step at half
             the side costs about a third, and the halved motions of the coarse frames are the
             easier problem: in short proxy runs of similar CPU time it beat training at
-            ``net_px`` alone clearly (5.0 against 5.7 px held-out EPE).
+            ``net_px`` alone clearly (docs/estimators/cnn.md).
         balance_px, balanced_share: batches draw ``balanced_share`` of their pairs so that each
             octave band of mean true flow (``[0, b), [b, 2b), [2b, 4b), ...`` px of the stage's
             frames, b = ``balance_px``) is equally likely, the rest uniformly (``balance_px``
@@ -85,8 +85,8 @@ class PretrainSettings:
             dominate the endpoint error are rarely seen (FlyingChairs, the original pretraining
             set, has a broad motion distribution); with only balanced batches the network never
             learns to say "almost still" precisely. Octave bands, not bands of equal width: the
-            train pairs reach a mean flow of over 100 px, and equal 4-px bands spent about half
-            of every batch on motion above 20 px, which is 7% of the held-out pairs.
+            train pairs reach a mean flow of over 100 px, and equal bands spent about half of
+            every batch on the rare fast motion (docs/estimators/cnn.md).
         loss_weights: multi-scale loss weights of flow2 ... flow6 (``flownet.MULTISCALE_WEIGHTS``
             is the published long schedule's; short schedules weigh every scale equally, so
             that flow2, the scale FlowNet⁺ reads, learns early).

@@ -7,7 +7,7 @@ of video), so fast turns, textureless walls and hands, which set how many pairs 
 large-motion retry and the roll refinement take, come in about their split's shares: 22 %
 of the sample and 20 % of the split turn more than 5 degrees per Δt (7 and 6 % more
 than 15), and the estimator's cost relative to the loop on it is close to the whole
-split's (README, "kornia-rotation").
+split's (docs/estimators/kornia-rotation.md, "Speed").
 
 ``dis-loop`` is OpenCV DIS, medium preset (``hmbench.flow.dense_flow(grey_a, grey_b,
 "dis")``, the estimator's first flow) once per pair on frames already grey, spread over
