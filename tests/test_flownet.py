@@ -328,3 +328,39 @@ def test_pretraining_cache_follows_the_generator_version(monkeypatch):
     before = pretrain.cache_directory(settings, 0)
     monkeypatch.setattr(SyntheticDataset, "version", SyntheticDataset.version + "-next")
     assert pretrain.cache_directory(settings, 0) != before
+
+
+def test_the_cpu_pretraining_path_is_deterministic():
+    """Two pretrainings from nothing give the same weights bit for bit: the cpu profile's path
+    (BN, the coarse 64-px stage, octave-balanced batches), shortened. A clean clone's make run
+    can then reproduce the committed board's FlowNet⁺ rows on the machine kind that made it."""
+    import dataclasses
+
+    settings = dataclasses.replace(pretrain.SETTINGS["cpu"], worlds=2, train_pairs=64, held_out_pairs=16, steps=6,
+                                   coarse_steps=12, batch_size=8)
+    first, report = pretrain.pretrain(settings, seed=3)
+    second, _ = pretrain.pretrain(settings, seed=3)
+    assert report["history"] and set(first) == set(second)
+    assert all(torch.equal(first[k], second[k]) for k in first)
+
+
+def test_a_flownet_estimator_is_keyed_by_what_its_pretrained_flownets_came_from(monkeypatch):
+    """A fitted state (and the cached flownet-last stage) must not outlive its pretraining's data."""
+    from hmbench_datasets.synthetic.dataset import SyntheticDataset
+
+    before = fe.FlowNetLast(profile="tiny").describe()
+    monkeypatch.setattr(SyntheticDataset, "version", SyntheticDataset.version + "-next")
+    assert fe.FlowNetLast(profile="tiny").describe() != before
+    assert fe.FlowNetWhole(profile="tiny").describe()["training"].get("flownets") is None  # random start
+
+
+def test_tiny_training_is_deterministic_from_empty_caches(tmp_path, monkeypatch):
+    pairs = shift_pairs(64)
+    test = [p.blind() for p in shift_pairs(6, seed=5)]
+    predictions = []
+    for k in range(2):
+        monkeypatch.setenv("HMBENCH_CACHE_DIR", str(tmp_path / f"cache-{k}"))
+        est = fe.FlowNetOnly(profile="tiny")
+        est.fit(iter(pairs))
+        predictions.append(est.estimate_batch(test))
+    np.testing.assert_array_equal(predictions[0], predictions[1])

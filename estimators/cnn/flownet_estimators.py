@@ -102,8 +102,11 @@ class FlowNetEstimator(VggEstimator):
                                  "flownet_width": s.width, "flownet_batch_norm": s.batch_norm,
                                  "flownet_input_px": s.net_px})
         if self.start != "random":
+            # Everything the pretrained weights depend on, so a fitted state or a cached first stage
+            # never outlives the FlowNetS it was trained from (the pretraining's own cache key).
             info["training"]["flownets"] = ({"file_sha256": self._flownet_sha256} if self._flownet_sha256 else
-                                            {"pretraining": {**s.to_dict(), "version": pretrain.VERSION}})
+                                            {"pretraining": {**s.to_dict(), "version": pretrain.VERSION,
+                                                             "generator": pretrain.generator_version()}})
         return info
 
     def build_model(self) -> FlowNetPlus:  # type: ignore[override]

@@ -176,7 +176,7 @@ def _world(seed: int, index: int, train_pairs: int, test_pairs: int) -> Any:
                             f":test_pairs={test_pairs}")
 
 
-def _generator_version() -> str:
+def generator_version() -> str:
     """The synthetic generator's version: other renders are other pretraining data."""
     from hmbench_datasets.synthetic.dataset import SyntheticDataset
 
@@ -363,7 +363,7 @@ def pretrain(settings: PretrainSettings, seed: int = 0, log: Any = None) -> tupl
     pretrained = network_epe(net, data, held_idx)
     zero = data["mean_flow_px"][held_idx]
     dis = dis_epe(data, held_idx)
-    report = {"settings": settings.to_dict(), "seed": seed, "generator_version": _generator_version(),
+    report = {"settings": settings.to_dict(), "seed": seed, "generator_version": generator_version(),
               "world_seeds": {"train": [_world_seed(seed, k) for k in range(settings.worlds)],
                               "held_out": _world_seed(seed, settings.worlds)},
               "train_pairs": int(train_idx.size), "held_out_pairs": int(held_idx.size),
@@ -384,7 +384,7 @@ def pretrain(settings: PretrainSettings, seed: int = 0, log: Any = None) -> tupl
 
 def cache_directory(settings: PretrainSettings, seed: int) -> Path:
     key = cache.cache_key({"flownets-pretrain": VERSION, "settings": settings.to_dict(), "seed": seed,
-                           "generator": _generator_version()})
+                           "generator": generator_version()})
     return cache.cache_dir() / "flownet-pretrain" / key
 
 
