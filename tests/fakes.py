@@ -36,6 +36,34 @@ class TinyDataset(hmbench.Dataset):
         return self._n(limit)
 
 
+class EveryBinDataset(hmbench.Dataset):
+    """Test pairs whose speeds rise from 0 past the protocol's last bin edge, slowest first.
+
+    ``arg`` is pairs per split (default 550): at the default bins (5° per Δt up to 50) each bin
+    and the overflow hold 50 pairs, so ``--limit 50`` keeps only the 0-5 bin, as the first
+    pairs of a real recording would. Frames are noise at the protocol's resolution.
+    """
+
+    name = "every-bin"
+
+    def _n(self, limit):
+        n = int(self.arg or 550)
+        return n if limit is None else min(n, limit)
+
+    def pairs(self, split, protocol, limit=None):
+        rng = np.random.default_rng(0 if split == "train" else 1)
+        dt_s = protocol.frame_step / 30.0
+        top_deg = protocol.bin_edges_deg[-1] * 1.1  # a tenth of the pairs in the overflow bin
+        n = self._n(None)
+        for i in range(self._n(limit)):
+            frame = rng.integers(0, 255, (protocol.height, protocol.width, 3), dtype=np.uint8)
+            yield hmbench.Pair(first=frame, second=frame, dt=dt_s, truth=top_deg * (i + 0.5) / n / dt_s,
+                               pair_id=f"{split}/{i:04d}")
+
+    def count(self, split, protocol, limit=None):
+        return self._n(limit)
+
+
 class Oracle(hmbench.Estimator):
     """Peeks for truth: must never see any (the runner hands over blind pairs)."""
 

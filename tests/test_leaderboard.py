@@ -1,5 +1,7 @@
 """Leaderboards from a small run written by RunWriter and read back with results.load."""
 
+import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -7,10 +9,10 @@ import pandas as pd
 import pytest
 from rich.console import Console
 
-from hmbench.results import leaderboard
 from hmbench import results
-from hmbench.results.metrics import score
 from hmbench.protocol import Protocol
+from hmbench.results import board, leaderboard, terminal
+from hmbench.results.metrics import score
 
 PROTOCOL = Protocol(bin_edges_deg=(0.0, 5.0, 10.0, 15.0))
 DT_S = 1 / 6
@@ -102,12 +104,17 @@ def test_report_of_a_complete_run_has_no_status_warning(run_meta):
     assert "Run status" not in leaderboard.markdown_report(run_meta)
 
 
-def test_rich_table_has_the_same_columns_and_cells(run_meta):
-    table = leaderboard.rich_table(run_meta, "toy")
-    assert [str(c.header) for c in table.columns][:5] == ["Estimator", "0-5 (2)", "5-10 (1)", "10-15 (0)", ">=15 (1) †"]
-    console = Console(record=True, width=250)
-    console.print(table)
-    rendered = console.export_text()
+def _terminal(run_meta: dict, width: int) -> str:
+    """The toy board as the terminal shows it at ``width`` columns."""
+    console = Console(record=True, width=width, file=io.StringIO())
+    console.print(terminal.fitted(board.build([(None, run_meta)], "toy"), width))
+    return console.export_text()
+
+
+def test_terminal_table_has_the_same_columns_and_cells(run_meta):
+    rendered = _terminal(run_meta, 250)
+    header = next(line for line in rendered.splitlines() if line.startswith("Estimator"))
+    assert re.split(r"\s{2,}", header)[:5] == ["Estimator", "0-5 (2)", "5-10 (1)", "10-15 (0)", ">=15 (1) †"]
     assert "1.0 ± 0.5" in rendered and "1.5 [1.2, 1.8]" in rendered
     assert rendered.index("good") < rendered.index("zero")
     assert "not ranked: broken: failed — RuntimeError: boom" in rendered
@@ -151,9 +158,7 @@ def test_jobs_on_several_workers_show_the_wall_throughput_of_their_parallel_step
     assert _table_lines(leaderboard.markdown_table(run_meta, "toy"))[2].endswith("| 2000 | – |")
 
     jobs["good"]["tasks"] = _tasks(2, 0.004)
-    console = Console(record=True, width=300)
-    console.print(leaderboard.rich_table(run_meta, "toy"))
-    rendered = console.export_text()
+    rendered = _terminal(run_meta, 300)
     assert "wall pairs/s (workers)" in rendered and "1000 (2)" in rendered
 
 

@@ -16,6 +16,7 @@ from rich.table import Table
 from rich.text import Text
 
 import hmbench
+from hmbench.cli import boards
 from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, given_arguments, given_options, make_plan, with_options
 from hmbench.cli.output import RichReporter, err, out, progress
 from hmbench.cli.report import write_run_figures
@@ -26,6 +27,7 @@ from hmbench.errors import HmbenchError, RunFailed
 @with_options(RUN_ONLY)
 @with_options(SHARED)
 @with_options(RUN_OPTIONS)
+@boards.format_option("table", "the leaderboard after the run")
 def run(**params: Any) -> None:
     """Run estimators on datasets and score them the way the paper does.
 
@@ -47,7 +49,7 @@ def resume_run(ctx: click.Context, run_dir: Path) -> None:
     from hmbench import results
     from hmbench.engine import resume
 
-    given = [p.opts[0] for p in given_options(ctx) if p.name != "resume_dir"]
+    given = [p.opts[0] for p in given_options(ctx) if p.name not in ("resume_dir", "format")]
     if given:
         raise HmbenchError(f"--resume runs the recorded command; {', '.join(given)} cannot change it",
                            hint=f"hmbench run --resume {run_dir}")
@@ -62,6 +64,8 @@ def resume_run(ctx: click.Context, run_dir: Path) -> None:
         params = run.make_context("run", list(args)).params
         params.pop("resume_dir", None)
         params["out_dir"] = run_dir
+        if ctx.get_parameter_source("format") is not click.core.ParameterSource.DEFAULT:
+            params["format"] = ctx.params["format"]  # output only: it may change on a resume
         _run(params, resume=True, command=meta["command"])
     finally:
         os.chdir(before)
@@ -87,6 +91,7 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> None:
     from hmbench.results import leaderboard
 
     entries = plugins.estimator_registry().select(params.pop("estimators"))
+    output_format = params.pop("format")
     out_dir = params.pop("out_dir") or default_run_dir()
     executor, workers, scheduler = params.pop("executor"), params.pop("workers"), params.pop("scheduler")
     run_fields = {name: params.pop(name) for name in ("batch_size", "pair_cache_mb", "retries", "shard_size")}
@@ -104,8 +109,7 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> None:
     # leaderboard.md with the figures; without them when interrupted or when drawing failed
     if status == "interrupted" or not write_run_figures(out_dir):
         results.atomic_write_text(out_dir / "leaderboard.md", leaderboard.markdown_report(meta))
-    for label in leaderboard.dataset_labels(meta):
-        out.print(leaderboard.rich_table(meta, label))
+    boards.show([(None, meta)], output_format, see_all=f"{out_dir / 'leaderboard.md'}, or hmbench report {out_dir}")
     err.print(f"results: {out_dir / 'run.json'}, {out_dir / 'predictions.csv'}, {out_dir / 'leaderboard.md'}",
               highlight=False)
     failed = [f"{r.estimator} on {r.dataset}" for r in job_results if r.status in ("failed", "interrupted")]

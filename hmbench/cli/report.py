@@ -11,8 +11,10 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
+from hmbench.cli import boards
 from hmbench.cli.output import err, out
 from hmbench.errors import HmbenchError
+
 
 def write_run_figures(out_dir: Path) -> bool:
     """Draw a finished run's figures into OUT_DIR/figures and embed them in its leaderboard.md.
@@ -47,14 +49,18 @@ def _run_tags(run_dirs: tuple[Path, ...]) -> list[str]:
 @click.command()
 @click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path), metavar="RUN_DIR...")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="write the Markdown here (e.g. reports/NAME.md) instead of stdout")
+              help="write the report here (e.g. reports/NAME.md) instead of stdout")
 @click.option("--with-paper", is_flag=True,
-              help="end with the paper's Table 1 (its private dataset) as a labelled reference table")
+              help="end with the paper's Table 1 (its private dataset) as a labelled reference table (--format md)")
 @click.option("--figures/--no-figures", "with_figures", default=None,
-              help="draw PNG figures into OUT's folder as NAME-figures/ and embed them  [default: with --out]")
-def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, with_figures: bool | None) -> None:
-    """Write the Markdown leaderboard of finished runs: one table per dataset across the runs.
+              help="draw PNG figures into OUT's folder as NAME-figures/ and embed them (--format md)  "
+                   "[default: with --out]")
+@boards.format_option("md", "the report")
+def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, with_figures: bool | None,
+           format: str) -> None:
+    """Write the leaderboard of finished runs: one table per dataset across the runs.
 
+    Markdown by default; --format json or csv for scripts, table for the terminal's table.
     Runs must share one protocol; rows of several runs are named ESTIMATOR (RUN).
     """
     from hmbench.results import leaderboard
@@ -63,23 +69,33 @@ def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, 
     if with_figures and out_path is None:
         raise HmbenchError("--figures needs --out: the figures are written next to the report",
                            hint="e.g. hmbench report RUN_DIR --out reports/NAME.md")
+    if format != "md" and (with_figures or with_paper):
+        flag = "--figures" if with_figures else "--with-paper"
+        raise HmbenchError(f"{flag} is part of the Markdown report, not of --format {format}",
+                           hint=f"drop {flag}, or use --format md")
     runs = [results.load(d) for d in run_dirs]
     leaderboard.require_same_protocol([(r.path / results.RUN_FILE, r.meta) for r in runs])
     tags: list[str | None] = [None] if len(runs) == 1 else list(_run_tags(run_dirs))
+    sources = [(tag, r.meta) for tag, r in zip(tags, runs)]
     figure_refs = None
     if out_path is not None:
         out_path.parent.mkdir(parents=True, exist_ok=True)
-        if with_figures is not False:
+        if format == "md" and with_figures is not False:
             from hmbench.results import figures
 
             figure_refs = figures.write_figures(list(zip(tags, runs)), out_path.parent / f"{out_path.stem}-figures",
                                                 out_path.parent, log=lambda text: err.print(text, highlight=False))
-    text = leaderboard.markdown_report_runs([(tag, r.meta) for tag, r in zip(tags, runs)], with_paper=with_paper,
-                                            figures=figure_refs)
-    if out_path is None:
-        click.echo(text)
+    if format == "md":
+        text = leaderboard.markdown_report_runs(sources, with_paper=with_paper, figures=figure_refs) + "\n"
+    elif out_path is None:  # the terminal's table is fitted to its width
+        boards.show(sources, format, see_all=f"hmbench report {' '.join(str(d) for d in run_dirs)} --format md")
+        return
     else:
-        results.atomic_write_text(out_path, text)
+        text = boards.text(sources, format)
+    if out_path is None:
+        click.echo(text, nl=False)
+    else:
+        results.atomic_write_text(out_path, text.removesuffix("\n") if format == "md" else text)
         err.print(f"wrote {out_path}", highlight=False)
 
 

@@ -3,8 +3,9 @@
 - ``store``: run.json and predictions.csv (``JobResult``, ``RunWriter``, ``load``, ``Run``);
   its public names are re-exported here, so ``hmbench.results.load(run_dir)`` reads a run.
 - ``metrics``: per-bin error, weighted mean error, MAE, bootstrap intervals.
-- ``leaderboard``: Markdown and terminal tables; ``figures``: PNG figures of runs;
-  ``compare``: two runs side by side; ``predict_figure``: ``hmbench predict --plot``.
+- ``board``: a leaderboard as data, which ``leaderboard`` (Markdown), ``terminal`` (the
+  fitted terminal table, plain text) and ``exports`` (JSON, CSV) render; ``figures``: PNG
+  figures of runs; ``compare``: two runs side by side; ``predict_figure``: ``hmbench predict --plot``.
 
 Nothing here runs an estimator: this layer reads what the engine (``hmbench.engine``) wrote.
 """

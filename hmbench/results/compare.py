@@ -3,7 +3,8 @@
 ``compare_runs(base, new)`` pairs the jobs of two runs by (dataset, estimator). It refuses
 runs that scored different pairs (another protocol, dataset fingerprint or ``--limit``) and
 warns when the machines, thread counts or library versions differ, since timings then do
-not compare. ``parse_fail`` reads ``--fail`` specifications:
+not compare; once per dataset, when its test pairs leave bins empty (a WME is then not
+comparable with a full run's) or the two runs' WMEs average different bins. ``parse_fail`` reads ``--fail`` specifications:
 
 - ``wme:5%``: fail when an estimator's WME grows by more than 5% of the base WME;
 - ``wme:0.5``: ... by more than 0.5 degrees per Δt;
@@ -23,8 +24,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hmbench.errors import HmbenchError
-from hmbench.results.leaderboard import require_same_protocol
 from hmbench.results import RUN_FILE, Run
+from hmbench.results.board import dataset_labels, run_empty_bins
+from hmbench.results.leaderboard import require_same_protocol
 
 METRICS = ("wme", "speed")
 #: Environment fields that, when they differ, make timings incomparable.
@@ -166,7 +168,8 @@ def compare_runs(base: Run, new: Run, thresholds: Iterable[Threshold] = ()) -> C
         if thresholds and b is not None and n is not None:
             row.regressions = _judge(row, thresholds)
         rows.append(row)
-    warnings = environment_warnings(base.meta, new.meta) + track_warnings(base.meta, new.meta)
+    warnings = (bin_warnings(base.meta, new.meta) + environment_warnings(base.meta, new.meta)
+                + track_warnings(base.meta, new.meta))
     return Comparison(rows=rows, warnings=warnings, thresholds=thresholds)
 
 
@@ -180,6 +183,26 @@ def _judge(row: Row, thresholds: list[Threshold]) -> list[str]:
         if t.exceeded(base, new):
             found.append(t.describe(t.worsening(base, new)))
     return found
+
+
+def bin_warnings(base_meta: dict[str, Any], new_meta: dict[str, Any]) -> list[str]:
+    """Once per dataset: when its test pairs leave bins empty (its WMEs are not comparable with a full
+    run's), and when the two runs' WMEs average different bins."""
+    warnings = []
+    for label in dict.fromkeys([*dataset_labels(base_meta), *dataset_labels(new_meta)]):
+        (b_empty, b_used), (n_empty, n_used) = run_empty_bins(base_meta, label), run_empty_bins(new_meta, label)
+        if b_used and n_used and b_used != n_used:
+            warnings.append(f"{label}: the runs' WMEs average different bins (base: {', '.join(b_used)}; new: "
+                            f"{', '.join(n_used)}): their difference is not a change of the estimator alone")
+        if b_empty is not None and n_empty is not None and b_empty.empty == n_empty.empty:
+            warnings.append(f"{label}: in both runs the test pairs leave {b_empty.what()}: their WMEs are not "
+                            f"comparable with a full run's; to compare, {b_empty.advice()}")
+            continue
+        for which, empty in (("base", b_empty), ("new", n_empty)):
+            if empty is not None:
+                warnings.append(f"{label}: in the {which} run the test pairs leave {empty.what()}: its WME is not "
+                                f"comparable with a full run's; to compare, {empty.advice()}")
+    return warnings
 
 
 def environment_warnings(base_meta: dict[str, Any], new_meta: dict[str, Any]) -> list[str]:

@@ -1,6 +1,6 @@
 """Figures of runs as PNG files, drawn with matplotlib's Agg renderer (no display needed).
 
-Per leaderboard (``leaderboard.DatasetGroup``), into one folder:
+Per leaderboard (``board.DatasetGroup``), into one folder:
 
 - ``<slug>-gt-histogram.png``: ground-truth speed histogram (the paper's Figure 2a).
 - ``<slug>-flow-mode.png``: mode of the optical-flow magnitude against true speed, with
@@ -32,7 +32,8 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
-from hmbench.results.leaderboard import DatasetGroup, FigureRef, dataset_groups
+from hmbench.results.board import DatasetGroup, dataset_groups
+from hmbench.results.leaderboard import FigureRef
 from hmbench.protocol import Protocol
 from hmbench import results
 from hmbench.results import Run

@@ -1,21 +1,21 @@
-"""Leaderboards of runs, laid out like the paper's Table 1: Markdown for files, rich for the terminal.
+"""Markdown leaderboards of runs, laid out like the paper's Table 1, and the paper's own table.
 
 Every function takes run.json documents (``results.load(dir).meta`` or
 ``RunWriter.run_meta``); the ``*_runs`` variants take several, as ``(tag, meta)`` pairs, and
-put one leaderboard per dataset across them. One row per estimator that finished, sorted
-by weighted mean error (WME); one column per ground-truth bin with ``mean ± std`` of the
-absolute error, in degrees per ``Δt``; then the WME with its bootstrap 95% interval, the
-bins it averages, coverage, ms/pair and pairs/s, and, when a job of the table ran on several
-workers (``--executor process|dask``), the wall throughput of its whole parallel estimate
-step. Jobs that failed, were skipped or interrupted are listed under the table with their
-reason.
+put one leaderboard per dataset across them (``board.dataset_groups``). Each is a rendering of
+``board.build``: one row per estimator that finished, sorted by weighted mean error (WME);
+one column per ground-truth bin with ``mean ± std`` of the absolute error, in degrees per
+``Δt``; then the WME with its bootstrap 95% interval, the bins it averages, coverage,
+ms/pair and pairs/s, and, when a job of the table ran on several workers (``--executor
+process|dask``), the wall throughput of its whole parallel estimate step. When the test
+pairs leave bins empty, a notice above the table says the WME is not comparable with a
+full run's. Jobs that failed, were skipped or interrupted are listed under the table with
+their reason.
 
-From a run document this reads ``protocol``, ``limit``, ``datasets[label]``
-(``fingerprint``, ``version`` and ``dt_s`` when present), ``environment`` (see
-``hmbench.environment``) and, per job, ``metrics`` (``Scores.to_dict()``), ``timing``
-(``ms_per_pair_wall``, ``pairs_per_s``), ``tasks`` (``workers``, ``estimate_wall_s``,
-``reused``) and ``estimator_info`` (``version``, ``config`` and ``training``, the training
-profile of a learned estimator).
+Besides what ``board`` reads, the report's header reads ``environment`` (see
+``hmbench.engine.environment``), ``command``, ``seed``, ``created``/``finished`` and, per job,
+``estimator_info`` (``version``, ``config`` and ``training``, the training profile of a
+learned estimator).
 
 With ``with_paper`` the report ends with the paper's own Table 1 as a separate, labelled
 reference table: those numbers come from another dataset. Its rows are what the runs'
@@ -26,26 +26,19 @@ estimator's paper row, and a third-party re-implementation of a paper method get
 from __future__ import annotations
 
 import json
-import math
-import re
 import shlex
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rich.table import Table
-from rich.text import Text
-
 from hmbench.errors import HmbenchError
-from hmbench.results.metrics import Scores
-from hmbench.results import JobResult
 from hmbench.protocol import PAPER, PAPER_BIN_COUNTS, PAPER_CITATION, PAPER_LABEL, Protocol
+from hmbench.results.board import Board, Source, build, grouped, jobs_of
+from hmbench.results.board import DatasetGroup as DatasetGroup  # re-exported: where they were before board.py
+from hmbench.results.board import dataset_groups as dataset_groups
+from hmbench.results.board import dataset_labels as dataset_labels
 
-MISSING = "–"
-
-#: (tag, run.json document); tag None for a single run (rows are then not suffixed).
-Source = tuple[str | None, dict[str, Any]]
 
 @dataclass(frozen=True)
 class FigureRef:
@@ -63,58 +56,9 @@ class FigureRef:
     note: str | None = None
 
 
-@dataclass
-class DatasetGroup:
-    """The jobs one leaderboard ranks: one dataset label, fingerprint and pair limit.
-
-    Runs scored the same pairs only when all three agree, so rows from runs that differ in
-    any of them go to separate leaderboards.
-
-    Attributes:
-        label: the dataset label (``synthetic``, ``recording:/data/x``).
-        fingerprint: the dataset's fingerprint as recorded, or None.
-        limit: the runs' ``--limit`` (pairs per split), or None.
-        members: indices into the sources that scored this dataset.
-        slug: file-name-safe and unique among the groups; names the group's figures.
-        title: the section heading.
-    """
-
-    label: str
-    fingerprint: str | None
-    limit: int | None
-    members: list[int] = field(default_factory=list)
-    slug: str = ""
-    title: str = ""
-
-
-@dataclass
-class _Board:
-    """One dataset's leaderboard as strings, shared by the Markdown and rich renderings."""
-
-    unit: str
-    headers: list[str]
-    rows: list[list[str]]
-    notes: list[str]
-    unranked: list[tuple[str, str, str]]  # estimator, status, reason
-
-
 def markdown_table(run_meta: dict[str, Any], dataset: str) -> str:
     """The leaderboard of one dataset of one run as Markdown: units line, table, notes, unranked jobs."""
-    return _markdown_board(_board([(None, run_meta)], dataset))
-
-
-def rich_table(run_meta: dict[str, Any], dataset: str) -> Table:
-    """The leaderboard of one dataset for the terminal, same columns as ``markdown_table``."""
-    board = _board([(None, run_meta)], dataset)
-    unranked = [f"not ranked: {name}: {status} — {reason}" for name, status, reason in board.unranked]
-    caption = "\n".join((board.notes if board.rows else []) + unranked)
-    table = Table(title=Text(f"{dataset}: absolute error, mean ± std, in {board.unit}"), caption=Text(caption),
-                  caption_justify="left")
-    for i, header in enumerate(board.headers):
-        table.add_column(Text(header), justify="left" if i == 0 else "right")
-    for row in board.rows:
-        table.add_row(*(Text(cell) for cell in row))
-    return table
+    return _markdown_board(build([(None, run_meta)], dataset))
 
 
 def markdown_report(run_meta: dict[str, Any], *, with_paper: bool = False,
@@ -151,46 +95,13 @@ def markdown_report_runs(sources: Sequence[Source], *, with_paper: bool = False,
         if tag is not None:
             lines += [f"### Run `{tag}`", ""]
         lines += [*(f"- {item}" for item in _reproducibility(meta)), ""]
-    for group in dataset_groups(sources):
+    for group, board in grouped(sources):
         lines += [f"## {group.title}", ""]
-        lines.append(_markdown_board(_board([sources[i] for i in group.members], group.label)))
+        lines.append(_markdown_board(board))
         lines += _markdown_figures(figures.get(group.slug, ()))
     if with_paper:
         lines += ["", paper_table(sources, Protocol.from_dict(sources[0][1]["protocol"]))]
     return "\n".join(lines).rstrip("\n") + "\n"
-
-
-def dataset_labels(run_meta: dict[str, Any]) -> list[str]:
-    """Dataset labels: those described in the run, then any only its jobs name."""
-    labels = list(run_meta.get("datasets") or {})
-    for job in _jobs(run_meta):
-        if job.dataset not in labels:
-            labels.append(job.dataset)
-    return labels
-
-
-def dataset_groups(sources: Sequence[Source]) -> list[DatasetGroup]:
-    """The leaderboards of ``sources``: one per dataset label, fingerprint and limit, in order of appearance."""
-    groups: dict[tuple[Any, ...], DatasetGroup] = {}
-    for i, (_, meta) in enumerate(sources):
-        for label in dataset_labels(meta):
-            fingerprint = _dataset_info(meta, label).get("fingerprint")
-            limit = meta.get("limit")
-            group = groups.setdefault((label, fingerprint, limit), DatasetGroup(label, fingerprint, limit))
-            group.members.append(i)
-    labels = [g.label for g in groups.values()]
-    slugs: set[str] = set()
-    for n, group in enumerate(groups.values()):
-        details = [f"fingerprint `{group.fingerprint}`"] if group.fingerprint else []
-        if group.limit is not None:
-            details.append(f"first {group.limit} pairs per split")
-        group.title = group.label + (f" ({', '.join(details)})" if details else "")
-        slug = re.sub(r"[^A-Za-z0-9._-]+", "_", str(group.label)).strip("._") or "dataset"
-        if labels.count(group.label) > 1 or slug in slugs:
-            slug += f"-{n + 1}"
-        slugs.add(slug)
-        group.slug = slug
-    return list(groups.values())
 
 
 def require_same_protocol(runs: Sequence[tuple[Path, dict[str, Any]]]) -> Protocol:
@@ -229,7 +140,7 @@ def paper_table(sources: Sequence[Source], protocol: Protocol | None = None) -> 
     """
     rows: dict[int, tuple[dict[str, Any], list[str]]] = {}
     for _, meta in sources:
-        for job in _jobs(meta):
+        for job in jobs_of(meta):
             if job.paper:
                 names = rows.setdefault(int(job.paper["table_row"]), (job.paper, []))[1]
                 if job.estimator not in names:
@@ -256,83 +167,22 @@ def paper_table(sources: Sequence[Source], protocol: Protocol | None = None) -> 
     return "\n".join(lines) + "\n"
 
 
-def _board(sources: Sequence[Source], dataset: str) -> _Board:
-    protocol = Protocol.from_dict(sources[0][1]["protocol"])
-    labels = protocol.bin_labels()
-    jobs = [(tag, job) for tag, meta in sources for job in _jobs(meta) if job.dataset == dataset]
-    ranked = [(tag, job, Scores.from_dict(job.metrics)) for tag, job in jobs if job.status == "ok" and job.metrics]
-    ranked.sort(key=lambda r: (math.isnan(r[2].wme_deg), r[2].wme_deg, r[1].estimator, r[0] or ""))
-
-    if ranked:  # every estimator of a group scores the same test pairs, so the counts agree
-        first = ranked[0][2]
-        counts = [b.count for b in first.per_bin] + [first.overflow.count]
-        bin_headers = [f"{label} ({n})" for label, n in zip(labels, counts)]
-    else:
-        bin_headers = list(labels)
-    bin_headers[-1] += " †"
-    headers = ["Estimator", *bin_headers, "WME [95% CI]", "MAE", "Bins used", "Input frames", "Coverage (%)",
-               "ms/pair", "pairs/s"]
-    rows = [_row(_name(tag, job) + (" ‡" if job.raised_pairs else ""), job, scores) for tag, job, scores in ranked]
-    parallel = any(_workers(job) > 1 for _, job, _ in ranked)
-    if parallel:  # only then: for serial jobs pairs/s already is the throughput
-        headers.append("wall pairs/s (workers)")
-        for row, (_, job, scores) in zip(rows, ranked):
-            row.append(_wall_throughput(job, scores.n))
-
-    dt_s = next((d for _, meta in sources if (d := _dataset_info(meta, dataset).get("dt_s"))), None)
-    unit = f"degrees per Δt = {protocol.frame_step} frames" + (f" ({dt_s:.3g} s)" if dt_s else "")
-    notes = [f"† {labels[-1]}: pairs at or above {protocol.bin_edges_deg[-1]:g}° per Δt; reported, not in the WME.",
-             "WME: mean of the per-bin mean errors over the non-empty bins (Bins used); 95% CI from a bootstrap "
-             "stratified by bin. MAE: mean absolute error over all pairs, overflow included (on footage that is "
-             "mostly still, as real recordings are, it is what a user meets). Coverage: share of pairs with an "
-             "answer; the others are scored as 0. ms/pair: median over batches of wall time per pair; pairs/s: over the whole test split."]
-    if parallel:
-        notes.append("wall pairs/s (workers): for a job that ran on several workers (`--executor process|dask`), "
-                     "its test pairs over the wall time of the whole parallel estimate step (the workers reading "
-                     "their shards' pairs and estimating at once, and gathering the results), with the number of "
-                     "workers; its ms/pair and pairs/s are then per worker, timed around the estimator's calls. "
-                     "– for a job that ran on one worker (its pairs/s is its throughput) and for a resumed job "
-                     "(the step's time covers only the shards it evaluated).")
-    if any((job.input_frames or 2) > 2 for _, job, _ in ranked):
-        notes.append(f"Input frames: frames an estimator sees per pair. The paper's methods see 2 (the two-frame "
-                     f"track); clip estimators see all {protocol.frame_step + 1} frames from the first to the "
-                     "second (the clip track): more input than the paper's methods had.")
-    notes += [f"‡ {_name(tag, job)}: {job.raised_pairs['count']} pair(s) raised an error and count as unanswered "
-              f"(the first, {job.raised_pairs['first_pair_id']}: {_first_line(job.raised_pairs['first_error'])})."
-              for tag, job, _ in ranked if job.raised_pairs]
-    elsewhere: dict[str, list[str]] = {}
-    for tag, job, _ in ranked:
-        if job.trained_on and job.trained_on != dataset:
-            elsewhere.setdefault(job.trained_on, []).append(_name(tag, job))
-    notes += [f"Trained on {source}'s train split (`--train-on`), not on {dataset}'s: "
-              f"{', '.join(f'`{n}`' for n in names)}." for source, names in elsewhere.items()]
-    unranked = [(_name(tag, job), job.status, _first_line(job.error)) for tag, job in jobs if job.status != "ok"]
-    return _Board(unit=unit, headers=headers, rows=rows, notes=notes, unranked=unranked)
-
-
-def _jobs(run_meta: dict[str, Any]) -> list[JobResult]:
-    """The jobs of a run document, typed."""
-    return [JobResult.from_json(job, f"results[{i}]") for i, job in enumerate(run_meta.get("results", []))]
-
-
-def _name(tag: str | None, job: JobResult) -> str:
-    return job.estimator + ("" if tag is None else f" ({tag})")
-
-
-def _markdown_board(board: _Board) -> str:
+def _markdown_board(board: Board) -> str:
     lines = [f"Absolute error in {board.unit}: `mean ± std` over the pairs in each ground-truth bin; "
              "(n) is the number of pairs in the bin. Sorted by WME.", ""]
+    if board.empty_bins is not None:
+        lines += [f"> **{board.empty_bins.headline}:** {board.empty_bins.detail(board.dataset)}", ""]
     if board.rows:
-        lines.append(_md_row(board.headers))
-        lines.append("|" + "|".join([":---"] + ["---:"] * (len(board.headers) - 1)) + "|")
-        lines.extend(_md_row(row) for row in board.rows)
+        lines.append(_md_row([c.header for c in board.columns]))
+        lines.append("|" + "|".join([":---"] + ["---:"] * (len(board.columns) - 1)) + "|")
+        lines.extend(_md_row([c.cell(row) for c in board.columns]) for row in board.rows)
         for note in board.notes:
-            lines += ["", note]
+            lines += ["", note.text]
     else:
         lines.append("_No estimator finished on this dataset._")
     if board.unranked:
         lines += ["", "Not ranked:", ""]
-        lines += [f"- `{name}`: {status} — {reason}" for name, status, reason in board.unranked]
+        lines += [f"- `{u.name}`: {u.job.status} — {u.reason}" for u in board.unranked]
     return "\n".join(lines) + "\n"
 
 
@@ -345,42 +195,6 @@ def _markdown_figures(figures: Sequence[FigureRef]) -> list[str]:
         alt = fig.caption.replace("[", "(").replace("]", ")")
         lines += [f"![{alt}]({fig.link})", "", f"*{fig.caption}*" + (f" {fig.note}" if fig.note else ""), ""]
     return lines
-
-
-def _row(name: str, job: JobResult, scores: Scores) -> list[str]:
-    timing = job.timing or {}
-    lo, hi = scores.wme_ci95_deg
-    wme = _fmt_1dp(scores.wme_deg)
-    if wme != MISSING and math.isfinite(lo) and math.isfinite(hi):
-        wme += f" [{lo:.1f}, {hi:.1f}]"
-    return [
-        name,
-        *(_fmt_bin(b.count, b.mae_deg, b.std_deg) for b in [*scores.per_bin, scores.overflow]),
-        wme,
-        _fmt_mae(scores.mae_deg),
-        f"{scores.nonempty_bins}/{len(scores.per_bin)}",
-        str(job.input_frames or 2),
-        _fmt_1dp(100.0 * scores.coverage),
-        _fmt_quantity(timing.get("ms_per_pair_wall")),
-        _fmt_quantity(timing.get("pairs_per_s")),
-    ]
-
-
-def _workers(job: JobResult) -> int:
-    """Workers the job's estimate step ran on (1 when not recorded)."""
-    workers = (job.tasks or {}).get("workers")
-    return int(workers) if isinstance(workers, (int, float)) and workers >= 1 else 1
-
-
-def _wall_throughput(job: JobResult, n_pairs: int) -> str:
-    """``"1530 (2)"``: test pairs per second of the whole parallel estimate step, and its workers; '–' for a
-    job on one worker, a resumed one (its step evaluated only some shards) or one without the step's time."""
-    tasks = job.tasks or {}
-    wall_s = tasks.get("estimate_wall_s")
-    workers = _workers(job)
-    if workers <= 1 or tasks.get("reused") or not isinstance(wall_s, (int, float)) or wall_s <= 0:
-        return MISSING
-    return f"{_fmt_quantity(n_pairs / wall_s)} ({workers})"
 
 
 def _reproducibility(run_meta: dict[str, Any]) -> list[str]:
@@ -429,44 +243,14 @@ def _reproducibility(run_meta: dict[str, Any]) -> list[str]:
 
 def _estimator_infos(run_meta: dict[str, Any]) -> dict[str, dict[str, Any]]:
     infos: dict[str, dict[str, Any]] = {}
-    for job in _jobs(run_meta):
+    for job in jobs_of(run_meta):
         if job.estimator_info:
             infos.setdefault(job.estimator, job.estimator_info)
     return infos
 
 
-def _dataset_info(run_meta: dict[str, Any], label: str) -> dict[str, Any]:
-    return (run_meta.get("datasets") or {}).get(label) or {}
-
-
 def _md_row(cells: list[str]) -> str:
     return "| " + " | ".join(cell.replace("|", "\\|") for cell in cells) + " |"
-
-
-def _fmt_mae(mae_deg: float) -> str:
-    """Two decimals below 10° per Δt: still footage is told apart in hundredths of a degree."""
-    if not math.isfinite(mae_deg):
-        return MISSING
-    return f"{mae_deg:.2f}" if mae_deg < 10 else f"{mae_deg:.1f}"
-
-
-def _fmt_bin(count: int, mae_deg: float, std_deg: float) -> str:
-    return MISSING if count == 0 else f"{mae_deg:.1f} ± {std_deg:.1f}"
-
-
-def _fmt_1dp(value: float) -> str:
-    return f"{value:.1f}" if math.isfinite(value) else MISSING
-
-
-def _fmt_quantity(value: float | None) -> str:
-    """Three significant digits below 100, whole numbers above; '–' when unknown."""
-    if value is None or not math.isfinite(value):
-        return MISSING
-    return f"{value:.0f}" if abs(value) >= 100 else f"{value:.3g}"
-
-
-def _first_line(text: str | None) -> str:
-    return text.strip().splitlines()[0] if text and text.strip() else "no reason recorded"
 
 
 def _known(value: Any) -> str:
