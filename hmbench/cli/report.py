@@ -86,16 +86,16 @@ def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, 
             figure_refs = figures.write_figures(list(zip(tags, runs)), out_path.parent / f"{out_path.stem}-figures",
                                                 out_path.parent, log=lambda text: err.print(text, highlight=False))
     if format == "md":
-        text = leaderboard.markdown_report_runs(sources, with_paper=with_paper, figures=figure_refs) + "\n"
+        text = leaderboard.markdown_report_runs(sources, with_paper=with_paper, figures=figure_refs)
     elif out_path is None:  # the terminal's table is fitted to its width
         boards.show(sources, format, see_all=f"hmbench report {' '.join(str(d) for d in run_dirs)} --format md")
         return
     else:
         text = boards.text(sources, format)
     if out_path is None:
-        click.echo(text, nl=False)
+        click.echo(text, nl=format == "md")
     else:
-        results.atomic_write_text(out_path, text.removesuffix("\n") if format == "md" else text)
+        results.atomic_write_text(out_path, text)
         err.print(f"wrote {out_path}", highlight=False)
 
 

@@ -3,8 +3,9 @@
 ``compare_runs(base, new)`` pairs the jobs of two runs by (dataset, estimator). It refuses
 runs that scored different pairs (another protocol, dataset fingerprint or ``--limit``) and
 warns when the machines, thread counts or library versions differ, since timings then do
-not compare; once per dataset, when its test pairs leave bins empty (a WME is then not
-comparable with a full run's) or the two runs' WMEs average different bins. ``parse_fail`` reads ``--fail`` specifications:
+not compare, and, once per dataset, when its test pairs leave bins empty (a WME is then not
+comparable with a full run's) or the two runs' WMEs average different bins. ``parse_fail``
+reads ``--fail`` specifications:
 
 - ``wme:5%``: fail when an estimator's WME grows by more than 5% of the base WME;
 - ``wme:0.5``: ... by more than 0.5 degrees per Δt;
