@@ -16,20 +16,22 @@ from rich.table import Table
 from rich.text import Text
 
 import hmbench
+from hmbench.cli import boards
 from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, given_arguments, given_options, make_plan, with_options
 from hmbench.cli.output import RichReporter, err, out, progress
 from hmbench.cli.report import write_run_figures
 from hmbench.errors import HmbenchError, RunFailed
 
-#: Flags about this invocation, not the run: run.json's command leaves them out, so --resume
-#: never replays them.
-_INVOCATION_ONLY = ("--overwrite", "--dry-run")
+#: Options about this invocation, not the run: run.json's command leaves them out, so --resume
+#: never replays them (a resume may give --format anew).
+_INVOCATION_ONLY = ("overwrite", "dry_run", "format")
 
 
 @click.command()
 @with_options(RUN_ONLY)
 @with_options(SHARED)
 @with_options(RUN_OPTIONS)
+@boards.format_option("table", "the leaderboard after the run")
 def run(**params: Any) -> None:
     """Run estimators on datasets and score them the way the paper does.
 
@@ -58,7 +60,7 @@ def run(**params: Any) -> None:
 
 def recorded_arguments(ctx: click.Context) -> list[str]:
     """The arguments run.json records of this ``hmbench run`` (what ``--resume`` parses again)."""
-    return [a for a in given_arguments(ctx) if a not in _INVOCATION_ONLY]
+    return given_arguments(ctx, leave_out=_INVOCATION_ONLY)
 
 
 def resume_run(ctx: click.Context, run_dir: Path) -> Path:
@@ -69,7 +71,7 @@ def resume_run(ctx: click.Context, run_dir: Path) -> Path:
     from hmbench import results
     from hmbench.engine import resume
 
-    given = [p.opts[0] for p in given_options(ctx) if p.name != "resume_dir"]
+    given = [p.opts[0] for p in given_options(ctx) if p.name not in ("resume_dir", "format")]
     if given:
         raise HmbenchError(f"--resume runs the recorded command; {', '.join(given)} cannot change it",
                            hint=f"hmbench run --resume {run_dir}")
@@ -85,6 +87,8 @@ def resume_run(ctx: click.Context, run_dir: Path) -> Path:
         for name in ("resume_dir", "overwrite", "dry_run"):
             params.pop(name, None)
         params["out_dir"] = run_dir
+        if ctx.get_parameter_source("format") is not click.core.ParameterSource.DEFAULT:
+            params["format"] = ctx.params["format"]  # output only: it may change on a resume
         done = _run(params, resume=True, command=meta["command"])
         assert done is not None
         return done
@@ -115,6 +119,7 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> Path | Non
     if not resume and requested is not None and not dry_run:  # before anything slow: a wrong --out fails first
         folders.check_new_run_dir(requested, overwrite)
     entries = plugins.estimator_registry().select(params.pop("estimators"))
+    output_format = params.pop("format")
     executor, workers, scheduler = params.pop("executor"), params.pop("workers"), params.pop("scheduler")
     run_fields = {name: params.pop(name) for name in ("batch_size", "pair_cache_mb", "retries", "shard_size")}
     plan = make_plan(params, entries, out_dir=requested or Path("results"), command=command, resume=resume,
@@ -141,8 +146,7 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> Path | Non
     # leaderboard.md with the figures; without them when interrupted or when drawing failed
     if status == "interrupted" or not write_run_figures(out_dir):
         results.atomic_write_text(out_dir / "leaderboard.md", leaderboard.markdown_report(meta))
-    for label in leaderboard.dataset_labels(meta):
-        out.print(leaderboard.rich_table(meta, label))
+    boards.show([(None, meta)], output_format, see_all=f"{out_dir / 'leaderboard.md'}, or hmbench report {out_dir}")
     err.print(f"results: {out_dir / 'run.json'}, {out_dir / 'predictions.csv'}, {out_dir / 'leaderboard.md'}",
               highlight=False)
     failed = [f"{r.estimator} on {r.dataset}" for r in job_results if r.status in ("failed", "interrupted")]

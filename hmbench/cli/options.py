@@ -180,12 +180,17 @@ def given_options(ctx: click.Context) -> list[click.Option]:
             and ctx.get_parameter_source(p.name) is not click.core.ParameterSource.DEFAULT]
 
 
-def given_arguments(ctx: click.Context) -> list[str]:
+def given_arguments(ctx: click.Context, leave_out: tuple[str, ...] = ()) -> list[str]:
     """The options the user gave this command, as arguments that reproduce it (what run.json
-    records, and ``--resume`` parses again; sys.argv is not the command when called from Python)."""
+    records, and ``--resume`` parses again; sys.argv is not the command when called from Python).
+
+    ``leave_out``: parameter names not to record (options about this invocation only).
+    """
     args: list[str] = []
     for param in given_options(ctx):
         assert param.name is not None
+        if param.name in leave_out:
+            continue
         value = ctx.params[param.name]
         if param.is_flag:
             args += [param.opts[0]] if value else list(param.secondary_opts[:1])
