@@ -153,6 +153,11 @@ def _ok_without_metrics(doc):
     del doc["results"][0]["metrics"]
 
 
+def _legacy(doc):
+    """run.json as an hmbench before predictions_bytes wrote it."""
+    del doc["predictions_bytes"], doc["predictions_parts"]
+
+
 @pytest.mark.parametrize("damage, file_name, words", [
     pytest.param(lambda d: (d / "run.json").unlink(), "run.json", "missing", id="no-run-json"),
     pytest.param(lambda d: (d / "run.json").write_text((d / "run.json").read_text()[:200]), "run.json",
@@ -164,10 +169,13 @@ def _ok_without_metrics(doc):
     pytest.param(lambda d: _edit_json(d / "run.json", _ok_without_metrics), "run.json", "no metrics",
                  id="ok-without-metrics"),
     pytest.param(lambda d: (d / "predictions.csv").unlink(), "predictions.csv", "missing", id="no-predictions"),
-    pytest.param(lambda d: (d / "predictions.csv").write_text(""), "predictions.csv", "not a readable CSV",
+    pytest.param(lambda d: (d / "predictions.csv").write_text(""), "predictions.csv", "cut short",
                  id="empty-predictions"),
-    pytest.param(lambda d: pd.read_csv(d / "predictions.csv").drop(columns="truth_deg_s")
-                 .to_csv(d / "predictions.csv"), "predictions.csv", "truth_deg_s", id="missing-column"),
+    pytest.param(lambda d: (_edit_json(d / "run.json", _legacy), (d / "predictions.csv").write_text("")),
+                 "predictions.csv", "not a readable CSV", id="empty-predictions-of-an-old-run"),
+    pytest.param(lambda d: (_edit_json(d / "run.json", _legacy), pd.read_csv(d / "predictions.csv")
+                            .drop(columns="truth_deg_s").to_csv(d / "predictions.csv")),
+                 "predictions.csv", "truth_deg_s", id="missing-column"),
 ])
 def test_load_errors_name_the_file(run_dir, damage, file_name, words):
     damage(run_dir)

@@ -10,9 +10,11 @@ A run directory holds
 
 ``RunWriter`` appends each finished job's rows to predictions.csv and then rewrites
 run.json, which records how many bytes of predictions.csv its jobs own
-(``predictions_bytes``): a run killed halfway through an append leaves a tail that
-``load`` and ``RunWriter.reopen`` ignore. An interrupted run keeps everything that
-finished; ``load`` reads both files back as pandas DataFrames.
+(``predictions_bytes``) and, per job, where its rows are, how many and their checksum
+(``predictions_parts``, see ``integrity``): a run killed halfway through an append leaves
+a tail that ``load`` and ``RunWriter.reopen`` ignore, and a file cut, changed or missing
+since is a ``DamagedRun`` error, never read as whole. An interrupted run keeps everything
+that finished; ``load`` reads both files back as pandas DataFrames.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ import pandas as pd
 import hmbench
 from hmbench.errors import HmbenchError
 from hmbench.files import atomic_write_bytes, atomic_write_json, atomic_write_text, json_safe  # noqa: F401 (re-exported)
+from hmbench.results.integrity import DamagedRun, check_rows, owned_bytes, part  # noqa: F401 (re-exported)
 from hmbench.results.metrics import Scores
 from hmbench.protocol import Protocol
 
@@ -55,7 +58,7 @@ PREDICT_TAIL_COLUMNS = ("estimator", "width_px", "height_px")
 _REQUIRED_RUN_KEYS = ("schema_version", "status", "protocol", "datasets", "results")
 _REQUIRED_JOB_KEYS = ("estimator", "dataset", "status")
 _WRITER_KEYS = ("schema_version", "hmbench_version", "created", "finished", "status", "results", "predictions_bytes",
-                "resumed")
+                "predictions_parts", "resumed")
 
 JOB_STATUSES = ("ok", "skipped", "failed", "interrupted")
 
@@ -187,6 +190,7 @@ class RunWriter:
             "protocol": protocol.to_dict() if isinstance(protocol, Protocol) else protocol,
             "results": [],
             "predictions_bytes": len(header),
+            "predictions_parts": [part(0, header, 0)],
         }
         atomic_write_json(self.path / RUN_FILE, self.meta)
 
@@ -201,8 +205,9 @@ class RunWriter:
         have rows there: a job's rows are appended only once it finished).
 
         Raises:
-            HmbenchError: run.json is missing or unreadable, or predictions.csv is shorter
-                than run.json says (the directory was altered).
+            HmbenchError: run.json is missing or unreadable, or records no
+                ``predictions_bytes`` (an older hmbench wrote it).
+            DamagedRun: predictions.csv is missing, cut or changed since (``load``'s checks).
         """
         writer = cls.__new__(cls)
         writer.path = Path(run_dir)
@@ -213,11 +218,8 @@ class RunWriter:
         if not isinstance(owned, int):
             raise HmbenchError(f"{path} does not say how much of {PREDICTIONS_FILE} it owns (no 'predictions_bytes'): "
                                f"it was written by an older hmbench", hint="start a new run with --out NEW_DIR")
-        size = csv.stat().st_size if csv.is_file() else -1
-        if size < owned:
-            raise HmbenchError(f"{csv} holds {max(size, 0)} bytes but {path} accounts for {owned}: the run directory "
-                               f"was changed since", hint="start a new run with --out NEW_DIR")
-        if size > owned:  # the tail of a job that was being appended when the run died
+        _read_predictions(csv, path, meta)  # kept jobs must have their rows, whole
+        if csv.stat().st_size > owned:  # the tail of a job that was being appended when the run died
             with open(csv, "r+b") as f:
                 f.truncate(owned)
         meta["results"] = [job for job in meta["results"] if job.get("status") in keep_statuses]
@@ -249,7 +251,7 @@ class RunWriter:
             unknown = [c for c in predictions.columns if c not in CSV_COLUMNS]
             if unknown:
                 raise ValueError(f"predictions have column(s) {', '.join(unknown)} outside {', '.join(CSV_COLUMNS)}")
-            self._append_predictions(predictions)
+            self._append_predictions(predictions, result)
         self.meta["results"].append(copy.deepcopy(result.to_json()))
         atomic_write_json(self.path / RUN_FILE, self.meta)
 
@@ -261,17 +263,21 @@ class RunWriter:
         self.meta["finished"] = _now()
         atomic_write_json(self.path / RUN_FILE, self.meta)
 
-    def _append_predictions(self, predictions: pd.DataFrame) -> None:
+    def _append_predictions(self, predictions: pd.DataFrame, result: JobResult) -> None:
         # Rows first, on disk, then run.json: run.json never names a job whose rows are not
         # there, and the bytes it owns end at a whole job.
         rows = predictions.reindex(columns=list(CSV_COLUMNS)).to_csv(index=False, header=False).encode("utf-8")
+        offset = self.meta["predictions_bytes"]
         with open(self.path / PREDICTIONS_FILE, "r+b") as f:
-            f.seek(self.meta["predictions_bytes"])
+            f.seek(offset)
             f.write(rows)
             f.truncate()
             f.flush()
             os.fsync(f.fileno())
         self.meta["predictions_bytes"] += len(rows)
+        if "predictions_parts" in self.meta:  # absent in a resumed run an older hmbench wrote
+            self.meta["predictions_parts"].append(part(offset, rows, len(predictions), result.estimator,
+                                                       result.dataset))
 
 
 @dataclass
@@ -305,12 +311,14 @@ _TIMING_COLUMNS = {"setup_s": "setup_s", "fit_s": "fit_s", "ms_per_pair": "ms_pe
 
 
 def load(run_dir: Path) -> Run:
-    """Read a run directory written by ``RunWriter``.
+    """Read a run directory written by ``RunWriter``, checked against what run.json records.
 
     Raises:
-        HmbenchError: the directory or a file is missing, run.json is not valid JSON or
+        HmbenchError: the directory or run.json is missing, run.json is not valid JSON or
             lacks required keys, its schema is newer than this hmbench reads, or
             predictions.csv lacks required columns. The message names the file.
+        DamagedRun: predictions.csv is missing, cut short or changed since the run wrote
+            it (``integrity``); the message says which rows of which jobs.
     """
     run_dir = Path(run_dir)
     meta = read_meta(run_dir)
@@ -323,7 +331,7 @@ def load(run_dir: Path) -> Run:
         results=pd.DataFrame(rows, columns=_result_columns()),
         per_bin=pd.DataFrame(bins, columns=["estimator", "dataset", "lo_deg", "hi_deg", "count", "mae_deg",
                                             "std_deg", "overflow"]),
-        predictions=_read_predictions(run_dir / PREDICTIONS_FILE, meta.get("predictions_bytes")),
+        predictions=_read_predictions(run_dir / PREDICTIONS_FILE, run_dir / RUN_FILE, meta),
         protocol=_protocol(meta, run_dir / RUN_FILE),
     )
 
@@ -409,13 +417,11 @@ def _protocol(meta: dict[str, Any], path: Path) -> Protocol:
                            hint="re-run `hmbench run` for this directory") from None
 
 
-def _read_predictions(path: Path, owned_bytes: Any = None) -> pd.DataFrame:
-    """predictions.csv, up to the ``owned_bytes`` run.json accounts for (all of it when None)."""
-    if not path.is_file():
-        raise HmbenchError(f"{path} is missing", hint="re-run `hmbench run` for this directory")
+def _read_predictions(path: Path, run_file: Path, meta: dict[str, Any]) -> pd.DataFrame:
+    """predictions.csv, up to the bytes run.json accounts for (all of it when it does not
+    say), checked against run.json's records (``integrity``)."""
+    data = owned_bytes(path, run_file, meta)
     try:
-        with open(path, "rb") as f:
-            data = f.read(owned_bytes) if isinstance(owned_bytes, int) else f.read()
         table = pd.read_csv(io.BytesIO(data), dtype={"pair_id": str})
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise HmbenchError(f"{path} is not a readable CSV ({type(exc).__name__}: {exc})",
@@ -424,4 +430,5 @@ def _read_predictions(path: Path, owned_bytes: Any = None) -> pd.DataFrame:
     if missing:
         raise HmbenchError(f"{path} lacks column(s) {', '.join(missing)}",
                            hint=f"predictions.csv needs the columns {', '.join(PREDICTION_COLUMNS)}")
+    check_rows(table, path, run_file, meta)
     return table
