@@ -1,11 +1,14 @@
-"""The Dataset base class: splits of pairs under a protocol, and a fingerprint for caches."""
+"""The Dataset base class: splits of pairs under a protocol, their truth alone, and a fingerprint for caches."""
 
 from __future__ import annotations
 
 import itertools
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
+
+import numpy as np
 
 from hmbench.cache import cache_key
 from hmbench.clip import CLIP
@@ -16,6 +19,29 @@ from hmbench.protocol import Protocol
 #: every pair of the source in time order, with truth where the source measured it (None
 #: elsewhere). Not listed in ``splits``, which are the benchmark's.
 PREDICT_SPLIT = "all"
+
+
+@dataclass(frozen=True)
+class PairTruth:
+    """What scoring needs of a pair, without its frames (``Dataset.pair_truths``).
+
+    Attributes:
+        pair_id: the pair's ``Pair.pair_id``.
+        dt_s: seconds between its frames (``Pair.dt``).
+        truth_deg_s: ``Pair.truth`` (None: the pair has no truth and is not scored).
+        angular_velocity_rad_s: ``Pair.angular_velocity``, (3,) float64 rad/s, or None.
+            Convention: the first camera's frame, x right, y down, z forward.
+    """
+
+    pair_id: str
+    dt_s: float
+    truth_deg_s: float | None
+    angular_velocity_rad_s: np.ndarray | None
+
+    @classmethod
+    def of(cls, pair: Pair) -> "PairTruth":
+        """The truth a pair carries."""
+        return cls(pair.pair_id, pair.dt, pair.truth, pair.angular_velocity)
 
 
 def dataset_label(name: str, arg: str | None) -> str:
@@ -90,6 +116,17 @@ class Dataset:
     def count(self, split: str, protocol: Protocol, limit: int | None = None) -> int | None:
         """How many pairs ``pairs()`` will yield, if known cheaply (for progress bars)."""
         return None
+
+    def pair_truths(self, split: str, protocol: Protocol, limit: int | None = None) -> Iterator[PairTruth]:
+        """The truth of the pairs ``pairs(split, protocol, limit)`` yields, in the same order.
+
+        What ``hmbench score`` reads to score predictions made elsewhere. The default
+        iterates ``pairs()`` (so it renders or decodes every frame); a dataset that knows
+        its truth without the frames (the synthetic one, from its motion) overrides it,
+        and must then give exactly the pairs, ids and values ``pairs()`` gives, bit for bit.
+        """
+        for pair in self.pairs(split, protocol, limit):
+            yield PairTruth.of(pair)
 
     def config(self) -> dict[str, Any]:
         """Everything that determines the pairs; hashed into ``fingerprint``."""

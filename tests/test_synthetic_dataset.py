@@ -119,6 +119,23 @@ def test_counts_and_pairs_agree_under_other_protocols():
     assert p.meta["frame1"] - p.meta["frame0"] == 3
 
 
+@pytest.mark.parametrize("split,protocol,limit", [
+    ("test", Protocol(width=16, height=16), None),
+    ("train", Protocol(width=16, height=16, frame_step=3, pair_stride=2), 50),  # across two sequences
+    ("test", Protocol(width=16, height=16, frame_step=10), 7),
+])
+def test_pair_truths_are_the_pairs_own_bit_for_bit_without_rendering(monkeypatch, split, protocol, limit):
+    ds = SyntheticDataset(SMALL)
+    streamed = [(p.pair_id, p.dt, p.truth, p.angular_velocity)
+                for p in ds.pairs(split, protocol, limit, with_flow=False)]
+    monkeypatch.setattr(FrameRenderer, "render_frames", lambda *a, **k: pytest.fail("pair_truths rendered"))
+    truths = [(t.pair_id, t.dt_s, t.truth_deg_s, t.angular_velocity_rad_s) for t in ds.pair_truths(split, protocol,
+                                                                                                   limit)]
+    assert len(truths) == len(streamed) == ds.count(split, protocol, limit)
+    for (a_id, a_dt, a_speed, a_omega), (b_id, b_dt, b_speed, b_omega) in zip(truths, streamed):
+        assert (a_id, a_dt, a_speed) == (b_id, b_dt, b_speed) and np.array_equal(a_omega, b_omega)
+
+
 def test_each_frame_is_rendered_once(monkeypatch):
     calls = []
     original = FrameRenderer.render_frames

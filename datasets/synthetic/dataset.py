@@ -15,7 +15,7 @@ import numpy as np
 
 from hmbench import geometry
 from hmbench.clip import Clip
-from hmbench.dataset import Dataset
+from hmbench.dataset import Dataset, PairTruth
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
 from hmbench.protocol import PAPER, Protocol
@@ -160,10 +160,8 @@ class SyntheticDataset(Dataset):
                    with_flow: bool, with_clip: bool = False) -> Pair:
         fps = self.settings.fps
         f1 = f0 + protocol.frame_step
-        dt = protocol.frame_step / fps
         first, second = frames.get(f0), frames.get(f1)
-        R = seq.motion.orientations
-        rotvec = geometry.matrix_to_rotvec(geometry.relative_rotation(R[f0], R[f1]))  # its norm is the angle
+        truth = self._truth(seq, f0, protocol)
         extra = {}
         if with_flow:
             renderer = frames.renderer
@@ -172,16 +170,37 @@ class SyntheticDataset(Dataset):
         return Pair(
             first=first.image,
             second=second.image,
-            dt=dt,
+            dt=truth.dt_s,
             camera=frames.renderer.camera,
-            truth=float(np.degrees(np.linalg.norm(rotvec)) / dt),
-            angular_velocity=rotvec / dt,
+            truth=truth.truth_deg_s,
+            angular_velocity=truth.angular_velocity_rad_s,
             meta={"sequence": seq.name, "frame0": f0, "frame1": f1, "t0_s": f0 / fps, "t1_s": f1 / fps},
-            pair_id=f"{seq.name}/{f0:06d}",
+            pair_id=truth.pair_id,
             truth_extra=extra,
             clip=Clip(seq.name, range(f0, f1 + 1), [frames.get(f).image for f in range(f0, f1 + 1)])
             if with_clip else None,
         )
+
+    def pair_truths(self, split: str, protocol: Protocol, limit: int | None = None) -> Iterator[PairTruth]:
+        """The truth of ``pairs(split, protocol, limit)``, from the head motion alone (nothing
+        is rendered): the same ids and values, computed by the same code as the pairs'."""
+        left = self.count(split, protocol) if limit is None else _check_limit(limit)
+        for seq in self.sequences(split):
+            for f0 in _starts(seq.n_frames, protocol)[:left].tolist():
+                yield self._truth(seq, f0, protocol)
+                left -= 1
+            if left <= 0:
+                return
+
+    def _truth(self, seq: SyntheticSequence, f0: int, protocol: Protocol) -> PairTruth:
+        """The truth of the pair starting at frame ``f0`` of ``seq``: what ``pairs`` and
+        ``pair_truths`` both give."""
+        dt = protocol.frame_step / self.settings.fps
+        R = seq.motion.orientations
+        rotvec = geometry.matrix_to_rotvec(geometry.relative_rotation(R[f0], R[f0 + protocol.frame_step]))
+        speed_deg_s = float(np.degrees(np.linalg.norm(rotvec)) / dt)  # the rotation vector's norm is the angle
+        return PairTruth(pair_id=f"{seq.name}/{f0:06d}", dt_s=dt, truth_deg_s=speed_deg_s,
+                         angular_velocity_rad_s=rotvec / dt)
 
     def _check_split(self, split: str) -> None:
         if split not in self.splits:

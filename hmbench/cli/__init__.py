@@ -1,7 +1,8 @@
 """The ``hmbench`` command line: the group, and one module per command group.
 
 - ``benchmark``: ``run`` (and ``--resume``), ``train``; ``predict``: ``predict``;
-  ``report``: ``report``, ``compare``; ``cache``: ``cache``, ``cache clear``;
+  ``report``: ``report``, ``compare``; ``score``: ``score`` (predictions made elsewhere);
+  ``cache``: ``cache``, ``cache clear``;
   ``inventory``: ``list``, ``plugins``.
 - ``options``: the options ``run``, ``train`` and ``predict`` share, declared once, and the
   plan made of them; ``output``: the two consoles, progress bars, rows as tables or JSON.
@@ -49,8 +50,9 @@ def _add_commands() -> None:
     from hmbench.cli.inventory import list_, plugins_
     from hmbench.cli.predict import predict
     from hmbench.cli.report import compare, report
+    from hmbench.cli.score import score
 
-    for command in (run, train, list_, plugins_, predict, report, compare, cache_):
+    for command in (run, train, list_, plugins_, predict, report, compare, score, cache_):
         main.add_command(command)
     plugins.add_plugin_commands(main)
 

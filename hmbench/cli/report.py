@@ -14,10 +14,11 @@ from rich.text import Text
 from hmbench.cli.output import err, out
 from hmbench.errors import HmbenchError
 
-def write_run_figures(out_dir: Path) -> bool:
+def write_run_figures(out_dir: Path, flow_figure: bool = True) -> bool:
     """Draw a finished run's figures into OUT_DIR/figures and embed them in its leaderboard.md.
 
     Figures are extras: any failure here is a warning on stderr, never a failed run.
+    ``flow_figure``: the flow-mode figure too (it reads the test pairs' frames again).
 
     Returns:
         True when leaderboard.md was written (with the figures that could be drawn).
@@ -27,7 +28,7 @@ def write_run_figures(out_dir: Path) -> bool:
         from hmbench import results
 
         run_ = results.load(out_dir)
-        refs = figures.write_figures([(None, run_)], out_dir / "figures", out_dir,
+        refs = figures.write_figures([(None, run_)], out_dir / "figures", out_dir, flow_figure=flow_figure,
                                      log=lambda text: err.print(text, highlight=False))
         results.atomic_write_text(out_dir / "leaderboard.md", leaderboard.markdown_report(run_.meta, figures=refs))
         err.print(f"figures: {out_dir / 'figures'}", highlight=False)

@@ -40,6 +40,7 @@ from hmbench.engine.shards import (FittedState, Shard, ShardStore, ShardTask, au
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
+from hmbench.protocol import Protocol
 from hmbench.registry import Entry
 from hmbench.reporter import Reporter
 
@@ -211,10 +212,11 @@ class _Interrupted(Exception):
         self.result = result
 
 
-def _dataset_meta(dataset: Dataset, plan: RunPlan) -> dict[str, Any]:
+def dataset_meta(dataset: Dataset, protocol: Protocol, limit: int | None) -> dict[str, Any]:
+    """What run.json records of a dataset (``datasets.LABEL``); ``hmbench score`` records the same."""
     return {"name": dataset.name, "arg": dataset.arg, "fingerprint": dataset.fingerprint(),
             "version": dataset.version, "config": dataset.config(), "provides": sorted(dataset.provides),
-            "test_pairs": dataset.count(TEST_SPLIT, plan.protocol, plan.limit), "seekable": dataset.seekable}
+            "test_pairs": dataset.count(TEST_SPLIT, protocol, limit), "seekable": dataset.seekable}
 
 
 def run(plan: RunPlan, reporter: Reporter | None = None,
@@ -267,7 +269,8 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
             try:
                 dataset = opened.get(label) or dataset_entry.load()(arg)
                 recorded = writer.meta["datasets"].get(dataset.label, {})  # a resumed run's dt_s stays
-                writer.meta["datasets"][dataset.label] = {**recorded, **_dataset_meta(dataset, plan)}
+                described = dataset_meta(dataset, plan.protocol, plan.limit)
+                writer.meta["datasets"][dataset.label] = {**recorded, **described}
             except Exception as exc:  # a broken dataset fails its jobs, not the run
                 hint = getattr(exc, "hint", None)
                 why = f"{exc} (hint: {hint})" if hint else str(exc)

@@ -16,5 +16,5 @@ from hmbench.results.store import (CSV_COLUMNS, FINAL_STATUSES, JOB_STATUSES, OM
                                    load, read_meta)
 
 __all__ = ["CSV_COLUMNS", "FINAL_STATUSES", "JOB_STATUSES", "OMEGA_COLUMNS", "PREDICTION_COLUMNS", "PREDICTIONS_FILE",
-           "RUN_FILE", "SCHEMA_VERSION", "DamagedRun", "JobResult", "Run", "RunWriter", "atomic_write_bytes", "atomic_write_json",
-           "atomic_write_text", "json_safe", "load", "read_meta"]
+           "RUN_FILE", "SCHEMA_VERSION", "DamagedRun", "JobResult", "Run", "RunWriter", "atomic_write_bytes",
+           "atomic_write_json", "atomic_write_text", "json_safe", "load", "read_meta"]

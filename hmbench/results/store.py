@@ -422,7 +422,7 @@ def _read_predictions(path: Path, run_file: Path, meta: dict[str, Any]) -> pd.Da
     say), checked against run.json's records (``integrity``)."""
     data = owned_bytes(path, run_file, meta)
     try:
-        table = pd.read_csv(io.BytesIO(data), dtype={"pair_id": str})
+        table = pd.read_csv(io.BytesIO(data), dtype={"pair_id": str, "estimator": str, "dataset": str})
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise HmbenchError(f"{path} is not a readable CSV ({type(exc).__name__}: {exc})",
                            hint="re-run `hmbench run` for this directory") from None
