@@ -37,7 +37,7 @@ from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 from hmbench_datasets.recording.frames import ImageFrames
-from hmbench_datasets.recording.intrinsics import named_camera
+from hmbench_datasets.recording.intrinsics import camera_at_frames, named_camera
 from hmbench_datasets.recording.manifest import MANIFEST
 from hmbench_datasets.recording.problems import note
 from hmbench_datasets.recording.recording import PairPlan, Recording, load_recording, plan_pairs
@@ -83,6 +83,10 @@ class RecordingDataset(Dataset):
             if camera is not None:
                 rec.camera = camera
                 rec.info.update(provenance)
+            if rec.camera is not None:  # at the frames' size, or refused (intrinsics.camera_at_frames)
+                source = rec.info.get("camera_from") or rec.info.get("manifest") or rec.name
+                rec.camera, rescaled = camera_at_frames(rec.camera, rec.frames.size, str(source))
+                rec.info.update(rescaled)
         self._assign_splits()
         self.skipped: dict[str, dict[str, int]] = {}
         self._warned: set[tuple[str, Protocol]] = set()

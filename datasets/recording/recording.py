@@ -164,11 +164,6 @@ def load_recording(manifest_path: str | Path, name: str | None = None) -> Record
     if outside > 0.2 * ft.size:
         warn(spec.file, f"the sensor covers only {ft.size - outside} of {ft.size} frame times",
              "pairs outside it are skipped; check time_offset_s")
-    if m.camera is not None:
-        cam_aspect = m.camera.width / m.camera.height
-        aspect = frames.size[0] / frames.size[1]
-        if abs(cam_aspect / aspect - 1) > 0.01:
-            warn(m.path, f'"camera" is {m.camera.width}x{m.camera.height} but the frames are '
-                 f"{frames.size[0]}x{frames.size[1]} (another aspect ratio)",
-                 "give the intrinsics at the frames' size; they are scaled per axis for now")
+    # The camera is checked against the frames' size where every source's camera is
+    # (RecordingDataset, intrinsics.camera_at_frames).
     return rec
