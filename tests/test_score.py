@@ -169,6 +169,8 @@ def test_a_synthetic_score_renders_nothing(tmp_path: Path, monkeypatch: pytest.M
 ROWS = "".join(f"test/{i:04d},{i}\n" for i in range(40))
 BAD = {
     "empty-file": ("", [], ["is empty"], "pair_id,speed_deg_s"),
+    "more-fields-than-the-header": ("pair_id,speed_deg_s\ntest/0000,1.5,3\n", [], ["not a readable CSV"],
+                                    "one header line"),
     "header-only": ("pair_id,speed_deg_s\n", [], ["no rows"], "one row per pair"),
     "no-pair-id": ("id,speed_deg_s\n" + ROWS, [], ["no 'pair_id' column", "id, speed_deg_s"], "pair_id,speed_deg_s"),
     "run-csv-columns": ("pair_id,prediction_deg_s\n" + ROWS, [], ["no 'speed_deg_s' column"],

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import difflib
 import hashlib
+import io
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,7 +54,7 @@ SHOWN_IDS = 5
 DT_TOLERANCE = 1e-6
 #: A row whose speed and angular velocity disagree by more than this (relative) is warned about.
 DIRECTION_TOLERANCE = 1e-3
-_EXAMPLE = "pair_id,speed_deg_s\ntest/s0/000000,12.5"
+_EXAMPLE = "the header pair_id,speed_deg_s, then rows like test/s0/000000,12.5"
 
 
 @dataclass
@@ -151,13 +153,18 @@ def read_submission(path: Path, name: str | None, labels: Sequence[str]) -> Subm
     """
     data = _read_bytes(path)
     try:
-        raw = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True, skip_blank_lines=False,
-                          encoding="utf-8-sig")  # a spreadsheet's byte-order mark is not part of the first name
+        with warnings.catch_warnings():  # more fields than the header has: not a column of ids to guess
+            warnings.simplefilter("error", pd.errors.ParserWarning)
+            raw = pd.read_csv(io.BytesIO(data), dtype=str, keep_default_na=False, skipinitialspace=True,
+                              skip_blank_lines=False, index_col=False,
+                              encoding="utf-8-sig")  # a spreadsheet's byte-order mark is not part of the first name
     except pd.errors.EmptyDataError:
-        raise HmbenchError(f"{path} is empty", hint=f"write a header and one row per pair, e.g.\n{_EXAMPLE}") from None
-    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
-        raise HmbenchError(f"{path} is not a readable CSV ({type(exc).__name__}: {exc})",
-                           hint=f"one header line, then one row per pair, comma-separated, e.g.\n{_EXAMPLE}") from None
+        raise HmbenchError(f"{path} is empty", hint=f"write a header and one row per pair: {_EXAMPLE}") from None
+    except (pd.errors.ParserError, pd.errors.ParserWarning, UnicodeDecodeError) as exc:
+        why = "a row has more fields than the header" if isinstance(exc, pd.errors.ParserWarning) else \
+            f"{type(exc).__name__}: {exc}"
+        raise HmbenchError(f"{path} is not a readable CSV ({why})",
+                           hint=f"one header line, then one row per pair, comma-separated: {_EXAMPLE}") from None
     raw.columns = [str(c).strip() for c in raw.columns]
     columns = list(raw.columns)
     for needed in (ID_COLUMN, SPEED_COLUMN):
@@ -224,7 +231,7 @@ def _column_hint(needed: str, columns: list[str]) -> str:
     renames = {SPEED_COLUMN: ("prediction_deg_s",)}  # hmbench run's predictions.csv
     close = [c for c in renames.get(needed, ()) if c in columns] or difflib.get_close_matches(needed, columns, n=1)
     guess = f"rename {close[0]!r} to {needed!r}; " if close else ""
-    return f"{guess}the file needs the columns {ID_COLUMN},{SPEED_COLUMN} (see docs/score.md), e.g.\n{_EXAMPLE}"
+    return f"{guess}the file needs the columns {ID_COLUMN} and {SPEED_COLUMN} (see docs/score.md): {_EXAMPLE}"
 
 
 def _texts(raw: pd.DataFrame, column: str, path: Path, lines: np.ndarray) -> pd.Series:
