@@ -23,9 +23,9 @@ from hmbench.results.store import PREDICTIONS_FILE, RUN_FILE
 _SHOWN = 3
 
 
-def default_run_dir(root: Path = Path("results"), now: datetime | None = None) -> Path:
-    """``results/<YYYYmmdd-HHMMSS>``, or with ``-2``, ``-3``... when that name is taken (not claimed)."""
-    stamp = (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
+def default_run_dir(root: Path = Path("results"), now: datetime | None = None, prefix: str = "") -> Path:
+    """``results/<prefix><YYYYmmdd-HHMMSS>``, or with ``-2``, ``-3``... when that name is taken (not claimed)."""
+    stamp = prefix + (now or datetime.now()).strftime("%Y%m%d-%H%M%S")
     candidate, n = root / stamp, 1
     while candidate.exists():
         n += 1
@@ -38,8 +38,10 @@ def holds_run(path: Path) -> bool:
     return path.is_dir() and any((path / name).exists() for name in (RUN_FILE, PREDICTIONS_FILE))
 
 
-def check_new_run_dir(path: Path, overwrite: bool = False) -> None:
+def check_new_run_dir(path: Path, overwrite: bool = False, resumable: bool = True) -> None:
     """Refuse ``path`` as a new run's folder unless it is missing or empty (or a run, with ``overwrite``).
+
+    ``resumable``: the hint names ``hmbench run --resume`` (not for ``hmbench score``).
 
     Raises:
         HmbenchError: ``path`` is a file; holds a run (without ``overwrite``); or is a
@@ -54,9 +56,9 @@ def check_new_run_dir(path: Path, overwrite: bool = False) -> None:
     if holds_run(path):
         if overwrite:
             return
+        resume = f", continue that run with `hmbench run --resume {path}`," if resumable else ""
         raise HmbenchError(f"--out {path} already holds a run ({_describe_run(path)}); a new run there would "
-                           f"replace it", hint=f"give a new --out folder, continue that run with "
-                                               f"`hmbench run --resume {path}`, or replace it with --overwrite")
+                           f"replace it", hint=f"give a new --out folder{resume} or replace it with --overwrite")
     names = sorted(p.name for p in path.iterdir())
     shown = ", ".join(names[:_SHOWN]) + (f" and {len(names) - _SHOWN} more" if len(names) > _SHOWN else "")
     raise HmbenchError(f"--out {path} is a folder that holds other files ({shown}), not a run",
@@ -82,12 +84,12 @@ def new_run_dir(path: Path | None, overwrite: bool = False) -> Path:
     path = Path(path)
     check_new_run_dir(path, overwrite)
     if holds_run(path):
-        _remove_run(path)
+        remove_run(path)
     path.mkdir(parents=True, exist_ok=True)
     return path
 
 
-def _remove_run(path: Path) -> None:
+def remove_run(path: Path) -> None:
     """Move the run at ``path`` aside in one rename, then delete it: never half of it left in ``path``."""
     aside = path.with_name(f".{path.name}.replaced-{os.getpid()}-{datetime.now():%Y%m%d%H%M%S%f}")
     os.replace(path, aside)
