@@ -10,6 +10,10 @@ STAMP := $(VENV)/.installed
 # library's viewers and notebooks, while the reader hmbench uses needs only numpy (13 MB
 # wheel, 47 MB installed). A user who wants the whole package: pip install 'hmbench[aria]'.
 ARIA := projectaria-tools==2.3.0
+# The readers of the neon: and telemetry: datasets, pinned: Pupil Labs' Neon recording reader
+# (pure Python; it brings PyAV for the scene video and protobuf for the IMU) and Gyroflow's
+# telemetry parser (one 1.6 MB wheel, no dependencies). `pip install 'hmbench[neon,telemetry]'`.
+READERS := pupil-labs-neon-recording==2.1.6 telemetry-parser==0.3.0
 
 .PHONY: setup run test bench sim-to-real clean
 
@@ -21,6 +25,7 @@ $(STAMP): pyproject.toml Makefile
 	$(BIN)/pip install --quiet $(TORCH)
 	$(BIN)/pip install --quiet -e '.[test]'
 	$(BIN)/pip install --quiet --no-deps $(ARIA)
+	$(BIN)/pip install --quiet $(READERS)
 	touch $(STAMP)
 
 # The main job: every registered estimator on the embedded synthetic dataset, then the

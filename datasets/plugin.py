@@ -2,7 +2,9 @@
 
 ``hmbench predict`` asks each registered dataset whether it ``opens`` a path, so the order
 here does not decide which one reads a file: ``gopro`` and ``recording`` recognise their
-sources (answer 2), ``video`` reads any other footage (answers 1).
+sources (answer 2), ``neon`` a Neon folder (2), ``telemetry`` any other video whose gyro
+telemetry-parser reads (1.5: below ``gopro``, above ``video``), ``video`` reads any other
+footage (answers 1).
 """
 
 import hmbench
@@ -18,6 +20,11 @@ def register_datasets(register):
              summary="GoPro MP4 files, truth from their embedded GPMF gyro (gopro:FILE_OR_DIR)")
     register("hmbench_datasets.aria.dataset:AriaDataset", name="aria",
              summary="Project Aria VRS files (AEA, ADT, Ego-Exo4D, HOT3D, Nymeria); truth from MPS or the gyro (aria:FILE_OR_DIR)")
+    register("hmbench_datasets.neon.dataset:NeonDataset", name="neon",
+             summary="Pupil Labs Neon eye-tracker recordings; truth from their IMU's gyro (neon:FOLDER)")
+    register("hmbench_datasets.telemetry.dataset:TelemetryDataset", name="telemetry",
+             summary="Any video whose gyro Gyroflow's telemetry-parser reads: GoPro, Sony, Insta360, DJI, .gcsv "
+                     "(telemetry:FILE_OR_DIR)")
     register("hmbench_datasets.video.dataset:VideoDataset", name="video",
              summary="Footage without a sensor, for hmbench predict: a video file or a folder of frames (video:PATH)")
 

@@ -2,8 +2,9 @@
 
 ``--datasets gopro:FILE_OR_DIR[?OPTIONS]``: one MP4, or every MP4 in a folder (and below).
 Options as for ``recording`` (``train=``, ``test=``, ``train_fraction=``) plus
-``lens=wide|medium|narrow|linear|superview`` (default intrinsics; a ``camera.json`` beside the
-file wins unless ``lens`` is given), ``truth=gyro`` (use GYRO even when the file has
+``lens=wide|medium|narrow|linear|superview`` (these default intrinsics and nothing else),
+``lens_profile=FILE_OR_NAME|none`` (a Gyroflow lens profile; by default one is looked up from the
+file's model, lens mode and stabilisation, see docs/lens-profiles.md), ``truth=gyro`` (use GYRO even when the file has
 CORI/IORI image orientations), and ``intrinsics=FILE`` or ``hfov=DEG`` (intrinsics over all of
 these, as for ``recording``). ``hmbench predict FILE`` opens a GoPro file with telemetry as
 this dataset.
@@ -21,9 +22,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 
 from hmbench.errors import HmbenchError
 from hmbench_datasets.gopro.lens import camera_for
+from hmbench_datasets.gopro.settings import camera_query, read_settings
 from hmbench_datasets.gopro.telemetry import (IMU_TO_CAMERA, Telemetry, axis_order, channels_to_imu, has_telemetry,
                                               read_telemetry)
 from hmbench_datasets.recording.dataset import RecordingDataset
@@ -35,8 +38,12 @@ from hmbench_datasets.recording.rotations import quat_multiply, track_from_gyro,
 VIDEO_SUFFIXES = (".mp4", ".MP4", ".mov", ".MOV")
 
 
-def load_gopro(path: Path, name: str, lens: str | None = None, truth: str | None = None) -> Recording:
+def load_gopro(path: Path, name: str, lens: str | None = None, truth: str | None = None,
+               lens_profile: str | None = None, profiles: bool = True) -> Recording:
     """One GoPro file as a recording (frames from the video track, truth from its telemetry).
+
+    ``lens_profile`` names a Gyroflow lens profile (``lens.choice``); ``profiles=False`` keeps the
+    frames as stored (the user names the camera of those).
 
     A file cut inside its media data opens with the frames and gyro samples that are whole.
 
@@ -79,8 +86,16 @@ def load_gopro(path: Path, name: str, lens: str | None = None, truth: str | None
     if min(frames.size) <= 0:  # FFmpeg opened the file but found no picture size: no intrinsics either
         raise fail(path, f"its video track reports a {frames.size[0]}x{frames.size[1]} frame size",
                    "the file is damaged; re-copy it from the camera's card, or re-encode it with ffmpeg")
-    camera, provenance = camera_for(path, frames.size[0], frames.size[1], lens)
-    info.update(provenance)
+    settings = read_settings(path)
+    info["settings"] = {k: settings[k] for k in sorted(settings)}
+    if profiles:
+        fps = 1.0 / float(np.median(np.diff(frames.times_s)))
+        query = camera_query(telemetry.model, settings, frames.size, fps)
+        choice = camera_for(path, frames.size[0], frames.size[1], lens, query, lens_profile)
+        frames, camera = choice.frames(frames), choice.camera
+        info.update(choice.provenance)
+    else:
+        camera = None
     return Recording(name=name, frames=frames, track=track, camera=camera, info=info)
 
 
@@ -104,7 +119,7 @@ class GoProDataset(RecordingDataset):
 
     name = "gopro"
     version = "1"
-    options = ("train", "test", "train_fraction", "lens", "truth", "intrinsics", "hfov")
+    options = ("train", "test", "train_fraction", "lens", "lens_profile", "truth", "intrinsics", "hfov")
 
     @classmethod
     def opens(cls, path: Path) -> int:
@@ -113,11 +128,14 @@ class GoProDataset(RecordingDataset):
 
     def _discover(self, root: Path) -> list[Recording]:
         lens, truth = self.opts.get("lens"), self.opts.get("truth")
+        # A camera the user names describes the frames as stored: no profile then.
+        kw = {"lens_profile": self.opts.get("lens_profile"),
+              "profiles": not ({"intrinsics", "hfov"} & set(self.opts))}
         if root.is_file():
-            return [load_gopro(root, root.stem, lens, truth)]
+            return [load_gopro(root, root.stem, lens, truth, **kw)]
         if not root.exists():
             raise HmbenchError(f"gopro: {root} does not exist", hint="give a GoPro MP4 file or a folder of them")
         files = sorted(p for p in root.rglob("*") if p.suffix in VIDEO_SUFFIXES and p.is_file())
         if not files:
             raise HmbenchError(f"gopro: no .MP4 files in {root}", hint="give a GoPro MP4 file or a folder of them")
-        return [load_gopro(p, p.relative_to(root).with_suffix("").as_posix(), lens, truth) for p in files]
+        return [load_gopro(p, p.relative_to(root).with_suffix("").as_posix(), lens, truth, **kw) for p in files]

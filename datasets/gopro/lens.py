@@ -7,6 +7,10 @@ magnification of an equidistant fisheye with the mode's horizontal field of view
 it is the pinhole ``f = (W / 2) / tan(HFOV / 2)``. Horizontal fields of view are GoPro's
 nominal HERO5-HERO7 figures for 16:9 video, rounded; the principal point is the image centre.
 Calibrate and write a ``camera.json`` for anything precise.
+
+``camera_for`` now looks for a Gyroflow lens profile first (``hmbench_datasets.lens.choice``:
+``lens_profile=``, a ``camera.json`` beside the file, the database by the file's model, lens
+mode and stabilisation); these defaults are the fallback, for the lens mode the file names.
 """
 
 from __future__ import annotations
@@ -16,7 +20,8 @@ from pathlib import Path
 
 from hmbench.errors import HmbenchError
 from hmbench.pair import Camera
-from hmbench_datasets.recording.intrinsics import Provenance, camera_beside
+from hmbench_datasets.lens.choice import LensChoice, choose
+from hmbench_datasets.lens.database import CameraQuery
 
 # mode -> (horizontal field of view in degrees at 16:9, projection)
 LENS_MODES = {
@@ -39,16 +44,23 @@ def default_camera(width: int, height: int, lens: str = DEFAULT_LENS) -> Camera:
     return Camera(fx=f, fy=f, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0, width=width, height=height)
 
 
-def camera_for(video: Path, width: int, height: int, lens: str | None) -> tuple[Camera, Provenance]:
-    """Intrinsics for a GoPro file: ``<name>.camera.json`` or ``camera.json`` beside it (given,
-    or fitted by ``hmbench sync --fit-camera``), else the lens default.
+def camera_for(video: Path, width: int, height: int, lens: str | None, query: CameraQuery | None = None,
+               lens_profile: str | None = None) -> LensChoice:
+    """The lens of a GoPro file: ``lens=MODE`` (this default, nothing else), else a lens profile or
+    a ``camera.json`` (``lens.choice.choose``), else the default of the lens mode the file names
+    (``query.mode``; the factory Wide when it names none).
 
-    Returns the camera and where it came from (``intrinsics.Provenance``, for the results).
+    Returns the choice: frames to undistort (or not), the camera, and where it came from.
     """
     if lens is None:
-        camera, provenance = camera_beside(video)
-        if camera is not None:
-            return camera, provenance
-    mode = lens or DEFAULT_LENS
-    return default_camera(width, height, mode), {"camera_from": f"default for lens mode {mode!r}",
-                                                 "intrinsics": "lens default"}
+        choice = choose(video, (width, height), query, lens_profile)
+        if choice.camera is not None:
+            return choice
+        named = query.mode if query is not None and query.mode in LENS_MODES else None
+        mode = named or DEFAULT_LENS
+        return LensChoice(None, default_camera(width, height, mode),
+                          {**choice.provenance, "intrinsics": "lens default",
+                           "camera_from": f"default for lens mode {mode!r}"
+                                          + (" (named by the file)" if named else "")})
+    return LensChoice(None, default_camera(width, height, lens), {"camera_from": f"default for lens mode {lens!r}",
+                                                                  "intrinsics": "lens default"})
