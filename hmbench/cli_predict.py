@@ -19,7 +19,7 @@ from typing import IO, Any
 import click
 import pandas as pd
 
-from hmbench import results
+from hmbench import gcsv, results
 from hmbench.cli import _RUN_ONLY, _RUN_OPTIONS, _SHARED, _Option, _plan, _with, main
 from hmbench.cli_output import RichReporter, err, progress
 
@@ -45,6 +45,12 @@ _PREDICT_ONLY = (
             help="frame rate of a folder of frames that has no frames.csv"),
     _Option("--stride", type=click.IntRange(min=1), default=1, show_default=True,
             help="frames between the first frames of consecutive pairs (1: every frame starts a pair)"),
+    _Option("--format", "output_format", type=click.Choice(["csv", "gcsv"]), default="csv", show_default=True,
+            help="csv: one row per pair; gcsv: Gyroflow's IMU log of the estimated angular velocity, one per video "
+                 "(frame step 1; see docs/gyroflow.md)"),
+    _Option("--lens-profile", "lens_profile", default=None, metavar="FILE",
+            help="a Gyroflow lens profile (.json, or a name from hmbench's copy of the database): frames are "
+                 "undistorted with it, over the one found from the file's metadata; 'none': no profile"),
 )
 #: Plugins' run options, less any that would take one of predict's own flags or keywords (a
 #: plugin's ``camera`` keyword would swallow predict's --camera).
@@ -81,10 +87,18 @@ def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
     paths, name = params.pop("paths"), params.pop("estimator")
     out_path, plot = params.pop("out"), params.pop("plot")
     camera = params.pop("camera")
+    output_format, lens_profile = params.pop("output_format"), params.pop("lens_profile")
+    if lens_profile is not None and Path(lens_profile).expanduser().is_file():
+        lens_profile = Path(lens_profile).expanduser().resolve()
     query = {key: str(value) for key, value in (("intrinsics", camera and Path(camera).resolve()),
-                                                ("hfov", params.pop("hfov")), ("fps", params.pop("fps")))
+                                                ("hfov", params.pop("hfov")), ("fps", params.pop("fps")),
+                                                ("lens_profile", lens_profile))
              if value is not None}
     stride = params.pop("stride")
+    as_gcsv = output_format == "gcsv"
+    if as_gcsv:  # a gyro log holds one rate per frame interval
+        params["frame_step"] = gcsv.frame_step(params["frame_step"])
+        gcsv.check_protocol(params["frame_step"], stride)
     entry = plugins.estimator_registry().get(name)
     registry = plugins.dataset_registry()
     sources = [prediction.open_source(str(p), registry, query) for p in paths]
@@ -96,23 +110,32 @@ def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
     train_hint = (f"give --weights PATH (a checkpoint), or --train-on DATASET to use the state `hmbench train "
                   f"{name} --datasets DATASET` cached (it trains first when nothing is), e.g. --train-on "
                   f"{_DEFAULT_DATASETS}")
-    kept: list[pd.DataFrame] | None = [] if keep or plot else None
+    kept: list[pd.DataFrame] | None = [] if keep or plot or as_gcsv else None
     with executors.create(executor, workers, scheduler) as pool, \
-            _CsvOut(out_path, to_stdout=not keep) as csv, progress() as bars:
+            _CsvOut(None if as_gcsv else out_path, to_stdout=not (keep or as_gcsv)) as csv, progress() as bars:
         def write(frame: pd.DataFrame) -> None:
             csv.write(frame)
             if kept is not None:
                 kept.append(frame)
 
-        n = prediction.predict(plan, sources, write, header=csv.set_header, stride=stride,
+        def header(columns: list[str]) -> None:
+            if as_gcsv:  # before any pair is estimated
+                gcsv.check_columns(columns, name)
+            csv.set_header(columns)
+
+        n = prediction.predict(plan, sources, write, header=header, stride=stride,
                                reporter=RichReporter(bars), executor=pool, train_hint=train_hint)
     frame = pd.concat(kept, ignore_index=True) if kept else pd.DataFrame(columns=csv.columns)
+    if as_gcsv:
+        written_logs = gcsv.write_logs(frame, name, sources, out_path)
     if plot is not None:
         from hmbench import predict_figure
 
         plot.parent.mkdir(parents=True, exist_ok=True)
         predict_figure.write_plot(frame, name, plot)
     written = [str(p) for p in (out_path, plot) if p is not None] or ([] if keep else ["stdout"])
+    if as_gcsv:
+        written = [*written_logs, *([str(plot)] if plot is not None else [])]
     err.print(f"hmbench predict: {n} pairs of {len(sources)} source(s) with {name}"
               + (f" -> {', '.join(written)}" if written else ""), highlight=False)
     return frame if keep else None
