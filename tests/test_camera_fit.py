@@ -112,12 +112,15 @@ def test_sync_fit_camera_on_the_hero5_clip_writes_its_camera_json_and_the_gopro_
     clip = tmp_path / "karma.mp4"
     shutil.copy(SAMPLE, clip)
     before = GoProDataset(str(clip)).recordings[0]
-    assert before.info["intrinsics"] == "lens default"
+    assert before.info["intrinsics"] == "lens profile"  # the clip's Medium lens, from Gyroflow's database
     result = CliRunner().invoke(main, ["sync", str(clip), "--fit-camera", "--pivot", "none", "--write", "--json"])
     assert result.exit_code == 0, result.output
-    assert json.loads(result.stdout)[0]["camera"]["written"] == str(clip.with_suffix(".camera.json"))
+    row = json.loads(result.stdout)[0]["camera"]
+    assert row["written"] == str(clip.with_suffix(".camera.json")) and row["frames_px"] == [854, 480]
+    written = json.loads(clip.with_suffix(".camera.json").read_text())
+    assert written["lens_profile"] == before.info["lens_profile_source"].removeprefix("lens_profiles/").removesuffix(".json")
     after = GoProDataset(str(clip)).recordings[0]
-    assert after.info["intrinsics"] == "fitted"
-    # The clip turns little (about 20 degrees of pitch and yaw in 12 s); the wide lens's pinhole
-    # default (about 92 degrees) reads its speeds ~19 % high: the fit lands well below it.
-    assert 70.0 < after.camera.hfov_deg < 88.0 < before.camera.hfov_deg
+    # The fit is of the undistorted frames, and the adapter undistorts them again before using it.
+    assert after.info["intrinsics"] == "fitted" and after.info["lens_profile"] == before.info["lens_profile"]
+    # The gyro's fit and the profile's pinhole describe the same lens (554 and 552 px here).
+    assert after.camera.fx == pytest.approx(before.camera.fx, rel=0.1)

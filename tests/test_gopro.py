@@ -222,9 +222,14 @@ def test_gyro_truth_timing_axes_and_defaults_on_a_hand_made_clip(clip):
         np.testing.assert_allclose(p.angular_velocity / np.linalg.norm(p.angular_velocity), [0, -1, 0], atol=1e-6)
     rec = ds.config()["recordings"][0]
     assert rec["truth_source"] == "gopro-gyro" and rec["axis_order"] == "ZXY"
-    assert rec["camera_from"] == "default for lens mode 'wide'" and rec["intrinsics"] == "lens default"
-    assert pairs[0].camera.fx == pytest.approx(default_camera(64, 36).fx)
+    # A HERO5 at 16:9 that names no lens mode: the database's best HERO5 profile undistorts it.
+    assert rec["intrinsics"] == "lens profile" and rec["lens_profile"].startswith("GoPro_HERO5 Black")
     assert pairs[0].pair_id == "GOPR0001:000000-000005"
+    plain = GoProDataset(f"{clip}?lens_profile=none").config()["recordings"][0]
+    assert plain["camera_from"] == "default for lens mode 'wide'" and plain["intrinsics"] == "lens default"
+    assert plain["lens_profile"] is None and plain["lens_profile_why"] == "lens_profile=none"
+    assert next(GoProDataset(f"{clip}?lens_profile=none").pairs("test", PROTOCOL)).camera.fx == \
+        pytest.approx(default_camera(64, 36).fx * PROTOCOL.width / 64)
 
 
 def test_camera_json_beside_the_file_and_the_lens_option(clip):

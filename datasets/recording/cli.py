@@ -33,9 +33,11 @@ def sync(path: Path, write: bool, force: bool, max_offset_s: float, start_s: flo
     Correlates the image's rotation speed (optical flow) with the sensor's over candidate
     offsets and prints the best (``time_offset_s``: t_video = t_sensor - offset) with Pearson's
     r at the peak and its margin over the next peak. PATH is a recording directory, a
-    directory of recordings, or a GoPro MP4. --fit-camera then finds, at that offset, the
-    focal length (square pixels) under which the gyro's rotations best predict the flow, and
-    --write stores it as camera.json (a recording) or NAME.camera.json beside a GoPro file.
+    directory of recordings, a GoPro MP4, another video whose gyro telemetry-parser reads, or
+    a Neon recording folder. --fit-camera then finds, at that offset, the focal length (square
+    pixels, at the frames' own size, shown in the table) under which the gyro's rotations best
+    predict the flow, and --write stores it as camera.json (a recording) or NAME.camera.json
+    beside a video file (with the lens profile its frames were undistorted with).
     """
     from rich.console import Console
     from rich.table import Table
@@ -45,19 +47,7 @@ def sync(path: Path, write: bool, force: bool, max_offset_s: float, start_s: flo
     from hmbench_datasets.recording.sync import estimate_offset
 
     err = Console(stderr=True)
-    is_gopro = path.is_file() and path.suffix.lower() in VIDEO_SUFFIXES
-    if is_gopro:
-        if write and not fit_camera:
-            raise HmbenchError(f"{path}: a GoPro file has no manifest to write a clock offset to",
-                               hint="GoPro telemetry shares the camera's clock; --write with --fit-camera writes "
-                                    "its NAME.camera.json")
-        from hmbench_datasets.gopro.dataset import load_gopro
-
-        recordings = [load_gopro(path, path.stem)]
-    else:
-        from hmbench_datasets.recording.dataset import RecordingDataset
-
-        recordings = RecordingDataset(str(path)).recordings
+    recordings, is_gopro, kind = _open(path, write, fit_camera)
     results = []
     for rec in recordings:
         err.print(f"sync {rec.name}: optical flow over {duration_s:g} s ...", highlight=False)
@@ -67,7 +57,7 @@ def sync(path: Path, write: bool, force: bool, max_offset_s: float, start_s: flo
     cameras_written = [_write_camera(rec, fit, path if is_gopro else None, err) if write else None
                        for rec, fit in zip(recordings, fits)]
     written = []
-    if write and not is_gopro:
+    if write and kind == "recording":
         for rec, res in zip(recordings, results):
             if res.verdict == "unreliable" and not force:
                 err.print(f"[yellow]not written[/] {rec.name}: estimate unreliable (r = {res.correlation:.2f}); "
@@ -78,8 +68,9 @@ def sync(path: Path, write: bool, force: bool, max_offset_s: float, start_s: flo
             err.print(f"wrote time_offset_s = {res.offset_s:.4f} to {rec.info['manifest']}", highlight=False)
     if as_json:
         rows = [dict(r.to_dict(), written=r.name in written) for r in results]
-        for row, fit, wrote in zip(rows, fits, cameras_written):
-            row["camera"] = dict(fit.to_dict(), written=None if wrote is None else str(wrote))
+        for row, rec, fit, wrote in zip(rows, recordings, fits, cameras_written):
+            row["camera"] = dict(fit.to_dict(), frames_px=list(rec.frames.size),  # the size fx_px is at
+                                 written=None if wrote is None else str(wrote))
         click.echo(json.dumps(rows, indent=2))
         return
     table = Table(title="clock offsets (t_video = t_sensor - offset)")
@@ -91,16 +82,51 @@ def sync(path: Path, write: bool, force: bool, max_offset_s: float, start_s: flo
                       f"{r.margin:.3f}", f"[{colour}]{r.verdict}[/]", str(r.pairs))
     Console().print(table)
     if fits:
-        cams = Table(title="focal length fitted to the gyro (square pixels)")
-        for col in ("recording", "hfov (deg)", "fx (px)", "before: hfov (deg)", "pairs", "pitch+yaw (deg)", "verdict"):
+        cams = Table(title="focal length fitted to the gyro (square pixels, at the frames' own size)")
+        for col in ("recording", "frames (px)", "hfov (deg)", "fx (px)", "before: hfov (deg)", "pairs",
+                    "pitch+yaw (deg)", "verdict"):
             cams.add_column(col)
         for rec, fit in zip(recordings, fits):
             before = "–" if rec.camera is None else f"{rec.camera.hfov_deg:.1f}"
             colour = {"good": "green", "weak": "yellow"}.get(fit.verdict, "red")
-            cams.add_row(rec.name, "–" if fit.camera is None else f"{fit.hfov_deg:.1f}",
+            cams.add_row(rec.name, f"{rec.frames.size[0]}x{rec.frames.size[1]}",
+                         "–" if fit.camera is None else f"{fit.hfov_deg:.1f}",
                          "–" if fit.camera is None else f"{fit.camera.fx:.1f}", before, str(fit.pairs),
                          f"{fit.turn_deg:.0f}", f"[{colour}]{fit.verdict}[/]")
         Console().print(cams)
+
+
+def _open(path: Path, write: bool, fit_camera: bool) -> tuple[list, bool, str]:
+    """The recordings at ``path``, whether it is one video file, and its kind (``recording``,
+    ``gopro``, ``telemetry``, ``neon``), refusing a ``--write`` with nothing to write to."""
+    from hmbench.errors import HmbenchError
+
+    if path.is_file() and path.suffix.lower() in VIDEO_SUFFIXES:
+        if write and not fit_camera:
+            raise HmbenchError(f"{path}: a video file has no manifest to write a clock offset to",
+                               hint="its telemetry shares the camera's clock; --write with --fit-camera writes "
+                                    "its NAME.camera.json")
+        from hmbench_datasets.gopro.telemetry import has_telemetry
+
+        if has_telemetry(path):
+            from hmbench_datasets.gopro.dataset import load_gopro
+
+            return [load_gopro(path, path.stem)], True, "gopro"
+        from hmbench_datasets.telemetry.dataset import load_telemetry
+
+        return [load_telemetry(path, path.stem, {})], True, "telemetry"
+    from hmbench_datasets.neon.files import is_neon_folder
+
+    if is_neon_folder(path):
+        if write:
+            raise HmbenchError(f"{path}: a Neon recording keeps its clock and its calibration in its own files",
+                               hint="leave out --write: the offset and the fitted camera are reported, not written")
+        from hmbench_datasets.neon.dataset import NeonDataset
+
+        return NeonDataset(str(path)).recordings, False, "neon"
+    from hmbench_datasets.recording.dataset import RecordingDataset
+
+    return RecordingDataset(str(path)).recordings, False, "recording"
 
 
 def _fit_camera(rec, offset, pivot: str, start_s: float, duration_s: float, err):
@@ -131,12 +157,17 @@ def _write_camera(rec, fit, gopro_file: Path | None, err) -> Path | None:
     if fit.verdict != "good":
         err.print(f"[yellow]not written[/] camera of {rec.name}: the fit is {fit.verdict}", highlight=False)
         return None
+    written = camera_json(fit)
+    profile = str(rec.info.get("lens_profile_source") or "")
+    if profile:  # the fit is of the undistorted frames: the next read must undistort them alike
+        written["lens_profile"] = profile.removeprefix("lens_profiles/").removesuffix(".json") \
+            if profile.startswith("lens_profiles/") else profile
     if gopro_file is not None:
         target = gopro_file.with_suffix(".camera.json")
     else:
         manifest = Path(rec.info["manifest"])
         target = manifest.parent / "camera.json"
         update_manifest(manifest, camera="camera.json")  # the manifest's own "camera" would win otherwise
-    atomic_write_json(target, camera_json(fit))
+    atomic_write_json(target, written)
     err.print(f"wrote {target} (hfov {fit.hfov_deg:.1f} degrees)", highlight=False)
     return target

@@ -3,9 +3,11 @@
 ``video:PATH[?OPTIONS]``: PATH is a video file (anything OpenCV decodes) or a folder of
 frames, with a ``frames.csv`` (``t_s,file``, names relative to the folder) or at a rate
 given as ``fps=N``. OPTIONS (``&``-separated): ``fps=N`` (a frames folder without
-frames.csv), ``intrinsics=FILE`` (a camera.json) or ``hfov=DEG``; without them a
-``<name>.camera.json`` or ``camera.json`` beside the video (inside the folder) gives the
-intrinsics, and otherwise there are none (estimators that need a camera then say so).
+frames.csv), ``intrinsics=FILE`` (a camera.json) or ``hfov=DEG``, ``lens_profile=FILE_OR_NAME``
+(a Gyroflow lens profile: frames undistorted with it, ``hmbench predict --lens-profile``);
+without them a ``<name>.camera.json`` or ``camera.json`` beside the video (inside the folder)
+gives the intrinsics (and may name a lens profile, see ``lens.choice``), and otherwise there
+are none (estimators that need a camera then say so).
 
 It has no truth, so nothing to score or train on: only ``PREDICT_SPLIT``. The pairs are
 read by ``RecordingDataset`` (a recording without a sensor track), so video decoding,
@@ -21,7 +23,7 @@ from hmbench.errors import HmbenchError
 from hmbench.protocol import Protocol
 from hmbench_datasets.recording.dataset import RecordingDataset
 from hmbench_datasets.recording.frames import IMAGE_SUFFIXES, FrameSource, ImageFrames, VideoFrames
-from hmbench_datasets.recording.intrinsics import camera_beside
+from hmbench_datasets.lens.choice import choose
 from hmbench_datasets.recording.recording import Recording
 
 FRAMES_CSV = "frames.csv"
@@ -36,7 +38,7 @@ class VideoDataset(RecordingDataset):
 
     name = "video"
     version = "1"
-    options = ("fps", "intrinsics", "hfov")
+    options = ("fps", "intrinsics", "hfov", "lens_profile")
     has_truth = False
 
     @classmethod
@@ -57,7 +59,10 @@ class VideoDataset(RecordingDataset):
 
     def _discover(self, root: Path) -> list[Recording]:
         frames = self._frames(root)
-        camera, info = camera_beside(root)
+        camera, info = None, {}
+        if not ({"intrinsics", "hfov"} & set(self.opts)):  # a camera the user names is of the frames as stored
+            choice = choose(root, frames.size, None, self.opts.get("lens_profile"))
+            frames, camera, info = choice.frames(frames), choice.camera, choice.provenance
         return [Recording(name=root.stem if root.is_file() else root.name, frames=frames, track=None,
                           camera=camera, info=info)]
 
