@@ -72,10 +72,10 @@ def _git(checkout: Path, *args: str) -> str | None:
 
 
 def write(index: dict, target: Path = INDEX) -> None:
-    """Write ``index`` gzipped (mtime 0, so the same database gives the same bytes)."""
+    """Write ``index`` gzipped (no name, mtime 0: the same database gives the same bytes)."""
     data = json.dumps(index, ensure_ascii=False, separators=(",", ":")).encode("utf-8")
     tmp = target.with_suffix(".tmp")
-    with open(tmp, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=9, mtime=0) as f:
+    with open(tmp, "wb") as raw, gzip.GzipFile(filename="", fileobj=raw, mode="wb", compresslevel=9, mtime=0) as f:
         f.write(data)
     tmp.replace(target)
 
