@@ -69,7 +69,7 @@ def check_columns(columns: Sequence[str], estimator: str) -> None:
     """
     if not all(c in columns for c in DIRECTION):
         raise HmbenchError(f"--format gcsv needs the angular velocity's direction, and {estimator} gives speed only",
-                           hint="choose an estimator that gives direction (hmbench list: e.g. kornia-rotation, "
+                           hint="choose an estimator that gives direction (kornia-rotation, kornia-rotation-clip, "
                                 "homography); nothing was written")
 
 
