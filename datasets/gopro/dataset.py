@@ -118,7 +118,7 @@ class GoProDataset(RecordingDataset):
     """GoPro MP4 files; truth from the embedded GPMF gyro (or CORI x IORI when stabilized)."""
 
     name = "gopro"
-    version = "1"
+    version = "2"  # 2: frames undistorted with a Gyroflow lens profile when one fits
     options = ("train", "test", "train_fraction", "lens", "lens_profile", "truth", "intrinsics", "hfov")
 
     @classmethod

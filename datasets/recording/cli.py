@@ -47,14 +47,14 @@ def sync(path: Path, write: bool, force: bool, max_offset_s: float, start_s: flo
     from hmbench_datasets.recording.sync import estimate_offset
 
     err = Console(stderr=True)
-    recordings, is_gopro, kind = _open(path, write, fit_camera)
+    recordings, is_video, kind = _open(path, write, fit_camera)
     results = []
     for rec in recordings:
         err.print(f"sync {rec.name}: optical flow over {duration_s:g} s ...", highlight=False)
         results.append(estimate_offset(rec, max_offset_s=max_offset_s, start_s=start_s, duration_s=duration_s))
     fits = [_fit_camera(rec, res, pivot, start_s, duration_s, err) for rec, res in zip(recordings, results)] \
         if fit_camera else []
-    cameras_written = [_write_camera(rec, fit, path if is_gopro else None, err) if write else None
+    cameras_written = [_write_camera(rec, fit, path if is_video else None, err) if write else None
                        for rec, fit in zip(recordings, fits)]
     written = []
     if write and kind == "recording":
@@ -100,8 +100,9 @@ def _open(path: Path, write: bool, fit_camera: bool) -> tuple[list, bool, str]:
     """The recordings at ``path``, whether it is one video file, and its kind (``recording``,
     ``gopro``, ``telemetry``, ``neon``), refusing a ``--write`` with nothing to write to."""
     from hmbench.errors import HmbenchError
+    from hmbench_datasets.telemetry.dataset import VIDEO_SUFFIXES as CAMERA_SUFFIXES
 
-    if path.is_file() and path.suffix.lower() in VIDEO_SUFFIXES:
+    if path.is_file() and path.suffix.lower() in set(VIDEO_SUFFIXES) | CAMERA_SUFFIXES:
         if write and not fit_camera:
             raise HmbenchError(f"{path}: a video file has no manifest to write a clock offset to",
                                hint="its telemetry shares the camera's clock; --write with --fit-camera writes "
@@ -146,8 +147,8 @@ def _fit_camera(rec, offset, pivot: str, start_s: float, duration_s: float, err)
     return fit
 
 
-def _write_camera(rec, fit, gopro_file: Path | None, err) -> Path | None:
-    """Store a fitted camera: NAME.camera.json beside a GoPro file, camera.json in a recording."""
+def _write_camera(rec, fit, video_file: Path | None, err) -> Path | None:
+    """Store a fitted camera: NAME.camera.json beside a video file, camera.json in a recording."""
     from hmbench.results import atomic_write_json
     from hmbench_datasets.recording.camera_fit import camera_json
     from hmbench_datasets.recording.manifest import update_manifest
@@ -162,8 +163,8 @@ def _write_camera(rec, fit, gopro_file: Path | None, err) -> Path | None:
     if profile:  # the fit is of the undistorted frames: the next read must undistort them alike
         written["lens_profile"] = profile.removeprefix("lens_profiles/").removesuffix(".json") \
             if profile.startswith("lens_profiles/") else profile
-    if gopro_file is not None:
-        target = gopro_file.with_suffix(".camera.json")
+    if video_file is not None:
+        target = video_file.with_suffix(".camera.json")
     else:
         manifest = Path(rec.info["manifest"])
         target = manifest.parent / "camera.json"
