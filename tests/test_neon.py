@@ -254,3 +254,13 @@ def test_a_folder_that_is_not_neon(tmp_path):
         pytest.skip("pupil-labs-neon-recording is not installed")
     with pytest.raises(HmbenchError, match="no Neon recording folder"):
         NeonDataset(str(tmp_path))
+
+
+@needs_sample
+def test_sync_reports_a_neon_folder_and_refuses_to_write_into_it():
+    from click.testing import CliRunner
+
+    from hmbench.cli import main
+
+    result = CliRunner().invoke(main, ["sync", str(SAMPLE), "--write"])
+    assert result.exit_code == 2 and "keeps its clock and its calibration in its own files" in result.output

@@ -31,7 +31,7 @@ from hmbench_datasets.lens import database
 from hmbench_datasets.lens.profile import LensProfile, read_profile
 from hmbench_datasets.lens.undistort import Undistorter, UndistortedFrames
 from hmbench_datasets.recording.frames import FrameSource
-from hmbench_datasets.recording.intrinsics import camera_file
+from hmbench_datasets.recording.intrinsics import camera_file, camera_json_beside
 from hmbench_datasets.recording.manifest import camera_kind, read_camera
 from hmbench_datasets.recording.problems import fail
 
@@ -98,7 +98,7 @@ def choose(video: Path, size: tuple[int, int], query: database.CameraQuery | Non
     """
     if named is not None and named.lower() != OFF:
         return with_profile(resolve(named), size, "named with lens_profile=")
-    beside = _camera_json(video)
+    beside = camera_json_beside(video)
     if beside is not None:
         return _from_camera_json(beside, size)
     if named is not None:
@@ -110,13 +110,6 @@ def choose(video: Path, size: tuple[int, int], query: database.CameraQuery | Non
     if profile is None:
         return LensChoice(provenance={"lens_profile": None, "lens_profile_why": why})
     return with_profile(profile, size, why)
-
-
-def _camera_json(video: Path) -> Path | None:
-    """``<name>.camera.json`` or ``camera.json`` beside ``video`` (inside it, for a folder)."""
-    folder = video if video.is_dir() else video.parent
-    candidates = ([] if video.is_dir() else [video.with_suffix(".camera.json")]) + [folder / "camera.json"]
-    return next((c for c in candidates if c.is_file()), None)
 
 
 def _from_camera_json(path: Path, size: tuple[int, int]) -> LensChoice:

@@ -4,7 +4,8 @@ What ``hmbench predict --camera camera.json`` and ``--hfov DEG`` become (``?intr
 ``?hfov=...``), for any source read through ``RecordingDataset``: recordings, GoPro files
 and bare video. ``camera.json`` holds what a manifest's ``"camera"`` holds (see
 ``manifest.read_camera``); ``hfov`` is a centred camera with square pixels at the frames'
-size. A ``camera.json`` beside a file, named after it or not, is the next choice.
+size. A ``camera.json`` beside a file, named after it or not (``camera_json_beside``), is the next
+choice (``hmbench_datasets.lens.choice`` reads it, with the lens profile it may name).
 """
 
 from __future__ import annotations
@@ -60,14 +61,11 @@ def field_of_view_deg(text: str, upper_deg: float, what: str, example: str) -> f
     return value
 
 
-def camera_beside(path: Path) -> tuple[Camera | None, Provenance]:
-    """``<name>.camera.json`` beside a file, or ``camera.json`` beside it (inside, for a folder)."""
+def camera_json_beside(path: Path) -> Path | None:
+    """``<name>.camera.json`` beside a file, or ``camera.json`` beside it (inside, for a folder), if one exists."""
     folder = path if path.is_dir() else path.parent
     candidates = ([] if path.is_dir() else [path.with_suffix(".camera.json")]) + [folder / "camera.json"]
-    for candidate in candidates:
-        if candidate.is_file():
-            return camera_file(candidate)
-    return None, {}
+    return next((c for c in candidates if c.is_file()), None)
 
 
 def camera_file(path: Path) -> tuple[Camera, Provenance]:
