@@ -11,9 +11,32 @@ import numpy as np
 from hmbench import flow, geometry, threads
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
+from hmbench.option_schema import EstimatorOption
 from hmbench.pair import Pair
 from hmbench_estimators.image_matching import orb_tools
 from hmbench_estimators.paper_table1 import TABLE1
+
+#: The ORB settings, each an option ``orb_<suffix>``: (suffix, ``cv2.ORB_create`` keyword, default, least
+#: value, meaning). The defaults suit 128x128 frames (see ``HomographyEstimator``).
+_ORB_OPTIONS: tuple[tuple[str, str, int | float, int | float, str], ...] = (
+    ("nfeatures", "nfeatures", 500, 1, "keypoints kept per frame"),
+    ("scale_factor", "scaleFactor", 1.2, 1.0, "scale between pyramid levels (more than 1)"),
+    ("nlevels", "nlevels", 3, 1, "pyramid levels"),
+    ("edge_threshold", "edgeThreshold", 8, 0, "border without keypoints, pixels"),
+    ("patch_size", "patchSize", 15, 2, "descriptor patch size, pixels"),
+    ("fast_threshold", "fastThreshold", 10, 0, "FAST corner threshold, grey levels"),
+)
+OPTIONS = (
+    EstimatorOption("min_matches", 12, "cross-checked ORB matches (and keypoints per frame) a pair needs, else NaN",
+                    type="int", low=4),
+    EstimatorOption("min_inliers", 10, "RANSAC inliers the homography needs, else NaN", type="int", low=4),
+    EstimatorOption("ransac_reproj_px", 2.0, "RANSAC reprojection threshold, pixels", type="float", low=0.0,
+                    low_open=True),
+    *(EstimatorOption(f"orb_{suffix}", default, f"ORB: {meaning} (cv2.ORB_create {keyword})",
+                      type="float" if isinstance(default, float) else "int", low=low,
+                      low_open=isinstance(default, float))
+      for suffix, keyword, default, low, meaning in _ORB_OPTIONS),
+)
 
 
 class HomographyEstimator(Estimator):
@@ -27,6 +50,9 @@ class HomographyEstimator(Estimator):
     Convention: ``H`` maps first-frame pixels to second-frame pixels, which for a pure
     rotation is ``K R_rel^T K^-1`` (``hmbench.geometry.rotation_homography``), so the
     estimate of ``R_rel`` is the transpose of the projected ``M``.
+
+    Options (``options``; ``--option homography.KEY=VALUE``): ``min_matches``, ``min_inliers``,
+    ``ransac_reproj_px`` and the ORB settings ``orb_*``.
 
     NaN when there are fewer than ``min_matches`` cross-checked matches or fewer than
     ``min_inliers`` RANSAC inliers (a homography has 8 degrees of freedom: 4 points always
@@ -47,13 +73,18 @@ class HomographyEstimator(Estimator):
     version = "1"
     needs: ClassVar[frozenset[str]] = frozenset({"camera"})
 
-    orb_params: ClassVar[dict[str, Any]] = {
-        "nfeatures": 500, "scaleFactor": 1.2, "nlevels": 3,
-        "edgeThreshold": 8, "patchSize": 15, "fastThreshold": 10,
-    }
-    min_matches: ClassVar[int] = 12
-    min_inliers: ClassVar[int] = 10
-    ransac_reproj_px: ClassVar[float] = 2.0
+    options = OPTIONS
+    #: The ORB settings by default (``cv2.ORB_create`` keywords); the ``orb_*`` options change them.
+    orb_params: ClassVar[dict[str, Any]] = {keyword: default for _, keyword, default, *_ in _ORB_OPTIONS}
+
+    def __init__(self, **config: Any) -> None:
+        """Keyword options: see ``options`` (``--option homography.KEY=VALUE``)."""
+        opts = self.resolve_options(config)
+        super().__init__(**{key: opts[key] for key in config})  # describe() names the given ones only
+        self.min_matches: int = opts["min_matches"]
+        self.min_inliers: int = opts["min_inliers"]
+        self.ransac_reproj_px: float = float(opts["ransac_reproj_px"])
+        self.orb_settings = {keyword: opts[f"orb_{suffix}"] for suffix, keyword, *_ in _ORB_OPTIONS}
 
     def estimate(self, pair: Pair) -> float:
         return float(self.estimate_batch([pair])[0])
@@ -86,7 +117,7 @@ class HomographyEstimator(Estimator):
 
     def homography(self, pair: Pair) -> np.ndarray | None:
         """(3, 3) float64 homography, first-frame to second-frame pixels, or None if untrustworthy."""
-        orb, matcher = orb_tools(self.orb_params)
+        orb, matcher = orb_tools(self.orb_settings)
         k1, d1 = orb.detectAndCompute(flow.grey(pair.first), None)
         k2, d2 = orb.detectAndCompute(flow.grey(pair.second), None)
         if d1 is None or d2 is None or len(k1) < self.min_matches or len(k2) < self.min_matches:

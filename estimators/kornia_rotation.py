@@ -112,6 +112,8 @@ from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Camera, Pair
 from hmbench_estimators import rotation_retry
+from hmbench_estimators.kornia_options import DEFAULTS as PAIR_DEFAULTS
+from hmbench_estimators.kornia_options import PAIR_OPTIONS
 from hmbench_estimators.image_matching import prealigned_flow, texture_weight
 from hmbench_estimators.rotation_fit import fit_rotation
 
@@ -121,46 +123,8 @@ _CAMERA_HINT = (
     "(degrees; the camera is then taken as centred with square pixels)"
 )
 
-DEFAULTS: dict[str, Any] = {
-    "flow_method": "dis",
-    "grid_step_px": 4,
-    "min_texture": 1e-4,
-    "n_hypotheses": 64,
-    "ransac_threshold_px": 1.0,
-    "irls_iterations": 3,
-    "tukey_c_px": 1.5,
-    "blocks": 4,
-    "block_cap": 0.3,
-    "prealign": True,
-    "retry_below": 0.6,
-    "check_templates": True,
-    "retry_iterations": 0,
-    "winner_refinements": 1,
-    "prefer_motion_margin": 0.1,
-    "template_grid": 4,
-    "template_frame_px": 32,
-    "template_patch_px": 8,
-    "template_min_ncc": 0.6,
-    "template_agree_px": 8.0,
-    "shift_cluster_px": 10.0,
-    "min_shift_px": 8.0,
-    "match_ransac_threshold_px": 6.0,
-    "match_tukey_c_px": 8.0,
-    "orb_min_inliers": 8,
-    "min_candidate_deg": 2.0,
-    "same_warp_px": 8.0,
-    "photometric_window_px": 7,
-    "photometric_min_ncc": 0.8,
-    "refine_roll_deg": 1.5,
-    "refine_flow_method": "dis-fast",
-    "retry_flow_method": "dis",
-    "min_support": 0.05,
-    "pivot_m": (0.0, 0.10, -0.09),
-    "max_inverse_depth_m": 0.0,
-    "scene_distance_m": 3.0,
-    "assume_hfov_deg": None,
-    "seed": 0,
-}
+#: Every option (``kornia_options.PAIR_OPTIONS``) by name, with its default.
+DEFAULTS: dict[str, Any] = PAIR_DEFAULTS
 
 
 class KorniaRotationEstimator(Estimator):
@@ -191,35 +155,12 @@ class KorniaRotationEstimator(Estimator):
     version = "5"
     needs = frozenset({"camera"})
 
+    options = PAIR_OPTIONS
+
     def __init__(self, **config: Any) -> None:
-        unknown = sorted(set(config) - set(DEFAULTS))
-        if unknown:
-            raise HmbenchError(
-                f"unknown option(s) for {self.name}: {', '.join(unknown)}",
-                hint=f"valid options: {', '.join(DEFAULTS)}",
-            )
-        super().__init__(**config)
-        self.opts = {**DEFAULTS, **config}
-        for key in ("flow_method", "refine_flow_method", "retry_flow_method"):
-            if self.opts[key] not in hflow.METHODS:
-                raise HmbenchError(
-                    f"unknown {key} {self.opts[key]!r} for {self.name}",
-                    hint=f"choose one of {', '.join(hflow.METHODS)}",
-                )
-        for key in ("prealign", "check_templates"):
-            if not isinstance(self.opts[key], bool):
-                raise HmbenchError(f"{key} must be true or false for {self.name}, got {self.opts[key]!r}",
-                                   hint=f"e.g. --option {self.name}.{key}=false")
-        dist = self.opts["scene_distance_m"]
-        if dist is not None and not (isinstance(dist, (int, float)) and not isinstance(dist, bool) and dist > 0):
-            raise HmbenchError(f"scene_distance_m must be a positive distance in metres, got {dist}",
-                               hint="e.g. 3 for a room; leave it unset for a pure rotation")
-        hfov = self.opts["assume_hfov_deg"]
-        if hfov is not None and not 0.0 < float(hfov) < 180.0:
-            raise HmbenchError(
-                f"assume_hfov_deg must be in (0, 180) degrees, got {hfov}",
-                hint="a typical head-mounted camera has a horizontal field of view of 60-120 degrees",
-            )
+        opts = self.resolve_options(config)  # unknown names and values out of range raise here
+        super().__init__(**{key: opts[key] for key in config})  # describe(): the given options only
+        self.opts = opts
 
     def resolved_config(self) -> dict[str, Any]:
         """Every option, ``DEFAULTS`` applied."""

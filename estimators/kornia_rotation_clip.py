@@ -48,25 +48,15 @@ import numpy as np
 import torch
 
 from hmbench import geometry
-from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
-from hmbench_estimators.kornia_rotation import DEFAULTS as PAIR_DEFAULTS
+from hmbench_estimators.kornia_options import CLIP_DEFAULTS, CLIP_OPTIONS, PAIR_OPTIONS
 from hmbench_estimators.kornia_rotation import KorniaRotationEstimator, torch_threads
 from hmbench_estimators.rotation_retry import preferred_candidate
 from hmbench_estimators.image_matching import photometric_agreement, prealigned_flow, warp_points_px
 
-DEFAULTS: dict[str, Any] = {
-    **PAIR_DEFAULTS,
-    "neighbour_retry": False,
-    "neighbour_ratio": 0.5,
-    "neighbour_min_deg": 1.0,
-    "second_motion": True,
-    "second_min_coverage": 0.15,
-    "second_min_gain_deg": 2.0,
-    "second_outlier_px": 3.0,
-}
-_CLIP_OPTIONS = ("neighbour_retry", "neighbour_ratio", "neighbour_min_deg", "second_motion", "second_min_coverage",
-                 "second_min_gain_deg", "second_outlier_px")
+#: Every option (``kornia_options``: kornia-rotation's and the clip's own) by name, with its default.
+DEFAULTS: dict[str, Any] = CLIP_DEFAULTS
+_CLIP_OPTIONS = tuple(option.name for option in CLIP_OPTIONS)
 
 StepKey = tuple[str, int, int, int, int]  # sequence, frame index, next frame index, H, W
 
@@ -88,19 +78,14 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
     version = "4"
     needs = frozenset({"camera", "clip"})
 
+    options = (*PAIR_OPTIONS, *CLIP_OPTIONS)
+
     def __init__(self, **config: Any) -> None:
-        unknown = sorted(set(config) - set(DEFAULTS))
-        if unknown:
-            raise HmbenchError(f"unknown option(s) for {self.name}: {', '.join(unknown)}",
-                               hint=f"valid options: {', '.join(DEFAULTS)}")
-        clip_opts = {k: config.pop(k) for k in _CLIP_OPTIONS if k in config}
-        super().__init__(**config)
-        self.config = {**config, **clip_opts}
-        self.opts = {**self.opts, **{k: DEFAULTS[k] for k in _CLIP_OPTIONS}, **clip_opts}
-        for key in ("neighbour_retry", "second_motion"):
-            if not isinstance(self.opts[key], bool):
-                raise HmbenchError(f"{key} must be true or false for {self.name}, got {self.opts[key]!r}",
-                                   hint=f"e.g. --option {self.name}.{key}=false")
+        opts = self.resolve_options(config)  # unknown names and values out of range raise here
+        given = {key: opts[key] for key in config}
+        super().__init__(**{key: value for key, value in given.items() if key not in _CLIP_OPTIONS})
+        self.config = given
+        self.opts = opts
         self._steps: dict[StepKey, np.ndarray] = {}
         self._prepared: dict[tuple[int, int], tuple] = {}
 

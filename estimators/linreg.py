@@ -11,6 +11,7 @@ import numpy as np
 from hmbench import flow
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
+from hmbench.option_schema import EstimatorOption
 from hmbench.pair import Pair
 from hmbench_estimators.paper_table1 import TABLE1
 
@@ -43,6 +44,8 @@ class LinearRegressionEstimator(Estimator):
     name = "linreg"
     paper = TABLE1[name]
     version = "1"
+    options = (EstimatorOption("flow_method", "dis", "dense optical flow whose magnitudes' mode is fitted",
+                               type="str", choices=flow.METHODS),)
 
     def __init__(self, flow_method: str = "dis", **config: Any) -> None:
         _check_flow_method(flow_method)

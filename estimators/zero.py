@@ -19,6 +19,7 @@ class ZeroEstimator(Estimator):
 
     name = "zero"
     version = "1"
+    options = ()  # nothing to set
 
     def estimate(self, pair: Pair) -> float:
         return 0.0

@@ -1,7 +1,7 @@
 """hmbench: a benchmark harness for estimating head motion from egocentric video.
 
 The public API a plugin author needs: ``hookimpl``, ``Estimator``, ``Dataset``, ``Pair``,
-``Camera`` (and ``Protocol``, ``HmbenchError``). For notebooks: ``hmbench.predict`` and
+``Camera`` (and ``Protocol``, ``HmbenchError``, ``EstimatorOption``). For notebooks: ``hmbench.predict`` and
 ``hmbench.run`` (``hmbench.api``), imported on first use so that ``import hmbench`` stays light.
 
 The package's layers are folders: the modules directly in ``hmbench/`` are the contract and
@@ -26,12 +26,13 @@ from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator, PaperResult
 from hmbench.hookspecs import hookimpl
+from hmbench.option_schema import EstimatorOption
 from hmbench.pair import Camera, Pair
 from hmbench.protocol import Protocol
 
 __version__ = "0.1.0"
-__all__ = ["Camera", "Dataset", "Estimator", "HmbenchError", "Pair", "PaperResult", "Protocol", "hookimpl",
-           "predict", "run", "__version__"]
+__all__ = ["Camera", "Dataset", "Estimator", "EstimatorOption", "HmbenchError", "Pair", "PaperResult", "Protocol",
+           "hookimpl", "predict", "run", "__version__"]
 
 #: Old module name -> where it lives now. The old name gives the same module object.
 MOVED = {

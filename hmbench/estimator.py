@@ -11,6 +11,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from hmbench.option_schema import EstimatorOption, check_given, derived_options
 from hmbench.pair import Pair
 from hmbench.reporter import Reporter
 
@@ -54,16 +55,41 @@ class Estimator:
         paper: what the reference paper reports for this method (``PaperResult``), for an
             estimator that re-implements one of its methods; None otherwise. The
             leaderboard's reference table is made of these.
+        options: the options it takes (``EstimatorOption``: name, type, default, allowed
+            values, meaning), so that ``--option NAME.KEY=VALUE`` is checked before a run
+            starts; ``()`` for none. None (the default): derived from the constructor's
+            keyword parameters (``declared_options``). See docs/options.md.
     """
 
     name: ClassVar[str] = ""
     version: ClassVar[str] = "1"
     needs: ClassVar[frozenset[str] | set[str]] = frozenset()
     paper: ClassVar[PaperResult | None] = None
+    options: ClassVar[tuple[EstimatorOption, ...] | None] = None
 
     def __init__(self, **config: Any) -> None:
         self.config: dict[str, Any] = dict(config)
         self.device: str = "cpu"
+
+    @classmethod
+    def declared_options(cls) -> dict[str, EstimatorOption] | None:
+        """The options by name: ``options`` when declared, else the constructor's keyword
+        parameters (names only); None when neither says (a constructor taking ``**kwargs``),
+        so that given options cannot be checked and are passed as they are."""
+        if cls.options is not None:
+            return {option.name: option for option in cls.options}
+        return derived_options(cls)
+
+    @classmethod
+    def resolve_options(cls, given: dict[str, Any]) -> dict[str, Any]:
+        """Every declared option: ``given`` checked and converted (``option_schema.check_given``),
+        the defaults for the rest. For a constructor that takes its options as ``**config``.
+
+        Raises:
+            HmbenchError: an undeclared option (with the closest name), or a value not allowed.
+        """
+        declared = cls.declared_options() or {}
+        return {**{k: o.default for k, o in declared.items()}, **check_given(cls.name, declared, given)}
 
     @property
     def trainable(self) -> bool:
@@ -135,9 +161,12 @@ class Estimator:
     def resolved_config(self) -> dict[str, Any]:
         """Every option with the defaults applied: what run.json records beside ``describe()``.
 
-        The default reads the defaults of the constructor's keyword parameters; estimators
-        that keep their defaults elsewhere (a ``DEFAULTS`` table) override it.
+        The default reads the declared ``options``' defaults, or else those of the
+        constructor's keyword parameters; estimators that keep their defaults elsewhere
+        override it.
         """
+        if type(self).options is not None:
+            return {**{option.name: option.default for option in type(self).options or ()}, **self.config}
         try:
             params = inspect.signature(type(self).__init__).parameters.values()
         except (TypeError, ValueError):

@@ -200,15 +200,17 @@ def test_homography_needs_a_matching_camera(scene):
         HomographyEstimator().estimate_batch([wrong])
 
 
-def test_homography_thresholds_are_class_attributes(scene):
+def test_homography_thresholds_are_options(scene):
     pair = scene.pair(np.radians([0, 3, 0]))
-
-    class Strict(HomographyEstimator):
-        min_inliers = 10_000
-
-    assert np.isnan(Strict().estimate(pair))
+    strict = HomographyEstimator(min_inliers=10_000)
+    assert np.isnan(strict.estimate(pair))
+    assert strict.describe()["config"] == {"min_inliers": 10_000}  # a given option keys, a default does not
+    assert HomographyEstimator().describe()["config"] == {}
     assert np.isfinite(HomographyEstimator().estimate(pair))
     assert HomographyEstimator().estimate_batch([]).shape == (0,)
+    with pytest.raises(HmbenchError, match="min_matchs") as info:
+        HomographyEstimator(min_matchs=5)
+    assert "did you mean 'min_matches'" in info.value.hint
 
 
 def test_names_match_the_plugin_registration():

@@ -38,15 +38,32 @@ import torch
 from hmbench import cache
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
+from hmbench.option_schema import EstimatorOption
 from hmbench.pair import Pair
 
 from hmbench_estimators.cnn import canonical, checkpoint, inputs, store, training
 from hmbench_estimators.cnn.models import VggSpeedNet, fused_for_inference
-from hmbench_estimators.cnn.profiles import DEFAULT_PROFILE, get_profile
+from hmbench_estimators.cnn.profiles import DEFAULT_PROFILE, PROFILES, get_profile
 from hmbench_estimators.cnn.progress import ReporterProgress, RichProgress, TrainingProgress
 from hmbench_estimators.paper_table1 import TABLE1
 
 CHECKPOINT_FILE = "model.pt"
+#: The options of the five (and, with ``flownet_weights``, of the FlowNet+ four): the constructor's keywords.
+OPTIONS = (
+    EstimatorOption("profile", DEFAULT_PROFILE, "training profile (--profile): network width, epochs, pairs "
+                    "per bin", type="str", choices=tuple(PROFILES)),
+    EstimatorOption("weights", None, "a checkpoint to use instead of training (--weights)", type="path",
+                    nullable=True),
+    EstimatorOption("seed", 0, "seed of weight initialisation, the reservoir and the epoch schedule (--seed)",
+                    type="int"),
+    EstimatorOption("speed_loss", "linear", "training loss (--speed-loss): linear, the paper's, or log",
+                    type="str", choices=tuple(training.SPEED_LOSSES)),
+    EstimatorOption("input_camera", canonical.NATIVE, "input frames (--input-camera): native, the paper's, or "
+                    "resampled to the canonical 70 degree camera", type="str", choices=canonical.CAMERA_MODES),
+    EstimatorOption("natural_share", 0.0, "share of each epoch drawn at the train split's own speed "
+                    "distribution (--natural-share; 0: the paper's)", type="float", low=0.0, high=1.0,
+                    high_open=True),
+)
 _INFER_BATCH = 64
 
 
@@ -71,6 +88,7 @@ class VggEstimator(Estimator):
     """
 
     version = "1"
+    options = OPTIONS
     layout: ClassVar[inputs.Layout] = inputs.FLOW
     late_fusion: ClassVar[bool] = False
 

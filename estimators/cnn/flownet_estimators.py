@@ -35,9 +35,10 @@ import torch
 
 from hmbench import cache
 from hmbench.errors import HmbenchError
+from hmbench.option_schema import EstimatorOption
 
 from hmbench_estimators.cnn import checkpoint, inputs, pretrain, store
-from hmbench_estimators.cnn.estimators import VggEstimator
+from hmbench_estimators.cnn.estimators import OPTIONS, VggEstimator
 from hmbench_estimators.cnn.flownet import FlowNetPlus, load_flownets_state
 from hmbench_estimators.cnn.profiles import DEFAULT_PROFILE
 from hmbench_estimators.cnn.progress import TrainingProgress
@@ -67,6 +68,9 @@ class FlowNetEstimator(VggEstimator):
     """
 
     version = "2"  # 2: FlowNetS-BN for the cpu and tiny profiles
+    options = (*OPTIONS, EstimatorOption("flownet_weights", None, "a FlowNetS state-dict file instead of hmbench's "
+                                         "own pretraining (--flownet-weights; flownet-whole ignores it)",
+                                         type="path", nullable=True))
     layout = inputs.DOUBLE_VISUAL
     start: ClassVar[str] = "random"  # random | pretrained | last
     trains: ClassVar[str] = "all"  # a key of TRAINABLE

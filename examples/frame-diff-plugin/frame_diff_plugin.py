@@ -13,6 +13,7 @@ class FrameDiff(hmbench.Estimator):
     """Mean absolute grey-level difference between the frames, per second (not calibrated)."""
 
     name = "frame-diff"
+    options = ()  # it takes none: --option frame-diff.KEY=VALUE is refused before a run (docs/options.md)
 
     def estimate(self, pair: hmbench.Pair) -> float:
         diff = np.abs(pair.first.astype(float) - pair.second.astype(float)).mean()

@@ -8,9 +8,12 @@ Options are a dict by estimator name, ``"*"`` holding the ones meant for every e
   whose factory names them explicitly, never to ``**kwargs``: an estimator that does not
   take ``profile`` is built as if no ``--profile`` was given.
 - Options under an estimator's name (``--option NAME.KEY=VALUE``, ``--weights``) were asked
-  for by name and are always passed, so a misspelt one fails that job with the
-  estimator's own error.
+  for by name and are always passed.
 
+Before anything runs, ``check`` holds both against what each estimator declares
+(``Estimator.options``, see ``hmbench.option_schema``): an undeclared name is refused with
+the closest declared one, a value is converted and range-checked. An estimator that
+declares nothing and takes ``**kwargs`` gets its named options as given, with a warning.
 The runner builds estimators with ``construct_estimator``; workers of other executors call
 the same ``estimator_recipe``.
 """
@@ -25,6 +28,7 @@ from typing import Any
 
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
+from hmbench.option_schema import EstimatorOption, check_given, derived_options
 from hmbench.registry import Entry
 
 #: ``{estimator name or "*": {keyword: value}}``.
@@ -51,6 +55,64 @@ def option_names(entry: Entry) -> set[str]:
     except Exception:  # no introspectable signature, or a broken plugin (its job reports that)
         return set()
     return {n for n, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+
+
+def declared(factory: Callable[..., Any]) -> dict[str, EstimatorOption] | None:
+    """The options ``factory`` declares (``Estimator.declared_options``), or those its signature
+    names for a factory that is not an ``Estimator``; None when they cannot be known."""
+    own = getattr(factory, "declared_options", None)
+    return own() if callable(own) else derived_options(factory)
+
+
+def check(entries: Sequence[Entry], options: Options) -> tuple[Options, list[str]]:
+    """``options`` checked against what each selected estimator declares, before anything runs.
+
+    Returns the options with every named value converted (``EstimatorOption.convert``), and
+    warnings: named options of an estimator whose options cannot be known, passed as given.
+
+    Raises:
+        HmbenchError: options for an estimator that is not selected; an estimator that cannot
+            be imported (naming its plugin); an option it does not declare (with the closest
+            one), or a value it does not allow (with the allowed values).
+    """
+    selected = {entry.name: entry for entry in entries}
+    for name in options:
+        if name != "*" and name not in selected:
+            key = next(iter(options[name]), "KEY")
+            _check_selected("--option", f"{name}.{key}", name, list(selected))
+    checked: Options = {"*": dict(options.get("*", {}))}
+    warnings: list[str] = []
+    for entry in entries:
+        schema = declared(entry.load())
+        given = options.get(entry.name, {})
+        if given and schema is None:
+            keys = ", ".join(f"{entry.name}.{key}" for key in given)
+            warnings.append(f"{entry.name} (plugin {entry.plugin}) declares no options, so --option {keys} could "
+                            f"not be checked; passed as given")
+        elif given:
+            given = {key: _checked_one(entry.name, schema or {}, key, value) for key, value in given.items()}
+        if given:
+            checked[entry.name] = given
+        general = {key: value for key, value in checked["*"].items() if key in option_names(entry)}
+        if schema and general:  # --seed, --profile and plugins' flags, for those that take them
+            check_given(entry.name, {k: o for k, o in schema.items() if k in general}, general)
+    return checked, warnings
+
+
+def _checked_one(name: str, schema: dict[str, EstimatorOption], key: str, value: Any) -> Any:
+    """One ``--option NAME.KEY=VALUE``, converted; its error names the spec and the allowed values."""
+    spec = f"--option {name}.{key}={json.dumps(value, default=str)}"
+    if key not in schema:
+        try:
+            check_given(name, schema, {key: value})
+        except HmbenchError as exc:
+            raise HmbenchError(f"{spec}: {exc}", hint=exc.hint) from None
+    option = schema[key]
+    try:
+        return option.convert(value)
+    except ValueError as exc:
+        raise HmbenchError(f"{spec}: {key} {exc}", hint=f"{key}: {option.help or 'see the estimator'}; default "
+                                                          f"{json.dumps(option.default, default=str)}") from None
 
 
 def parse_value(raw: str) -> Any:
