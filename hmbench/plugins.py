@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import importlib.metadata
 import os
 from collections.abc import Collection
@@ -23,7 +24,8 @@ class PluginInfo:
 
     ``name`` is the entry point (or the name given to ``pm.register``), ``distribution``
     the installed package that provides it, ``error`` why it failed to load (None if it
-    loaded).
+    loaded) and ``fix`` what to do about it; ``warning`` says why a plugin that loaded
+    does nothing (no ``@hmbench.hookimpl`` implementation).
     """
 
     name: str
@@ -31,6 +33,12 @@ class PluginInfo:
     module: str
     hooks: tuple[str, ...] = ()
     error: str | None = None
+    fix: str | None = None
+    warning: str | None = None
+
+    def failure(self) -> str:
+        """One line for a user who names what this plugin should have registered."""
+        return f"plugin {self.name} ({self.distribution}) failed to load: {self.error}"
 
     @property
     def builtin(self) -> bool:
@@ -51,17 +59,54 @@ def _allowed(distribution: str) -> bool:
 
 
 def _register_checked(obj: object, name: str, info: PluginInfo) -> None:
-    """Register one plugin; a misspelt or mistyped hook unregisters it and records why."""
+    """Register one plugin; a misspelt or mistyped hook unregisters it and records why, and a
+    plugin that implements no hook is recorded with a warning."""
     try:
         pm.register(obj, name=name)
         pm.check_pending()
     except Exception as exc:
         if pm.is_registered(obj):
             pm.unregister(obj)
-        info.error = f"{type(exc).__name__}: {exc}"
+        info.error, info.fix = f"{type(exc).__name__}: {exc}", _hook_fix(obj)
     else:
         info.hooks = tuple(sorted(h.name for h in pm.get_hookcallers(obj) or ()))
+        if not info.hooks:
+            info.warning = _no_hooks(obj)
     _infos[name] = info
+
+
+def _spec_names() -> list[str]:
+    return sorted(n for n, caller in vars(pm.hook).items() if not n.startswith("_") and caller.has_spec())
+
+
+def _hook_fix(obj: object) -> str:
+    """What to change in a plugin whose hooks do not match the contract (``hookspecs``)."""
+    specs = _spec_names()
+    for attr in dir(obj):
+        if pm.parse_hookimpl_opts(obj, attr) is not None and attr not in specs:
+            close = difflib.get_close_matches(attr, specs, n=1)
+            return (f"rename its hook {attr} to " + (repr(close[0]) if close else f"one of {', '.join(specs)}")
+                    + " (see hmbench.hookspecs)")
+    return f"give each hook the parameters its spec names (see hmbench.hookspecs: {', '.join(specs)})"
+
+
+def _no_hooks(obj: object) -> str:
+    """The warning for a plugin that registered nothing: which functions lack the decorator."""
+    bare = [attr for attr in _spec_names() if callable(getattr(obj, attr, None))]
+    if bare:
+        return (f"its {', '.join(bare)} {'is' if len(bare) == 1 else 'are'} not decorated with @hmbench.hookimpl, "
+                "so it registers nothing")
+    return "it has no @hmbench.hookimpl function (register_estimators, register_datasets, ...), so it registers nothing"
+
+
+def _load_fix(exc: BaseException, info: PluginInfo) -> str:
+    """What to do about a plugin whose module failed to import."""
+    missing = getattr(exc, "name", None) if isinstance(exc, ModuleNotFoundError) else None
+    if missing:
+        return (f"install the module {missing!r} that it imports (pip install it, or reinstall "
+                f"{info.distribution} with its dependencies); `hmbench plugins` then shows it loaded")
+    return (f"fix the error in {info.module} (or reinstall {info.distribution}); "
+            "`hmbench plugins` then shows it loaded")
 
 
 def load_entry_points() -> None:
@@ -78,7 +123,7 @@ def load_entry_points() -> None:
         try:
             obj = ep.load()
         except Exception as exc:  # a broken plugin is listed, never fatal
-            info.error = f"{type(exc).__name__}: {exc}"
+            info.error, info.fix = f"{type(exc).__name__}: {exc}", _load_fix(exc, info)
             _infos[ep.name] = info
             continue
         _register_checked(obj, ep.name, info)
@@ -117,6 +162,9 @@ def _build(hook_name: str, kind: str) -> Registry:
         except Exception as exc:
             if info is not None:
                 info.error = f"{hook_name} raised {type(exc).__name__}: {exc}"
+                info.fix = f"fix {hook_name} in {info.module} (the error is its own)"
+    # What a broken plugin would have registered is missing; an unknown name then says why.
+    registry.unavailable = [(info.failure(), info.fix) for info in _infos.values() if info.error]
     return registry
 
 

@@ -80,6 +80,8 @@ class Registry:
         self.alias_to_name: dict[str, str] = {}
         # name -> plugins that registered it; a name with two or more cannot be used.
         self.collisions: dict[str, list[str]] = {}
+        # (what failed, the fix) of each plugin that failed to load: what it registers is missing.
+        self.unavailable: list[tuple[str, str | None]] = []
 
     def register_callback(self, plugin: str) -> Callable[..., None]:
         """The ``register`` function handed to plugin ``plugin``'s hook."""
@@ -134,6 +136,12 @@ class Registry:
             valid = self.names()
             close = difflib.get_close_matches(name, valid + list(self.alias_to_name), n=1)
             hint = f"did you mean {close[0]!r}? " if close else ""
+            if self.unavailable and not close:  # it may be what a broken plugin would have registered
+                failures = "; ".join(failure for failure, _ in self.unavailable)
+                fixes = "; ".join(fix for _, fix in self.unavailable if fix)
+                raise HmbenchError(f"unknown {self.kind} {name!r}; {failures}",
+                                   hint=f"{fixes + '. ' if fixes else ''}Valid {self.kind}s now: "
+                                        f"{', '.join(valid) or '(none)'}")
             raise HmbenchError(f"unknown {self.kind} {name!r}",
                                hint=f"{hint}valid {self.kind}s: {', '.join(valid) or '(none)'}")
         return self.entries[key]

@@ -39,7 +39,11 @@ def _warn_broken_plugins() -> None:
 
     for info in plugins.plugin_infos():
         if info.error:
-            err.print(f"[yellow]warning:[/] plugin {info.name} ({info.distribution}) failed: {info.error}",
+            fix = f"; {info.fix}" if info.fix else ""
+            err.print(f"[yellow]warning:[/] plugin {info.name} ({info.distribution}) failed: {info.error}{fix}",
+                      highlight=False, soft_wrap=True)
+        elif info.warning:
+            err.print(f"[yellow]warning:[/] plugin {info.name} ({info.distribution}): {info.warning}",
                       highlight=False, soft_wrap=True)
 
 
@@ -54,9 +58,15 @@ def plugins_(as_json: bool) -> None:
     plugins.estimator_registry()
     plugins.dataset_registry()
     rows = [{"name": i.name, "distribution": i.distribution, "module": i.module, "hooks": list(i.hooks),
-             "builtin": i.builtin, "error": i.error} for i in infos]
+             "builtin": i.builtin, "error": i.error, "fix": i.fix, "warning": i.warning} for i in infos]
     def cells(r: dict[str, Any]) -> list[str]:
-        status = f"[red]failed: {r['error']}[/]" if r["error"] else "[green]loaded[/]"
+        if r["error"]:
+            status = f"[red]failed: {r['error']}[/]" + (f" ({r['fix']})" if r["fix"] else "")
+        elif r["warning"]:
+            status = f"[yellow]loaded, but {r['warning']}[/]"
+        else:
+            status = "[green]loaded[/]"
         return [r["name"], r["distribution"], r["module"], ", ".join(r["hooks"]), status]
 
     print_rows(rows, as_json, "hmbench plugins", ("name", "distribution", "module", "hooks", "status"), cells)
+    _warn_broken_plugins()
