@@ -16,6 +16,8 @@ from hmbench.protocol import Protocol
 #: every pair of the source in time order, with truth where the source measured it (None
 #: elsewhere). Not listed in ``splits``, which are the benchmark's.
 PREDICT_SPLIT = "all"
+#: The splits a run fits learned estimators on and scores.
+TRAIN_SPLIT, TEST_SPLIT = "train", "test"
 
 
 def dataset_label(name: str, arg: str | None) -> str:
@@ -41,10 +43,15 @@ class Dataset:
     A dataset is constructed from the text after the colon in ``--datasets NAME:ARG``
     (``None`` when there is no colon).
 
-    ``hmbench predict PATH`` opens PATH with the dataset whose ``opens(PATH)`` answers
-    highest, constructed with PATH as its ARG (plus ``?intrinsics=FILE``, ``?hfov=DEG`` or
-    ``?fps=N`` when the user gives ``--camera``, ``--hfov`` or ``--fps``), and reads its
-    ``PREDICT_SPLIT``.
+    ``hmbench predict PATH`` and ``hmbench run -d PATH`` open PATH with the dataset whose
+    ``opens(PATH)`` answers highest, constructed with PATH as its ARG (predict adds
+    ``?intrinsics=FILE``, ``?hfov=DEG`` or ``?fps=N`` when the user gives ``--camera``,
+    ``--hfov`` or ``--fps``); predict reads its ``PREDICT_SPLIT``.
+
+    Before a run, a training or a prediction writes anything, the engine's preflight
+    (``hmbench.engine.preflight``) constructs every dataset it names once and calls
+    ``check``; a bad ARG or an unreadable file is then one error (exit 2), and the run
+    reuses the opened datasets.
     """
 
     name: ClassVar[str] = ""
@@ -67,6 +74,23 @@ class Dataset:
 
     def __init__(self, arg: str | None = None) -> None:
         self.arg = arg
+
+    def check(self, protocol: Protocol) -> None:
+        """Open the data far enough to know that it is readable: optional, cheap, before anything runs.
+
+        Called once by the preflight, after construction, with the run's protocol. Not a
+        full decode: read what a damaged or wrong file fails first (a container's structure
+        and the first frame, the sensor stream being there), so that a mistake is found in
+        seconds, not halfway through a run. The constructor is where ARG's options are
+        parsed against what the dataset declares (an unknown key, preset or value: name the
+        closest valid one and the valid values).
+
+        Raises:
+            HmbenchError: naming the file, the field and the fix. What fails later anyway (a
+                frame damaged halfway) fails only this dataset's jobs, as before.
+
+        The default does nothing: construction is then the whole check.
+        """
 
     def pairs(self, split: str, protocol: Protocol, limit: int | None = None) -> Iterator[Pair]:
         """Stream the pairs of ``split`` at the protocol's resolution and frame step.

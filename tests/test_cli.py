@@ -66,7 +66,7 @@ def test_report_of_a_missing_run_names_the_file(cli, tmp_path):
     assert "nowhere" in result.output
 
 
-def test_option_reaches_one_estimator_and_a_bad_one_fails_only_its_job(cli, tmp_path):
+def test_option_reaches_one_estimator_and_a_bad_one_is_refused_before_the_run(cli, tmp_path):
     ok = cli.invoke(main, ["run", "-e", "kornia-rotation,zero", "-d", "synthetic:lab:test_pairs=30", "--limit", "8",
                            "--option", "kornia-rotation.assume_hfov_deg=70", "--out", str(tmp_path / "a")])
     assert ok.exit_code == 0, ok.output
@@ -74,9 +74,8 @@ def test_option_reaches_one_estimator_and_a_bad_one_fails_only_its_job(cli, tmp_
     assert meta["results"][0]["estimator_info"]["config"]["assume_hfov_deg"] == 70
     bad = cli.invoke(main, ["run", "-e", "kornia-rotation,zero", "-d", "synthetic:lab:test_pairs=30", "--limit", "8",
                             "--option", "kornia-rotation.no_such_option=1", "--out", str(tmp_path / "b")])
-    assert bad.exit_code == 1
-    statuses = [r["status"] for r in json.loads((tmp_path / "b" / "run.json").read_text())["results"]]
-    assert statuses == ["failed", "ok"]
+    assert bad.exit_code == 2 and "kornia-rotation has no option 'no_such_option'" in bad.output
+    assert not (tmp_path / "b").exists()
 
 
 def test_option_must_name_a_selected_estimator(cli, tmp_path):

@@ -300,7 +300,8 @@ def test_a_path_nothing_reads_or_that_does_not_exist(tmp_path):
 def test_run_refuses_the_video_adapter_with_a_pointer_to_predict(footage, tmp_path):
     result = CliRunner().invoke(main, ["run", "-e", "zero", "-d", f"video:{footage['clip']}",
                                        "--out", str(tmp_path / "r")])
-    assert result.exit_code == 1 and "hmbench predict" in result.output
+    assert result.exit_code == 2 and "hmbench predict" in result.output  # refused before the run
+    assert not (tmp_path / "r").exists()
 
 
 def test_a_video_too_short_for_one_pair(footage, tmp_path):

@@ -7,6 +7,7 @@ or an mp4v video, with gyro or orientation CSVs sampled from the same trajectory
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -288,7 +289,7 @@ def test_no_train_split_fails_with_a_fix(tmp_path):
     assert "train_fraction" in info.value.hint and '"split": "train"' in info.value.hint
 
 
-def test_runner_scores_a_recording_and_a_broken_dataset_fails_alone(tmp_path):
+def test_runner_scores_a_recording_and_refuses_a_broken_one_before_the_run(tmp_path):
     from hmbench import plugins
     from hmbench.engine import runner
 
@@ -300,9 +301,11 @@ def test_runner_scores_a_recording_and_a_broken_dataset_fails_alone(tmp_path):
     plan = runner.RunPlan(estimators=[plugins.estimator_registry().get("zero")],
                           datasets=[(datasets.get("recording"), str(bad)), (datasets.get("recording"), str(good))],
                           protocol=PROTOCOL, out_dir=tmp_path / "run")
-    status, results = runner.run(plan)
-    assert [r.status for r in results] == ["failed", "ok"]
-    assert "exactly one of" in results[0].error
+    with pytest.raises(HmbenchError, match=f"--datasets recording:{bad}: .*exactly one of"):  # before the run
+        runner.run(plan)
+    assert not (tmp_path / "run").exists()
+    status, results = runner.run(dataclasses.replace(plan, datasets=plan.datasets[1:]))
+    assert [r.status for r in results] == ["ok"]
     meta = json.loads((tmp_path / "run" / "run.json").read_text())
     config = meta["datasets"][f"recording:{good}"]["config"]
     assert config["recordings"][0]["truth_source"] == "gyro"

@@ -160,18 +160,59 @@ def test_results_record_truth_predictions_and_timing(tmp_path):
     assert predictions.pair_id.is_unique
 
 
-def test_a_dataset_that_fails_to_open_fails_its_jobs_only(tmp_path):
+def test_a_dataset_that_fails_to_open_is_refused_before_anything_is_written(tmp_path):
     class Unopenable(hmbench.Dataset):
         name = "unopenable"
 
         def __init__(self, arg=None):
-            raise hmbench.HmbenchError("no such recording")
+            raise hmbench.HmbenchError("no such recording", hint="give a recording directory")
 
-    with _dataset_plugin(Unopenable):
-        status, results = runner.run(_plan(tmp_path, "zero", datasets="unopenable,tiny"))
+    with _dataset_plugin(Unopenable), pytest.raises(hmbench.HmbenchError) as info:
+        runner.run(_plan(tmp_path, "zero", datasets="tiny,unopenable"))
+    assert str(info.value) == "--datasets unopenable: no such recording"
+    assert info.value.hint == "give a recording directory"
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_dataset_whose_check_fails_is_refused_and_one_that_passes_is_opened_once(tmp_path):
+    opened = []
+
+    class Checked(fakes.TinyDataset):
+        name = "checked"
+
+        def __init__(self, arg=None):
+            super().__init__(arg)
+            opened.append(arg)
+
+        def check(self, protocol):
+            if self.arg == "bad":
+                raise hmbench.HmbenchError("frame 0 of clip.mp4 cannot be decoded", hint="re-encode it")
+
+    with _dataset_plugin(Checked):
+        with pytest.raises(hmbench.HmbenchError, match="--datasets checked:bad: frame 0 of clip.mp4"):
+            runner.run(_plan(tmp_path, "zero", datasets="checked:30,checked:bad"))
+        assert not (tmp_path / "run").exists()
+        opened.clear()
+        status, _ = runner.run(_plan(tmp_path, "zero,oracle", datasets="checked:30"))
+    assert status == "complete" and opened == ["30"]  # the preflight's dataset is the run's
+
+
+def test_a_dataset_that_fails_while_running_fails_its_jobs_only(tmp_path):
+    class BreaksHalfway(fakes.TinyDataset):
+        name = "breaks-halfway"
+
+        def pairs(self, split, protocol, limit=None):
+            for i, pair in enumerate(super().pairs(split, protocol, limit)):
+                if i == 10:
+                    raise hmbench.HmbenchError("frame 10 is damaged")
+                yield pair
+
+    with _dataset_plugin(BreaksHalfway):
+        status, results = runner.run(_plan(tmp_path, "zero", datasets="breaks-halfway,tiny"))
     assert status == "failed"
     assert [r.status for r in results] == ["failed", "ok"]
-    assert "no such recording" in results[0].error
+    assert "frame 10 is damaged" in results[0].error
+    assert results[0].retryable is False  # the data is bad: running it again would fail the same way
 
 
 def test_dataset_specs_parse_name_and_argument():

@@ -91,6 +91,13 @@ class AriaFrames(FrameSource):
                 upright = np.repeat(upright[:, :, None], 3, axis=2)
             yield k, np.ascontiguousarray(upright[:, :, :3])
 
+    def first_frame(self, width: int, height: int) -> np.ndarray:
+        """Frame 0, rectified (``FrameSource.first_frame``), without the note of a stream that stops."""
+        if self.read(0) is None:
+            raise fail(self.path, f"the first frame of {self.label} cannot be decoded",
+                       "re-download the file if it was cut short; check it opens in projectaria-tools")
+        return next(iter(self.iter_frames([0], width, height)))[1]
+
     def info(self) -> dict[str, Any]:
         """The file, the stream and the pinhole (for the dataset's fingerprint)."""
         return {"vrs": str(self.path), "stream": self.stream, "camera_label": self.label,

@@ -76,9 +76,6 @@ def load_gopro(path: Path, name: str, lens: str | None = None, truth: str | None
         track = track_from_quaternions(cori.t_s[:n], q, axes=axes, source="gopro-cori-iori")
     else:
         track = track_from_gyro(gyro.t_s, gyro.samples, axes=axes, source="gopro-gyro")
-    if min(frames.size) <= 0:  # FFmpeg opened the file but found no picture size: no intrinsics either
-        raise fail(path, f"its video track reports a {frames.size[0]}x{frames.size[1]} frame size",
-                   "the file is damaged; re-copy it from the camera's card, or re-encode it with ffmpeg")
     camera, provenance = camera_for(path, frames.size[0], frames.size[1], lens)
     info.update(provenance)
     return Recording(name=name, frames=frames, track=track, camera=camera, info=info)

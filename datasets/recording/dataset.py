@@ -92,6 +92,12 @@ class RecordingDataset(Dataset):
         # A shard of image frames reads only its own files; a video is grabbed from its start.
         self.seekable = all(isinstance(r.frames, ImageFrames) for r in self.recordings)
 
+    def check(self, protocol: Protocol) -> None:
+        """Every recording's first frame decoded at the protocol's size (``Dataset.check``); the
+        manifests, the sensor tracks and the containers' frame indices were read when constructed."""
+        for rec in self.recordings:
+            rec.frames.first_frame(protocol.width, protocol.height)
+
     # -- finding recordings -------------------------------------------------------------
 
     def _discover(self, root: Path) -> list[Recording]:

@@ -57,6 +57,17 @@ class FrameSource:
         """What identifies the pictures (for the dataset's fingerprint)."""
         raise NotImplementedError
 
+    def first_frame(self, width: int, height: int) -> np.ndarray:
+        """Frame 0 as ``iter_frames`` gives it: what the preflight decodes to know the source is readable.
+
+        Raises:
+            HmbenchError: it cannot be decoded.
+        """
+        for _, rgb in self.iter_frames([0], width, height):
+            return rgb
+        raise fail(self.path, "its first frame cannot be decoded (damaged, truncated, or a format OpenCV cannot "
+                   "read)", "check it plays; re-copy it, or re-encode it: ffmpeg -i IN -c:v libx264 OUT.mp4")
+
 
 class VideoFrames(FrameSource):
     """A video decoded by OpenCV (FFmpeg), frame by frame.
@@ -79,6 +90,9 @@ class VideoFrames(FrameSource):
             self.size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
         finally:
             cap.release()
+        if min(self.size) <= 0:  # FFmpeg opened the file but found no picture size: nothing to decode or scale
+            raise fail(self.path, f"its video track reports a {self.size[0]}x{self.size[1]} frame size",
+                       "the file is damaged; re-copy it, or re-encode it: ffmpeg -i IN -c:v libx264 OUT.mp4")
         times = None
         self.timing = "container frame rate"
         if self.path.suffix.lower() in MP4_SUFFIXES:
@@ -133,6 +147,19 @@ class VideoFrames(FrameSource):
                 i += 1
         finally:
             cap.release()
+
+    def first_frame(self, width: int, height: int) -> np.ndarray:
+        """Frame 0, decoded on its own (no note of a stopped decoding: the error says it)."""
+        cap = cv2.VideoCapture(str(self.path))
+        try:
+            ok, bgr = cap.read() if cap.isOpened() else (False, None)
+        finally:
+            cap.release()
+        if not ok or bgr is None:
+            raise fail(self.path, f"its first frame cannot be decoded, though the container lists "
+                       f"{self.times_s.size} frames (damaged or truncated)",
+                       "check it plays; re-copy it, or re-encode it: ffmpeg -i IN -c:v libx264 OUT.mp4")
+        return _to_rgb(bgr, width, height)
 
     def info(self) -> dict[str, Any]:
         st = self._stat

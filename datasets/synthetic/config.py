@@ -12,6 +12,7 @@ transfer to real cameras.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 from dataclasses import dataclass
 from typing import Any
 
@@ -170,7 +171,7 @@ def parse_arg(arg: str | None) -> SyntheticConfig:
         preset = parts.pop(0)
         if preset not in PRESETS:
             raise HmbenchError(f"unknown synthetic preset {preset!r}; valid presets: {', '.join(PRESETS)}",
-                               hint=f"use {_GRAMMAR}")
+                               hint=f"{_did_you_mean(preset, PRESETS)}use {_GRAMMAR}")
     values: dict[str, Any] = {}
     for part in parts:
         if "=" not in part:
@@ -179,6 +180,11 @@ def parse_arg(arg: str | None) -> SyntheticConfig:
         key, _, text = part.partition("=")
         key = key.strip()
         if key not in _OPTIONS:
+            close = difflib.get_close_matches(key, list(_OPTIONS), n=1)
+            if close:
+                line = next(line for line in option_help().splitlines() if line.startswith(f"{close[0]}="))
+                raise HmbenchError(f"unknown synthetic option {key!r}; did you mean {close[0]!r}?",
+                                   hint=f"{line} (valid options: {', '.join(_OPTIONS)})")
             raise HmbenchError(f"unknown synthetic option {key!r}; valid options: {', '.join(_OPTIONS)}",
                                hint=option_help())
         values[key] = _parse_value(key, text.strip())
@@ -203,11 +209,21 @@ def _parse_value(key: str, text: str) -> Any:
         value = int(text) if kind == "int" else float(text)
     except ValueError:
         raise HmbenchError(f"synthetic option {key}={text!r} is not valid: {key} must be {valid}",
-                           hint=f"{key}: {description}") from None
+                           hint=f"{key}: {description}; e.g. {key}={_example(kind, lo, hi)}") from None
     if not (lo <= value <= hi):  # also rejects NaN
         raise HmbenchError(f"synthetic option {key}={text} is out of range: {key} must be {valid}",
                            hint=f"{key}: {description}")
     return value
+
+
+def _did_you_mean(word: str, valid: Any) -> str:
+    """``"did you mean 'x'? "`` for the closest of ``valid``, or nothing."""
+    close = difflib.get_close_matches(word, list(valid), n=1)
+    return f"did you mean {close[0]!r}? " if close else ""
+
+
+def _example(kind: str, lo: float, hi: float) -> str:
+    return "0" if kind == "bool" else _fmt(lo if lo > 0 else min(hi, 1))
 
 
 def _fmt(v: float) -> str:

@@ -60,6 +60,13 @@ class SyntheticDataset(Dataset):
             config["photos"] = variation.photos_fingerprint()
         return config
 
+    def check(self, protocol: Protocol) -> None:
+        """Nothing to read: the options were parsed when constructed (``config.parse_arg``); the
+        splits are laid out and, for ``vary``, the sample photographs looked for (``Dataset.check``)."""
+        for split in self.splits:
+            self.count(split, protocol)
+        self.config()
+
     def sequences(self, split: str) -> list[SyntheticSequence]:
         """The split's sequences (three for train, one for test, or more with
         ``sequence_pairs``), built lazily."""

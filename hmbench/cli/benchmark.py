@@ -16,7 +16,8 @@ from rich.table import Table
 from rich.text import Text
 
 import hmbench
-from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, given_arguments, given_options, make_plan, with_options
+from hmbench.cli.options import (RUN_ONLY, RUN_OPTIONS, SHARED, given_arguments, given_options, make_plan, warn,
+                                 with_options)
 from hmbench.cli.output import RichReporter, err, out, progress
 from hmbench.cli.report import write_run_figures
 from hmbench.errors import HmbenchError, RunFailed
@@ -82,7 +83,7 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> None:
     """A new run, or a resumed one in ``out_dir``; ``command`` is what run.json records (a
     resumed run keeps its own)."""
     from hmbench import plugins, results
-    from hmbench.engine import executors, runner
+    from hmbench.engine import executors, preflight, runner
     from hmbench.engine.plan import check_shard_size
     from hmbench.results import leaderboard
 
@@ -93,13 +94,15 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> None:
     plan = make_plan(params, entries, out_dir=out_dir, command=command, resume=resume, executor=executor,
                      workers=workers, scheduler=scheduler, **run_fields)
     check_shard_size(plan)
+    checked = preflight.check(plan, "run")  # everything named, opened and checked before a folder exists
+    warn(checked)
     with executors.create(executor, workers, scheduler) as pool:
         where = "" if pool.in_process else f" on {executor} ({pool.workers} worker(s))"
         verb = "resuming" if resume else "->"
         err.print(f"hmbench {hmbench.__version__}: {len(entries)} estimator(s) x "
                   f"{len(plan.datasets)} dataset(s){where} {verb} {out_dir}", highlight=False)
         with progress() as bars:
-            status, job_results = runner.run(plan, RichReporter(bars), pool)
+            status, job_results = runner.run(plan, RichReporter(bars), pool, checked)
     meta = results.read_meta(out_dir)
     # leaderboard.md with the figures; without them when interrupted or when drawing failed
     if status == "interrupted" or not write_run_figures(out_dir):
@@ -113,9 +116,20 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> None:
         raise RunFailed("run interrupted; finished jobs are saved",
                         hint=f"continue it with: hmbench run --resume {out_dir}")
     if failed:
-        raise RunFailed(f"{len(failed)} job(s) failed: {', '.join(failed)}",
-                        hint=f"errors are recorded in {out_dir / 'run.json'}; after a fix, "
-                             f"hmbench run --resume {out_dir} runs only those")
+        raise RunFailed(f"{len(failed)} job(s) failed: {', '.join(failed)}", hint=failed_hint(job_results, out_dir))
+
+
+def failed_hint(job_results: list[Any], out_dir: Path) -> str:
+    """Where the errors are, and ``--resume`` only when it can help (``resume.resumable``: a lost
+    worker, memory that ran out), not for a failure that would repeat."""
+    from hmbench.engine import resume
+
+    again = resume.resumable(job_results)
+    where = f"errors are recorded in {out_dir / 'run.json'}"
+    if again:
+        return (f"{where}; {len(again)} failed for a reason that can pass (a lost worker, memory): "
+                f"hmbench run --resume {out_dir} runs the failed jobs again")
+    return f"{where}; fix what they name and start a new run (a resume would fail them the same way)"
 
 
 @click.command()
@@ -130,7 +144,7 @@ def train(names: str, **params: Any) -> None:
     last finished epoch.
     """
     from hmbench import plugins
-    from hmbench.engine import fitting
+    from hmbench.engine import fitting, preflight
 
     entries = plugins.estimator_registry().select(names)
     if params["train_on"] is not None:  # for train, the dataset to train on is --datasets' job
@@ -141,8 +155,10 @@ def train(names: str, **params: Any) -> None:
         params["datasets"], params["train_on"] = params["train_on"], None
     plan = make_plan(params, entries, out_dir=Path("."),
                      command=["hmbench", "train", names, *given_arguments(click.get_current_context())])
+    checked = preflight.check(plan, "train")  # everything named, opened and checked before anything trains
+    warn(checked)
     with progress() as bars:
-        rows = fitting.train(plan, RichReporter(bars))
+        rows = fitting.train(plan, RichReporter(bars), checked)
     table = Table(title="hmbench train")
     for col in ("estimator", "dataset", "status", "cache", "fit s", "fitted state"):
         table.add_column(col)

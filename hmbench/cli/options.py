@@ -128,7 +128,7 @@ def make_plan(params: dict[str, Any], entries: list[Entry], datasets: list[tuple
     protocol = from_command_line(params.pop("frame_step"), params.pop("resolution"))
     seed, threads, train_on = params.pop("seed"), params.pop("threads"), params.pop("train_on")
     if train_on is not None:
-        trains = dataset_entries(train_on)
+        trains = dataset_entries(train_on, "--train-on")
         if len(trains) != 1:
             raise HmbenchError(f"--train-on {train_on} names {len(trains)} datasets; training uses one",
                                hint="e.g. --train-on synthetic")
@@ -143,16 +143,26 @@ def make_plan(params: dict[str, Any], entries: list[Entry], datasets: list[tuple
                    threads=budget.usable_cores() if threads is None else threads, **run_fields)
 
 
-def dataset_entries(datasets: str | Sequence[str]) -> list[tuple[Entry, str | None]]:
-    """``--datasets NAME[:ARG],...`` (once or repeated) -> (registry entry, ARG) per dataset;
-    unknown names fail here."""
+def dataset_entries(datasets: str | Sequence[str], flag: str = "--datasets") -> list[tuple[Entry, str | None]]:
+    """``--datasets NAME[:ARG],...`` (once or repeated) -> (registry entry, ARG) per dataset. A
+    registered NAME first, else a PATH read by the dataset that opens it (``readers.resolve``,
+    as ``predict`` does); neither fails here."""
     from hmbench import plugins
+    from hmbench.engine import readers
     from hmbench.engine.plan import parse_dataset_specs
 
     if not isinstance(datasets, str):  # -d given several times: each adds its datasets
         datasets = ",".join(datasets)
     registry = plugins.dataset_registry()
-    return [(registry.get(name), arg) for name, arg in parse_dataset_specs(datasets)]
+    return [readers.resolve(name, arg, registry, flag) for name, arg in parse_dataset_specs(datasets)]
+
+
+def warn(checked: Any) -> None:
+    """The preflight's warnings (``engine.preflight.Checked.warnings``) on stderr."""
+    from hmbench.cli.output import err
+
+    for text in checked.warnings:
+        err.print(f"[yellow]warning:[/] {text}", highlight=False, soft_wrap=True)
 
 
 def given_options(ctx: click.Context) -> list[click.Option]:

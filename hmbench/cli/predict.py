@@ -20,7 +20,7 @@ import click
 import pandas as pd
 
 from hmbench import files
-from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, Option, make_plan, with_options
+from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, Option, make_plan, warn, with_options
 from hmbench.cli.output import RichReporter, err, progress
 
 #: ``run``'s shared options that predict takes: all but --datasets (the PATHs say what to read).
@@ -95,6 +95,8 @@ def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
     plan = make_plan(params, [entry], datasets=[(s.entry, s.arg) for s in sources], out_dir=Path("."),
                  executor=executor, workers=workers, scheduler=scheduler, **run_fields)
     check_shard_size(plan)
+    checked = prediction.check(plan, sources)  # everything named, opened and checked before the CSV
+    warn(checked)
     train_hint = (f"give --weights PATH (a checkpoint), or --train-on DATASET to use the state `hmbench train "
                   f"{name} --datasets DATASET` cached (it trains first when nothing is), e.g. --train-on "
                   f"{_DEFAULT_DATASETS}")
@@ -107,7 +109,7 @@ def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
                 kept.append(frame)
 
         n = prediction.predict(plan, sources, write, header=csv.set_header, stride=stride,
-                               reporter=RichReporter(bars), executor=pool, train_hint=train_hint)
+                               reporter=RichReporter(bars), executor=pool, train_hint=train_hint, checked=checked)
     frame = pd.concat(kept, ignore_index=True) if kept else pd.DataFrame(columns=csv.columns)
     if plot is not None:
         from hmbench.results import predict_figure

@@ -43,32 +43,46 @@ class TaskInterrupted(Exception):
     """A task was interrupted (Ctrl-C, or SIGINT on its worker): the run stops; nothing is retried."""
 
 
+#: Exceptions of a lost Dask worker, by name (dask is optional: nothing is imported for them).
+_LOST_WORKER = ("KilledWorker", "CommClosedError")
+
+
+def passing(exc: BaseException) -> bool:
+    """Whether a failure can pass by itself, so that running the job again may help: memory ran
+    out, a worker was lost. Bad input and bugs do not pass (``JobResult.retryable``)."""
+    return isinstance(exc, (MemoryError, BrokenProcessPool)) or type(exc).__name__ in _LOST_WORKER
+
+
 class TaskError(Exception):
     """A task's own failure, carried back from any worker as text (its exception may not pickle).
 
     Attributes:
         error: one line, ``"TypeName: message"``.
         traceback: the formatted traceback, or None for errors a user can fix.
+        passing: the failure can pass by itself (``passing``: memory ran out).
     """
 
-    def __init__(self, error: str, traceback: str | None = None):
+    def __init__(self, error: str, traceback: str | None = None, passing: bool = False):
         super().__init__(error)
         self.error = error
         self.traceback = traceback
+        self.passing = passing
 
     def __reduce__(self) -> tuple[Any, ...]:
-        return (TaskError, (self.error, self.traceback))
+        return (TaskError, (self.error, self.traceback, self.passing))
 
 
 @dataclass
 class TaskOutcome:
-    """How one task ended: its ``value``, or its ``error`` after ``attempts`` tries."""
+    """How one task ended: its ``value``, or its ``error`` after ``attempts`` tries (``passing``:
+    a failure that can pass by itself, a lost worker or memory that ran out)."""
 
     key: Any
     value: Any = None
     error: str | None = None
     traceback: str | None = None
     attempts: int = 1
+    passing: bool = False
 
     @property
     def ok(self) -> bool:
@@ -330,9 +344,10 @@ def run_tasks(executor: Executor, calls: Sequence[tuple[Any, Callable[..., Any],
                     submit(key, fn, args, attempt + 1)
                     continue
                 if isinstance(exc, TaskError):
-                    yield TaskOutcome(key, error=exc.error, traceback=exc.traceback, attempts=attempt)
-                else:
-                    yield TaskOutcome(key, error=f"{type(exc).__name__}: {exc}", attempts=attempt)
+                    yield TaskOutcome(key, error=exc.error, traceback=exc.traceback, attempts=attempt,
+                                      passing=exc.passing)
+                else:  # not the task's own error: its worker (or the way back from it) was lost
+                    yield TaskOutcome(key, error=f"{type(exc).__name__}: {exc}", attempts=attempt, passing=True)
                 continue
             yield TaskOutcome(key, value=value, attempts=attempt)
     finally:

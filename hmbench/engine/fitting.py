@@ -4,7 +4,7 @@
 need, no train split to learn from); ``fit`` trains it on a train split, or restores the
 state an earlier run or ``hmbench train`` cached under the same key (estimator
 ``describe()``, the training dataset's fingerprint, protocol, limit). ``train`` is
-``hmbench train``; ``open_train_on`` opens ``--train-on``'s dataset once for a run.
+``hmbench train``. ``--train-on``'s dataset is opened once, by the preflight.
 """
 
 from __future__ import annotations
@@ -16,9 +16,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from hmbench import cache, threads
-from hmbench.engine import options
-from hmbench.dataset import Dataset, dataset_label, open_pairs, wants_clip
-from hmbench.errors import HmbenchError
+from hmbench.engine import options, preflight
+from hmbench.dataset import TRAIN_SPLIT, Dataset, dataset_label, open_pairs, wants_clip
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
@@ -26,9 +25,6 @@ from hmbench.registry import Entry
 from hmbench.engine.plan import RunPlan
 from hmbench.engine.shards import failure_text
 from hmbench.reporter import Reporter
-
-
-TRAIN_SPLIT = "train"
 
 
 def fit_key(estimator: Estimator, dataset: Dataset, protocol: Protocol, limit: int | None) -> str:
@@ -106,19 +102,27 @@ def fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporte
     return {"fit_s": fit_s, "fit_cache": "miss", "fit_key": key}
 
 
-def train(plan: RunPlan, reporter: Reporter | None = None) -> list[dict[str, Any]]:
+def train(plan: RunPlan, reporter: Reporter | None = None,
+          checked: preflight.Checked | None = None) -> list[dict[str, Any]]:
     """Fit every trainable estimator of the plan on each dataset's train split, into the cache.
 
     What ``hmbench train`` does: the same fit (and cache key) as ``run``'s, without the test
     split. Returns one row per estimator x dataset: ``status`` (ok, skipped or failed),
     ``error``, and for ok rows ``fit_s``, ``fit_cache`` (hit or miss), ``fit_key``, ``fitted_dir``.
+    ``checked``: the plan's preflight, when the caller made it; else it is made here.
+
+    Raises:
+        HmbenchError: before anything trains, for anything the preflight refuses.
     """
+    if checked is None:
+        checked = preflight.check(plan, "train", reporter)
+    plan = checked.plan
     reporter = reporter or Reporter()
     if plan.threads is not None:
         threads.configure(plan.threads)
     rows: list[dict[str, Any]] = []
     for dataset_entry, arg in plan.datasets:
-        dataset = dataset_entry.load()(arg)
+        dataset = checked.datasets[dataset_label(dataset_entry.name, arg)]
         for entry in plan.estimators:
             row: dict[str, Any] = {"estimator": entry.name, "dataset": dataset.label, "status": "ok", "error": None}
             rows.append(row)
@@ -135,26 +139,3 @@ def train(plan: RunPlan, reporter: Reporter | None = None) -> list[dict[str, Any
                 error, trace = failure_text(exc)
                 row.update(status="failed", error=error, hint=getattr(exc, "hint", None), traceback=trace)
     return rows
-
-
-def open_train_on(plan: RunPlan) -> Dataset | None:
-    """The dataset of ``--train-on``, opened once for the whole run (None without it).
-
-    Raises:
-        HmbenchError: it cannot be opened (before anything is written), or has no train split.
-    """
-    if plan.train_on is None:
-        return None
-    entry, arg = plan.train_on
-    label = dataset_label(entry.name, arg)
-    try:
-        dataset = entry.load()(arg)
-    except HmbenchError as exc:
-        raise HmbenchError(f"--train-on {label}: {exc}", hint=exc.hint) from exc
-    except Exception as exc:  # a dataset plugin's own failure, named as the user gave it
-        raise HmbenchError(f"--train-on {label} cannot be opened: {type(exc).__name__}: {exc}",
-                           hint="check the dataset's path and options") from exc
-    if TRAIN_SPLIT not in dataset.splits:
-        raise HmbenchError(f"--train-on {label} has no {TRAIN_SPLIT} split to train on",
-                           hint="name a dataset with training data, e.g. --train-on synthetic")
-    return dataset

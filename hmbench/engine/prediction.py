@@ -23,8 +23,8 @@ import numpy as np
 import pandas as pd
 
 from hmbench import cache, threads
-from hmbench.engine import executors, fitting
-from hmbench.dataset import PREDICT_SPLIT, Dataset, open_pairs, wants_clip
+from hmbench.engine import executors, fitting, preflight, readers
+from hmbench.dataset import PREDICT_SPLIT, Dataset, dataset_label, open_pairs, wants_clip
 from hmbench.errors import HmbenchError
 from hmbench.engine.evaluation import Evaluation, evaluate_batches
 from hmbench.engine.executors import Executor
@@ -37,10 +37,6 @@ from hmbench.results.store import (PREDICT_BASE_COLUMNS as BASE_COLUMNS, PREDICT
 from hmbench.engine.shards import FittedState, ShardTask, auto_shard_size, plan_shards, run_shard
 
 
-_KINDS = ("a video file, a folder of frames (with frames.csv, or --fps), a recording directory "
-          "(with recording.json) or a GoPro MP4")
-
-
 @dataclass
 class Source:
     """One PATH of ``predict``: the text the user gave (the CSV's ``source``) and the dataset that reads it."""
@@ -50,53 +46,37 @@ class Source:
     arg: str | None
     dataset: Dataset | None = None
 
+    @property
+    def label(self) -> str:
+        """The dataset's label (``NAME:ARG``), as the preflight keys what it opened."""
+        return dataset_label(self.entry.name, self.arg)
+
 
 def open_source(text: str, registry: Registry, query: Mapping[str, str]) -> Source:
     """Which dataset reads ``text``, with ``query`` (``intrinsics``, ``hfov``, ``fps``) added to its argument.
 
-    An existing path goes to the dataset whose ``opens`` answers highest; otherwise
-    ``NAME:ARG`` names one (``gopro:clip.mp4``, or a plugin's kind no other dataset opens).
+    As for ``run -d`` (``readers``): ``NAME:ARG`` names a registered dataset
+    (``gopro:clip.mp4``, or a plugin's kind no other dataset opens); otherwise an existing
+    path goes to the dataset whose ``opens`` answers highest.
 
     Raises:
         HmbenchError: nothing exists there, no dataset opens it, or two open it equally well.
     """
+    name, sep, arg = text.partition(":")
     path = Path(text).expanduser()
-    if path.exists():
-        scores: dict[str, int] = {}
-        for name in registry.names():
-            opens = getattr(_load(registry.entries[name]), "opens", None)
-            try:
-                scores[name] = int(opens(path)) if callable(opens) else 0
-            except OSError:  # an unreadable file is opened by no one; the error below says so
-                scores[name] = 0
-        best = max(scores.values(), default=0)
-        chosen = [name for name, score in scores.items() if score == best]
-        if best <= 0:
-            raise HmbenchError(f"{text}: no dataset reads this", hint=f"hmbench predict reads {_KINDS}; or name "
-                                                                        "the dataset as NAME:PATH (see hmbench list)")
-        if len(chosen) > 1:
-            raise HmbenchError(f"{text} is read equally well by {' and '.join(chosen)}",
-                               hint=f"name one: hmbench predict {chosen[0]}:{text}")
-        entry, arg = registry.get(chosen[0]), str(path.resolve())  # workers may run elsewhere
-    else:
-        name, sep, arg = text.partition(":")
-        if not (sep and name in registry.entries):
-            raise HmbenchError(f"{text} does not exist", hint=f"give {_KINDS}, or NAME:ARG for a dataset")
+    if sep and name in registry.entries:
         entry = registry.get(name)
+    elif path.exists():
+        entry, arg = readers.reader_of(path, registry, text), str(path.resolve())  # workers may run elsewhere
+    else:
+        raise HmbenchError(f"{text} does not exist", hint=f"give {readers.KINDS}, or NAME:ARG for a dataset")
     if query:
         arg = f"{arg}{'&' if '?' in arg else '?'}" + "&".join(f"{k}={v}" for k, v in query.items())
     return Source(text, entry, arg)
 
 
-def _load(entry: Entry) -> Any:
-    try:
-        return entry.load()
-    except Exception:  # a broken plugin opens nothing; `hmbench plugins` shows its error
-        return None
-
-
 def _opened(source: Source) -> Dataset:
-    """``source``'s dataset, constructed; its own errors name the file and the fix."""
+    """``source``'s dataset, as the preflight opened it (or constructed now)."""
     if source.dataset is None:
         source.dataset = source.entry.load()(source.arg)
     return source.dataset
@@ -121,9 +101,8 @@ class _Prepared:
 
 
 def _prepare(entry: Entry, sources: Sequence[Source], plan: RunPlan, reporter: Reporter,
-             train_hint: str) -> list[_Prepared]:
+             train_hint: str, train_dataset: Dataset | None) -> list[_Prepared]:
     """Set up (and fit, or restore) the estimator for every source before anything is written."""
-    train_dataset = fitting.open_train_on(plan)
     prepared = []
     for source in sources:
         dataset = _opened(source)
@@ -167,9 +146,19 @@ def rows(source: str, ev: Evaluation, estimator: str, protocol: Protocol, header
     return frame[list(header)]
 
 
+def check(plan: RunPlan, sources: Sequence[Source], reporter: Reporter | None = None) -> preflight.Checked:
+    """The preflight of a prediction (``preflight.check``): the estimator, its options and every
+    source opened and checked, each source given the dataset opened for it."""
+    plan = dataclasses.replace(plan, datasets=[(source.entry, source.arg) for source in sources])
+    checked = preflight.check(plan, "predict", reporter, named={s.label: s.text for s in sources})
+    for source in sources:
+        source.dataset = checked.datasets[source.label]
+    return checked
+
+
 def predict(plan: RunPlan, sources: Sequence[Source], write: Callable[[pd.DataFrame], None], *,
             header: Callable[[list[str]], None] | None = None, stride: int = 1, reporter: Reporter | None = None,
-            executor: Executor | None = None, train_hint: str = "") -> int:
+            executor: Executor | None = None, train_hint: str = "", checked: preflight.Checked | None = None) -> int:
     """Estimate every pair of every source with the plan's one estimator; returns how many pairs.
 
     Args:
@@ -181,18 +170,23 @@ def predict(plan: RunPlan, sources: Sequence[Source], write: Callable[[pd.DataFr
         header: receives the column names once, before the first rows.
         executor: where the estimate runs (default: this process); the same rows anywhere.
         train_hint: the hint for a learned estimator that has nothing to learn from.
+        checked: the prediction's preflight (``check``), when the caller made it; else it is
+            made here.
 
     Raises:
         HmbenchError: before any row, for a source no dataset reads or an estimator that
             cannot run on it (no camera, nothing to train on); while streaming, for a
             source that turns out unreadable (e.g. frames of mixed sizes).
     """
+    if checked is None:
+        checked = check(plan, sources, reporter)
+    plan = checked.plan
     reporter = reporter or Reporter()
     executor = executor or executors.LocalExecutor()
     if plan.threads is not None:
         threads.configure(plan.threads)
     (entry,) = plan.estimators
-    prepared = _prepare(entry, sources, plan, reporter, train_hint)
+    prepared = _prepare(entry, sources, plan, reporter, train_hint, checked.train_dataset)
     protocol = dataclasses.replace(plan.protocol, pair_stride=stride)
     totals = [_opened(item.source).count(PREDICT_SPLIT, protocol, plan.limit) for item in prepared]
     for item, total in zip(prepared, totals):

@@ -18,12 +18,10 @@ import dataclasses
 from collections.abc import Iterator
 
 from hmbench.clip import FrameStore, frame_keys, stored_clip
-from hmbench.dataset import Dataset, open_pairs
+from hmbench.dataset import TEST_SPLIT, Dataset, open_pairs
 from hmbench.flow import SharedFlows
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
-
-TEST_SPLIT = "test"
 
 
 class Stream:

@@ -5,11 +5,14 @@ Jobs that finished (ok or skipped) are kept exactly as recorded, predictions and
 included; failed and interrupted jobs, and jobs that never started, run now. Keeping a
 job is only honest if nothing that made its numbers has changed, so ``check_unchanged``
 refuses, before anything runs, when hmbench's version, a kept estimator's version or
-configuration, or a dataset's fingerprint differ from what run.json recorded.
+configuration, or a dataset's fingerprint differ from what run.json recorded (the
+datasets are those the preflight opened). ``resumable`` says which jobs of a finished run
+a resume may help: interrupted ones, and failed ones whose failure can pass by itself.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +20,7 @@ import hmbench
 from hmbench.engine import options
 from hmbench.engine.plan import RunPlan
 from hmbench import results
-from hmbench.dataset import Dataset, dataset_label
+from hmbench.dataset import Dataset
 from hmbench.errors import HmbenchError
 
 #: Job statuses a resumed run keeps; the others run again.
@@ -46,17 +49,15 @@ def recorded_arguments(meta: dict[str, Any], run_file: Path) -> list[str]:
     return command[2:]
 
 
-def check_unchanged(plan: RunPlan, meta: dict[str, Any], run_file: Path,
-                    train_dataset: Dataset | None = None) -> dict[str, Dataset]:
+def check_unchanged(plan: RunPlan, meta: dict[str, Any], run_file: Path, opened: Mapping[str, Dataset],
+                    train_dataset: Dataset | None = None) -> None:
     """Refuse to resume when what made the kept jobs' numbers has changed.
 
     Args:
         plan: the resumed ``RunPlan`` (its estimators, datasets and options).
         meta: the run.json document being resumed; run_file: its path, for messages.
+        opened: the plan's datasets by label, as the preflight opened them.
         train_dataset: the opened ``--train-on`` dataset, if the run has one.
-
-    Returns:
-        The datasets opened for the check, by label, for the run to reuse.
 
     Raises:
         HmbenchError: hmbench's version, a kept job's estimator (gone, or another version or
@@ -84,16 +85,19 @@ def check_unchanged(plan: RunPlan, meta: dict[str, Any], run_file: Path,
     if trained is not None and train_dataset is not None and train_dataset.fingerprint() != trained:
         raise HmbenchError(f"{run_file}: the --train-on dataset's fingerprint was {trained} ('train_on.fingerprint') "
                            f"and is {train_dataset.fingerprint()} now", hint=_NEW_RUN)
-    opened: dict[str, Dataset] = {}
     kept_labels = {job.dataset for job in kept}
-    for dataset_entry, arg in plan.datasets:
-        label = dataset_label(dataset_entry.name, arg)
+    for label, dataset in opened.items():
         before = meta.get("datasets", {}).get(label, {}).get("fingerprint")
         if label not in kept_labels or before is None:
             continue
-        dataset = dataset_entry.load()(arg)
         if dataset.fingerprint() != before:
-            raise HmbenchError(f"{run_file}: dataset {label}'s fingerprint was {before} ('datasets.{label}.fingerprint') "
-                               f"and is {dataset.fingerprint()} now: its data or configuration changed", hint=_NEW_RUN)
-        opened[label] = dataset
-    return opened
+            raise HmbenchError(f"{run_file}: dataset {label}'s fingerprint was {before} "
+                               f"('datasets.{label}.fingerprint') and is {dataset.fingerprint()} now: its data or "
+                               "configuration changed", hint=_NEW_RUN)
+
+
+def resumable(jobs: Sequence[results.JobResult]) -> list[results.JobResult]:
+    """The jobs of a finished run that ``run --resume`` may do better: interrupted ones, and failed
+    ones whose failure can pass by itself (``JobResult.retryable``). A job refused for bad input
+    or failed by a bug would fail the same way again."""
+    return [job for job in jobs if job.status == "interrupted" or (job.status == "failed" and job.retryable)]

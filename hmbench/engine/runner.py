@@ -28,12 +28,12 @@ import pandas as pd
 from hmbench import cache, results, threads
 from hmbench import flow as hflow
 from hmbench.clip import input_frames
-from hmbench.dataset import Dataset, dataset_label, open_range, wants_clip
-from hmbench.engine import environment, executors, fitting, resume
+from hmbench.dataset import TEST_SPLIT, Dataset, dataset_label, open_range, wants_clip
+from hmbench.engine import environment, executors, fitting, preflight, resume
 from hmbench.engine.evaluation import Evaluation, InvalidPredictions, evaluate  # noqa: F401 (re-exported)
 from hmbench.engine.executors import Executor, TaskInterrupted, TaskOutcome
 from hmbench.engine.plan import RunPlan, check_shard_size, effective_retries, parse_dataset_specs  # noqa: F401
-from hmbench.engine.replay import TEST_SPLIT, Stream, TestPairs
+from hmbench.engine.replay import Stream, TestPairs
 from hmbench.engine.scoring import BOOTSTRAP_RESAMPLES, predictions_frame, score_evaluation
 from hmbench.engine.shards import (FittedState, Shard, ShardStore, ShardTask, auto_shard_size, evaluate_in_process,
                                    failure_text, plan_shards, run_shard)
@@ -85,6 +85,8 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
             result.raised_pairs = ev.raised.to_dict()
         if ev.raised.count == ev.n:  # not a hard pair: a broken estimator
             result.status, result.error, result.traceback = "failed", ev.raised.first_error, ev.raised.first_traceback
+            # memory that ran out may pass; a bug will not
+            result.retryable = (ev.raised.first_error or "").startswith("MemoryError")
             return result, None
         if ev.raised.count:
             reporter.message(f"{entry.name} on {dataset.label}: {ev.raised.count} pair(s) raised and count as NaN; "
@@ -94,14 +96,14 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         result.timing = {"setup_s": setup.setup_s, **fit_info, **ev.timing(), **threads.counts()}
         return result, predictions_frame(ev, entry.name, dataset.label, TEST_SPLIT)
     except (KeyboardInterrupt, TaskInterrupted):
-        result.status, result.error = "interrupted", "interrupted by the user"
+        result.status, result.error, result.retryable = "interrupted", "interrupted by the user", True
         raise _Interrupted(result) from None
     except _ShardFailed as failed:
         result.status, result.error, result.traceback = "failed", failed.outcome.error, failed.outcome.traceback
-        result.tasks = failed.tasks
+        result.tasks, result.retryable = failed.tasks, failed.outcome.passing
         return result, None
     except Exception as exc:  # one broken estimator never takes down the others
-        result.status = "failed"
+        result.status, result.retryable = "failed", executors.passing(exc)
         result.error, result.traceback = failure_text(exc)
         return result, None
 
@@ -217,32 +219,38 @@ def _dataset_meta(dataset: Dataset, plan: RunPlan) -> dict[str, Any]:
             "test_pairs": dataset.count(TEST_SPLIT, plan.protocol, plan.limit), "seekable": dataset.seekable}
 
 
-def run(plan: RunPlan, reporter: Reporter | None = None,
-        executor: Executor | None = None) -> tuple[str, list[results.JobResult]]:
+def run(plan: RunPlan, reporter: Reporter | None = None, executor: Executor | None = None,
+        checked: preflight.Checked | None = None) -> tuple[str, list[results.JobResult]]:
     """Run every job of the plan; returns the final status and the job results (a resumed
     run's kept jobs first).
 
     Status is ``"complete"`` (every job ok or skipped), ``"failed"`` or ``"interrupted"``.
     ``executor`` defaults to the one the plan names, started here and stopped at the end.
+    ``checked``: the plan's preflight (``preflight.check``), when the caller made it; else
+    it is made here, before anything is written.
 
     Raises:
-        HmbenchError: before anything is written, for an executor that cannot start (see
-            ``executors.create``) or a ``shard_size`` that is not a multiple of ``batch_size``.
+        HmbenchError: before anything is written, for anything the preflight refuses (an
+            unknown option, a dataset that cannot be opened, ...), an executor that cannot
+            start (see ``executors.create``) or a ``shard_size`` that is not a multiple of
+            ``batch_size``.
     """
     check_shard_size(plan)
     if plan.retries is not None and plan.retries < 0:
         raise HmbenchError(f"--retries {plan.retries} must be 0 or more", hint="e.g. --retries 2")
+    if checked is None:
+        checked = preflight.check(plan, "run", reporter)
+    plan = checked.plan
     if executor is None:
         with executors.create(plan.executor, plan.workers, plan.scheduler) as own:
-            return run(plan, reporter, own)
+            return run(plan, reporter, own, checked)
     reporter = reporter or Reporter()
     if plan.threads is not None:
         threads.configure(plan.threads)
-    train_dataset = fitting.open_train_on(plan)
-    opened: dict[str, Dataset] = {}
+    train_dataset = checked.train_dataset
     if plan.resume:
         run_file = Path(plan.out_dir) / results.RUN_FILE
-        opened = resume.check_unchanged(plan, results.read_meta(plan.out_dir), run_file, train_dataset)
+        resume.check_unchanged(plan, results.read_meta(plan.out_dir), run_file, checked.datasets, train_dataset)
         writer = results.RunWriter.reopen(plan.out_dir, resume.KEPT_STATUSES, environment.environment())
     else:
         writer = results.RunWriter(plan.out_dir, {
@@ -265,16 +273,16 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
             if not todo:
                 continue
             try:
-                dataset = opened.get(label) or dataset_entry.load()(arg)
+                dataset = checked.datasets[label]
                 recorded = writer.meta["datasets"].get(dataset.label, {})  # a resumed run's dt_s stays
                 writer.meta["datasets"][dataset.label] = {**recorded, **_dataset_meta(dataset, plan)}
-            except Exception as exc:  # a broken dataset fails its jobs, not the run
+            except Exception as exc:  # a dataset that fails anyway fails its jobs, not the run
                 hint = getattr(exc, "hint", None)
                 why = f"{exc} (hint: {hint})" if hint else str(exc)
                 reporter.message(f"dataset {label} failed: {why}")
                 for entry in todo:
                     failed = results.JobResult(entry.name, label, "failed", f"dataset: {type(exc).__name__}: {why}",
-                                               plugin=entry.plugin)
+                                               plugin=entry.plugin, retryable=executors.passing(exc))
                     writer.add_result(failed, None)
                     done.append(failed)
                     reporter.job_finished(failed)

@@ -36,7 +36,7 @@ from hmbench.dataset import Dataset, open_pairs, open_range
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.engine.evaluation import Evaluation, InvalidPredictions, RaisedPairs, evaluate
-from hmbench.engine.executors import TaskError, TaskInterrupted
+from hmbench.engine.executors import TaskError, TaskInterrupted, passing
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 from hmbench.results import atomic_write_bytes, atomic_write_json, json_safe
@@ -142,7 +142,7 @@ def guarded(fn: Callable[..., Any], *args: Any) -> Any:
     except KeyboardInterrupt:
         raise TaskInterrupted("interrupted by the user") from None
     except Exception as exc:
-        raise TaskError(*failure_text(exc)) from None
+        raise TaskError(*failure_text(exc), passing=passing(exc)) from None
 
 
 def evaluate_in_process(estimator: Estimator, pairs: Callable[[], Iterable[Pair]], batch_size: int,

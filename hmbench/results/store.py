@@ -85,6 +85,9 @@ class JobResult:
         input_frames: frames the estimator sees per pair: 2 on the paper's two-frame track,
             Δt + 1 for clip estimators (``needs`` ``"clip"``); None in runs made before it
             was recorded (read as 2).
+        retryable: for a failed or interrupted job, whether running it again may help
+            (``run --resume``): True for an interrupt, a lost worker or memory that ran out,
+            False for bad input or a bug; None for other jobs and older runs.
     """
 
     estimator: str
@@ -104,6 +107,7 @@ class JobResult:
     raised_pairs: dict[str, Any] | None = None
     traceback: str | None = None
     input_frames: int | None = None
+    retryable: bool | None = None
 
     def __post_init__(self) -> None:
         if self.status not in JOB_STATUSES:
