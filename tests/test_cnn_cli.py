@@ -102,10 +102,10 @@ def test_weights_usage_errors(cli, tmp_path):
     assert result.exit_code == 2 and "no file at" in result.output
 
 
-def test_unknown_profile_fails_the_job_with_the_valid_ones(cli, tmp_path):
+def test_unknown_profile_is_refused_before_training_with_the_valid_ones(cli, tmp_path):
     result = cli.invoke(main, ["train", "vgg-flow", "--datasets", "tiny:8", "--profile", "huge"])
-    assert result.exit_code == 1
-    assert "unknown training profile 'huge'" in result.output and "paper" in result.output
+    assert result.exit_code == 2
+    assert "profile='huge' must be one of paper, cpu, tiny" in result.output
 
 
 def test_train_with_flownet_weights_fills_the_cache_run_uses(cli, tmp_path):
@@ -139,7 +139,8 @@ def test_transfer_flags_reach_every_learned_estimator_and_key_its_training(cli, 
     config = jobs["vgg-flow"]["estimator_info"]["config"]
     assert config["speed_loss"] == "log" and config["natural_share"] == 0.5
     assert jobs["zero"]["status"] == "ok"  # an estimator that takes none of them is built as before
+    # A value out of range is refused before the run (exit 2), naming the allowed ones.
     result = cli.invoke(main, ["run", "-e", "vgg-flow", *TINY_RUN, "--natural-share", "1.5"])
-    assert result.exit_code == 1 and "natural_share must be a number in [0, 1)" in result.output
+    assert result.exit_code == 2 and "natural_share='1.5' must be a number >= 0 and < 1" in result.output
     result = cli.invoke(main, ["run", "-e", "vgg-flow", *TINY_RUN, "--input-camera", "fisheye"])
-    assert result.exit_code == 1 and "fisheye" in result.output
+    assert result.exit_code == 2 and "input_camera='fisheye' must be one of native, canonical" in result.output

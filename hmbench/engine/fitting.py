@@ -116,7 +116,7 @@ def train(plan: RunPlan, reporter: Reporter | None = None,
     """
     if checked is None:
         checked = preflight.check(plan, "train", reporter)
-    plan = checked.plan
+    plan = checked.applied(plan)
     reporter = reporter or Reporter()
     if plan.threads is not None:
         threads.configure(plan.threads)

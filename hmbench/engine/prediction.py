@@ -180,7 +180,7 @@ def predict(plan: RunPlan, sources: Sequence[Source], write: Callable[[pd.DataFr
     """
     if checked is None:
         checked = check(plan, sources, reporter)
-    plan = checked.plan
+    plan = checked.applied(plan)
     reporter = reporter or Reporter()
     executor = executor or executors.LocalExecutor()
     if plan.threads is not None:

@@ -37,19 +37,24 @@ READS = {"run": TEST_SPLIT, "train": None, "predict": PREDICT_SPLIT}
 
 @dataclass
 class Checked:
-    """What the preflight found: the plan with its options converted, the datasets it opened.
+    """What the preflight found: the plan's options converted, the datasets it opened.
 
     Attributes:
-        plan: the plan, its ``estimator_options`` converted to the declared types.
+        estimator_options: the plan's ``estimator_options``, converted to the declared types
+            (what the run builds its estimators with: ``applied``).
         datasets: every dataset of ``plan.datasets``, opened and checked, by label.
         train_dataset: ``--train-on``'s dataset, opened and checked (None without it).
         warnings: what could not be checked (an estimator that declares no options).
     """
 
-    plan: RunPlan
+    estimator_options: options.Options
     datasets: dict[str, Dataset] = field(default_factory=dict)
     train_dataset: Dataset | None = None
     warnings: list[str] = field(default_factory=list)
+
+    def applied(self, plan: RunPlan) -> RunPlan:
+        """``plan`` (as it is now: its ``out_dir`` may have been chosen since) with the checked options."""
+        return dataclasses.replace(plan, estimator_options=self.estimator_options)
 
 
 def check(plan: RunPlan, command: str = "run", reporter: Reporter | None = None,
@@ -67,7 +72,7 @@ def check(plan: RunPlan, command: str = "run", reporter: Reporter | None = None,
         HmbenchError: the first problem, naming the spec, the field and the fix.
     """
     checked_options, warnings = options.check(plan.estimators, plan.estimator_options)
-    result = Checked(dataclasses.replace(plan, estimator_options=checked_options), warnings=warnings)
+    result = Checked(checked_options, warnings=warnings)
     for text in warnings:
         if reporter is not None:
             reporter.message(f"warning: {text}")

@@ -240,7 +240,7 @@ def run(plan: RunPlan, reporter: Reporter | None = None, executor: Executor | No
         raise HmbenchError(f"--retries {plan.retries} must be 0 or more", hint="e.g. --retries 2")
     if checked is None:
         checked = preflight.check(plan, "run", reporter)
-    plan = checked.plan
+    plan = checked.applied(plan)
     if executor is None:
         with executors.create(plan.executor, plan.workers, plan.scheduler) as own:
             return run(plan, reporter, own, checked)
