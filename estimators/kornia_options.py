@@ -13,7 +13,7 @@ from hmbench import flow as hflow
 from hmbench.option_schema import EstimatorOption
 
 
-def _number(name: str, default: float, help: str, low: float | None = 0.0, high: float | None = None, *,
+def _number(name: str, default: float | None, help: str, low: float | None = 0.0, high: float | None = None, *,
             low_open: bool = False, high_open: bool = False, nullable: bool = False) -> EstimatorOption:
     return EstimatorOption(name, default, help, type="float", low=low, high=high, low_open=low_open,
                            high_open=high_open, nullable=nullable)
