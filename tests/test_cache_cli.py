@@ -231,8 +231,10 @@ def test_a_cleared_fitted_state_is_simply_refitted(cli, root, tmp_path, fake_plu
     fakes.CountingMean.fits = 0
     assert _run_counting_mean(tmp_path) == "miss"
     assert _run_counting_mean(tmp_path) == "hit"
-    [row] = _listing(cli)["entries"]
+    entries = _listing(cli)["entries"]
+    [row] = [e for e in entries if e["kind"] == "fitted"]
     assert (row["kind"], row["estimator"]) == ("fitted", "counting-mean")
+    assert {e["kind"] for e in entries} == {"fitted", "rates"}  # the run's measured times, for the next forecast
     result = cli.invoke(main, ["cache", "clear", "counting-mean"])
     assert result.exit_code == 0 and "removed 1 entry" in result.output
     assert _run_counting_mean(tmp_path) == "miss"

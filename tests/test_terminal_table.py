@@ -231,6 +231,6 @@ def test_run_prints_its_leaderboard_in_each_format_and_messages_on_stderr(tmp_pa
 def test_python_run_takes_the_format_as_the_command_does(tmp_path, capsys):
     import hmbench
 
-    run = hmbench.run("zero", "synthetic:lab:test_pairs=8", format="csv", out_dir=tmp_path / "py")
+    run = hmbench.run("zero", "synthetic:lab:test_pairs=8", format="csv", out=tmp_path / "py")
     (row,) = csv.DictReader(io.StringIO(capsys.readouterr().out))
     assert float(row["wme_deg"]) == run.meta["results"][0]["metrics"]["wme_deg"]

@@ -21,7 +21,7 @@ import pandas as pd
 
 from hmbench import files
 from hmbench.results import gcsv
-from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, Option, make_plan, with_options
+from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, Option, make_plan, warn, with_options
 from hmbench.cli.output import RichReporter, err, progress
 
 #: Options that change only how an estimator trains: predict takes them to find a training
@@ -140,6 +140,8 @@ def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
     plan = make_plan(params, [entry], datasets=[(s.entry, s.arg) for s in sources], out_dir=Path("."),
                  executor=executor, workers=workers, scheduler=scheduler, **run_fields)
     check_shard_size(plan)
+    checked = prediction.check(plan, sources)  # everything named, opened and checked before the CSV
+    warn(checked)
     train_hint = (f"give --weights PATH (a checkpoint), or --train-on DATASET to use the state `hmbench train "
                   f"{name} --datasets DATASET` cached (it trains first when nothing is), e.g. --train-on "
                   f"{_DEFAULT_DATASETS}")
@@ -157,7 +159,7 @@ def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
             csv.set_header(columns)
 
         n = prediction.predict(plan, sources, write, header=header, stride=stride,
-                               reporter=RichReporter(bars), executor=pool, train_hint=train_hint)
+                               reporter=RichReporter(bars), executor=pool, train_hint=train_hint, checked=checked)
     frame = pd.concat(kept, ignore_index=True) if kept else pd.DataFrame(columns=csv.columns)
     if as_gcsv:
         written_logs = gcsv.write_logs(frame, name, sources, out_path)

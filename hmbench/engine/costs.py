@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 from hmbench import cache
 from hmbench.dataset import Dataset, dataset_label
-from hmbench.engine import fitting, rates
+from hmbench.engine import fitting, preflight, rates
 from hmbench.engine.plan import RunPlan
 from hmbench.engine.replay import TEST_SPLIT
 from hmbench.estimator import Estimator
@@ -57,14 +57,14 @@ class Forecast:
         return sum(s for s in known if s is not None), all(s is not None for s in known)
 
 
-def forecast(plan: RunPlan, opened: dict[str, Dataset] | None = None) -> Forecast:
+def forecast(plan: RunPlan, checked: preflight.Checked) -> Forecast:
     """Every job of ``plan`` as the run will do it, with expected times (see the module docstring).
 
-    ``opened``: datasets already opened, by label (the others are opened here, as the run
-    will open them). Raises what opening a dataset raises.
+    ``checked``: the plan's preflight (``preflight.check``), whose opened datasets and
+    ``--train-on`` dataset the forecast reads, as the run will.
     """
-    opened = dict(opened or {})
-    train_dataset = fitting.open_train_on(plan)
+    opened = dict(checked.datasets)
+    train_dataset = checked.train_dataset
     result = Forecast()
     for dataset_entry, arg in plan.datasets:
         label = dataset_label(dataset_entry.name, arg)
