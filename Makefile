@@ -28,11 +28,12 @@ $(STAMP): pyproject.toml Makefile
 	$(BIN)/pip install --quiet $(READERS)
 	touch $(STAMP)
 
-# The main job: every registered estimator on the embedded synthetic dataset, then the
-# committed leaderboard is refreshed from that run, with the paper's Figure 4c (where the
-# trained FlowNet+ suppresses flow) from the two FlowNet+ estimators it trained.
+# The main job: every registered estimator on the embedded synthetic dataset (replacing the
+# previous make run's folder: --overwrite), then the committed leaderboard is refreshed from
+# that run, with the paper's Figure 4c (where the trained FlowNet+ suppresses flow) from the
+# two FlowNet+ estimators it trained.
 run: setup
-	$(BIN)/hmbench run --estimators all --out results/make-run
+	$(BIN)/hmbench run --estimators all --out results/make-run --overwrite
 	$(BIN)/hmbench report results/make-run --out reports/synthetic.md --with-paper
 	$(BIN)/hmbench figure flow-difference --limit 2000 --out reports/synthetic-figures/flow-difference.png
 
@@ -43,8 +44,8 @@ run: setup
 REAL := -d gopro:../shared/data/gopro/hero5-karma.mp4 -d aria:../shared/data/aria/aea-sample.vrs
 TRANSFER := --train-on synthetic:varied --speed-loss log --natural-share 0.5 --input-camera canonical
 sim-to-real: setup
-	$(BIN)/hmbench run --estimators all --train-on synthetic $(REAL) --out results/sim-to-real-paper
-	$(BIN)/hmbench run --estimators all $(TRANSFER) $(REAL) -d synthetic --out results/sim-to-real-transfer
+	$(BIN)/hmbench run --estimators all --train-on synthetic $(REAL) --out results/sim-to-real-paper --overwrite
+	$(BIN)/hmbench run --estimators all $(TRANSFER) $(REAL) -d synthetic --out results/sim-to-real-transfer --overwrite
 	$(BIN)/hmbench report results/sim-to-real-paper results/sim-to-real-transfer --out reports/sim-to-real.md
 
 # Benchmarks run once each as correctness checks here; `make bench` times them.
