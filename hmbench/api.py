@@ -54,12 +54,13 @@ def predict(path: PathLike | Sequence[PathLike], estimator: str, *, quiet: bool 
             names the closest valid one).
     """
     from hmbench.cli import predict as cli_predict
+    from hmbench.cli.options import given_names
 
     paths = [path] if isinstance(path, (str, os.PathLike)) else list(path)
     with _as_api(quiet):
-        _, params = _command_params(cli_predict.predict, {"paths": [str(p) for p in paths], "estimator": estimator,
-                                                          **options})
-        frame = cli_predict.predict_rows(params, keep=True)
+        ctx, params = _command_params(cli_predict.predict, {"paths": [str(p) for p in paths], "estimator": estimator,
+                                                            **options})
+        frame = cli_predict.predict_rows(params, keep=True, given=given_names(ctx))
     assert frame is not None
     return frame
 

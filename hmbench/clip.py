@@ -13,14 +13,18 @@ estimator of the job needs ``"clip"``, so estimators that do not pay nothing.
 from __future__ import annotations
 
 from collections.abc import Hashable, Iterator, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:  # pair.py holds a Clip
+    from hmbench.pair import Pair
 
 #: The name estimators put in ``needs`` and datasets in ``provides`` for clip input.
 CLIP = "clip"
 
 
-class Clip(Sequence):
+class Clip(Sequence[np.ndarray]):
     """The frames of one pair, first to second inclusive, in time order.
 
     Attributes:
@@ -46,7 +50,7 @@ class Clip(Sequence):
     def __len__(self) -> int:
         return len(self._frames)
 
-    def __getitem__(self, k):  # type: ignore[override]
+    def __getitem__(self, k: int) -> np.ndarray:  # type: ignore[override]  # ints only, no slices
         return self._frames[k]
 
     def __iter__(self) -> Iterator[np.ndarray]:
@@ -92,7 +96,7 @@ class FrameStore:
         return key in self._frames
 
 
-def frame_keys(pair) -> tuple[Hashable, Hashable] | None:
+def frame_keys(pair: Pair) -> tuple[Hashable, Hashable] | None:
     """(key of ``first``, key of ``second``) for a ``FrameStore``, from the clip or from
     ``meta`` (``sequence``, ``frame0``, ``frame1``); None when the pair does not say."""
     if pair.clip is not None:

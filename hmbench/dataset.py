@@ -175,8 +175,8 @@ def open_pairs(dataset: Dataset, split: str, protocol: Protocol, limit: int | No
                with_clip: bool = False) -> Iterator[Pair]:
     """``dataset.pairs``, with clips when ``with_clip`` (the keyword is passed only then, so a
     dataset that never provides clips needs no such parameter)."""
-    if with_clip:
-        return dataset.pairs(split, protocol, limit, with_clip=True)
+    if with_clip:  # only a dataset that provides "clip" takes the keyword
+        return dataset.pairs(split, protocol, limit, with_clip=True)  # type: ignore[call-arg]
     return dataset.pairs(split, protocol, limit)
 
 

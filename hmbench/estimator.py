@@ -178,7 +178,7 @@ class Estimator:
         if type(self).options is not None:
             return {**{option.name: option.default for option in type(self).options or ()}, **self.config}
         try:
-            params = inspect.signature(type(self).__init__).parameters.values()
+            params = list(inspect.signature(type(self).__init__).parameters.values())
         except (TypeError, ValueError):
             params = []
         defaults = {p.name: p.default for p in params

@@ -37,7 +37,7 @@ import contextlib
 import hashlib
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import cv2
 import numpy as np
@@ -68,8 +68,9 @@ def _dis(preset: int, shape: tuple[int, ...]) -> "cv2.DISOpticalFlow":
         cache = _local.dis = {}
     key = (preset, shape)
     if key not in cache:
-        cache[key] = cv2.DISOpticalFlow_create(preset)
-    return cache[key]
+        cache[key] = cv2.DISOpticalFlow_create(preset)  # type: ignore[attr-defined]  # not in OpenCV's stubs
+    dis: cv2.DISOpticalFlow = cache[key]
+    return dis
 
 
 def check_method(method: str) -> None:
@@ -94,7 +95,8 @@ def dense_flow(first: np.ndarray, second: np.ndarray, method: str = "dis") -> np
     a, b = grey(first), grey(second)
     if method == "farneback":
         return cv2.calcOpticalFlowFarneback(a, b, None, 0.5, 4, 15, 3, 5, 1.1, 0)
-    return _dis(_DIS_PRESETS[method], a.shape).calc(a, b, None)
+    flow: np.ndarray = _dis(_DIS_PRESETS[method], a.shape).calc(a, b, None)  # type: ignore[call-overload]
+    return flow  # (OpenCV's stubs do not take None for the initial flow, which calc accepts)
 
 
 def dense_flow_batch(firsts: Sequence[np.ndarray], seconds: Sequence[np.ndarray], method: str = "dis",
@@ -106,7 +108,7 @@ def dense_flow_batch(firsts: Sequence[np.ndarray], seconds: Sequence[np.ndarray]
     return _flow_batch(dense_flow, firsts, seconds, method, workers)
 
 
-def _flow_batch(flow_of_pair, firsts: Sequence[np.ndarray], seconds: Sequence[np.ndarray], method: str,
+def _flow_batch(flow_of_pair: Callable[[np.ndarray, np.ndarray, str], np.ndarray], firsts: Sequence[np.ndarray], seconds: Sequence[np.ndarray], method: str,
                 workers: int | None) -> np.ndarray:
     """(B, H, W, 2) ``flow_of_pair(first, second, method)`` of B pairs, over the thread pool."""
     check_method(method)

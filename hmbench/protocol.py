@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -54,14 +55,14 @@ class Protocol:
         labels = [f"{_fmt(lo)}-{_fmt(hi)}" for lo, hi in zip(edges[:-1], edges[1:])]
         return labels + [f">={_fmt(edges[-1])}"]
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["bin_edges_deg"] = list(self.bin_edges_deg)
         d["units"] = "degrees per Δt (frame_step frames) for bins and errors; deg/s for predictions"
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Protocol":
+    def from_dict(cls, d: dict[str, Any]) -> Protocol:
         return cls(
             frame_step=int(d["frame_step"]),
             width=int(d["width"]),

@@ -50,7 +50,8 @@ class Entry:
                         hint=f"check that plugin {self.plugin} and its dependencies are installed",
                     ) from exc
                 self._loaded = obj
-        return self._loaded
+        factory: Callable[..., Any] = self._loaded
+        return factory
 
     @property
     def needs(self) -> frozenset[str] | None:

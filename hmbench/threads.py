@@ -21,7 +21,7 @@ import contextlib
 import os
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
 
@@ -124,7 +124,7 @@ _opencv_threads_before = 1
 
 
 @contextlib.contextmanager
-def _opencv_single_threaded():
+def _opencv_single_threaded() -> Iterator[None]:
     """OpenCV's own threads off while a pool works; the setting is process-wide, so the
     first caller in saves it and the last one out restores it."""
     global _opencv_users, _opencv_threads_before

@@ -190,6 +190,11 @@ def given_options(ctx: click.Context) -> list[click.Option]:
             and ctx.get_parameter_source(p.name) is not click.core.ParameterSource.DEFAULT]
 
 
+def given_names(ctx: click.Context) -> frozenset[str]:
+    """The names of the parameters the user gave this command (not left at their defaults)."""
+    return frozenset(p.name for p in given_options(ctx) if p.name is not None)
+
+
 def given_arguments(ctx: click.Context, leave_out: tuple[str, ...] = ()) -> list[str]:
     """The options the user gave this command, as arguments that reproduce it (what run.json
     records, and ``--resume`` parses again; sys.argv is not the command when called from Python).

@@ -18,6 +18,9 @@ from rich.progress import (BarColumn, MofNCompleteColumn, Progress, ProgressColu
 from rich.table import Table
 from rich.text import Text
 
+from hmbench.reporter import Reporter
+from hmbench.results.store import JobResult
+
 # Piped output keeps wide tables whole instead of squeezing them to 80 columns.
 out = Console(width=None if sys.stdout.isatty() else 240)
 err = Console(stderr=True)
@@ -35,7 +38,7 @@ def quiet(enabled: bool = True) -> Iterator[None]:
         out.quiet, err.quiet = before
 
 
-class RichReporter:
+class RichReporter(Reporter):
     """Progress bars on stderr (transient; hidden when stderr is not a terminal)."""
 
     def __init__(self, progress: Progress):
@@ -57,7 +60,7 @@ class RichReporter:
         if self.task is not None:
             self.progress.update(self.task, description=f"{self.description} ({done}/{total} tasks)")
 
-    def job_finished(self, result: dict[str, Any]) -> None:
+    def job_finished(self, result: JobResult) -> None:
         if self.task is not None:
             self.progress.remove_task(self.task)
             self.task = None

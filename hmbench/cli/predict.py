@@ -21,7 +21,7 @@ import pandas as pd
 
 from hmbench import files
 from hmbench.results import gcsv
-from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, Option, make_plan, warn, with_options
+from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, Option, given_names, make_plan, warn, with_options
 from hmbench.cli.output import RichReporter, err, progress
 
 #: Options that change only how an estimator trains: predict takes them to find a training
@@ -105,13 +105,15 @@ def predict(**params: Any) -> None:
       hmbench predict frames/ --fps 30 -e homography --camera camera.json
       hmbench predict gopro.mp4 -e vgg-flow --train-on synthetic
     """
-    predict_rows(params, keep=False)
+    predict_rows(params, keep=False, given=given_names(click.get_current_context()))
 
 
-def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
+def predict_rows(params: dict[str, Any], keep: bool, given: frozenset[str] = frozenset()) -> pd.DataFrame | None:
     """The body of ``hmbench predict`` and ``hmbench.predict``, ``params`` as the command's (consumed).
 
     ``keep``: return the rows as a DataFrame, and write a CSV only to ``out`` (never stdout).
+    ``given``: the parameters the user gave (not defaults): a gcsv takes ``frame_step`` 1
+    unless it was given.
     """
     from hmbench.engine import executors, prediction
     from hmbench.engine.plan import check_shard_size
@@ -130,7 +132,7 @@ def predict_rows(params: dict[str, Any], keep: bool) -> pd.DataFrame | None:
     stride = params.pop("stride")
     as_gcsv = output_format == "gcsv"
     if as_gcsv:  # a gyro log holds one rate per frame interval
-        params["frame_step"] = gcsv.frame_step(params["frame_step"])
+        params["frame_step"] = params["frame_step"] if "frame_step" in given else 1
         gcsv.check_protocol(params["frame_step"], stride)
     entry = plugins.estimator_registry().get(name)
     registry = plugins.dataset_registry()
@@ -216,7 +218,7 @@ class _CsvOut:
             os.fsync(self._file.fileno())
         finally:
             self._file.close()
-        if exc_type is None:
+        if exc_type is None and self.path is not None:
             os.chmod(self._tmp, 0o666 & ~files.umask())  # mkstemp makes 0600; results are for sharing
             os.replace(self._tmp, self.path)
         else:

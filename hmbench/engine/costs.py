@@ -13,10 +13,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from hmbench import cache
-from hmbench.dataset import Dataset, dataset_label
+from hmbench.dataset import TEST_SPLIT, Dataset, dataset_label
 from hmbench.engine import fitting, preflight, rates
 from hmbench.engine.plan import RunPlan
-from hmbench.engine.replay import TEST_SPLIT
+
 from hmbench.estimator import Estimator
 
 

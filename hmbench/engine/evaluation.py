@@ -103,13 +103,13 @@ class Evaluation:
             dt_s=np.concatenate([p.dt_s for p in parts]),
             truth_deg_s=np.concatenate([p.truth_deg_s for p in parts]),
             prediction_deg_s=np.concatenate([p.prediction_deg_s for p in parts]),
-            truth_omega_rad_s=np.concatenate(omegas) if all(w is not None for w in omegas) else None,
-            prediction_omega_rad_s=np.concatenate(preds) if all(w is not None for w in preds) else None,
+            truth_omega_rad_s=joined(np.concatenate, omegas),
+            prediction_omega_rad_s=joined(np.concatenate, preds),
             batch_wall_s=[s for p in parts for s in p.batch_wall_s],
             batch_cpu_s=[s for p in parts for s in p.batch_cpu_s],
             batch_sizes=[s for p in parts for s in p.batch_sizes],
             raised=RaisedPairs.merge([p.raised for p in parts]),
-            times_s=np.concatenate(times) if all(t is not None for t in times) else None,
+            times_s=joined(np.concatenate, times),
         )
 
     def timing(self) -> dict[str, Any]:
@@ -126,6 +126,13 @@ class Evaluation:
             "pairs_per_s": float(sizes.sum() / total_wall) if total_wall > 0 else None,
             "batches": int(sizes.size),
         }
+
+
+def joined(join: Callable[[list[np.ndarray]], np.ndarray], arrays: Sequence[np.ndarray | None]) -> np.ndarray | None:
+    """``join(arrays)`` (``np.concatenate``, ``np.stack``) when every array is there, else None:
+    one part without angular velocity or times makes the whole without."""
+    present = [a for a in arrays if a is not None]
+    return join(present) if len(present) == len(arrays) else None
 
 
 def _batches(pairs: Iterable[Pair], size: int) -> Iterator[list[Pair]]:
@@ -203,7 +210,7 @@ def evaluate_batches(estimator: Estimator, pairs: Iterable[Pair], batch_size: in
             dt_s=np.asarray([p.dt for p in batch], dtype=np.float64),
             truth_deg_s=np.asarray([np.nan if p.truth is None else float(p.truth) for p in batch], dtype=np.float64),
             prediction_deg_s=np.degrees(np.linalg.norm(values, axis=1)) if with_direction else values,
-            truth_omega_rad_s=np.stack(omegas) if all(w is not None for w in omegas) else None,
+            truth_omega_rad_s=joined(np.stack, omegas),
             prediction_omega_rad_s=values if with_direction else None,
             batch_wall_s=[wall1 - wall0],
             batch_cpu_s=[cpu1 - cpu0],

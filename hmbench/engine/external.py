@@ -23,9 +23,9 @@ import pandas as pd
 
 from hmbench import results
 from hmbench.results import folders
-from hmbench.dataset import Dataset, PairTruth, dataset_label
+from hmbench.dataset import TEST_SPLIT, Dataset, PairTruth, dataset_label
 from hmbench.engine import environment
-from hmbench.engine.replay import TEST_SPLIT
+
 from hmbench.engine.runner import dataset_meta
 from hmbench.engine.scoring import BOOTSTRAP_RESAMPLES, predictions_frame, score_evaluation
 from hmbench.engine.submission import (IdReport, Submission, check_resolution, direction_mismatch, match,

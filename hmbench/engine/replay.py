@@ -52,7 +52,7 @@ class TestPairs(Stream):
             yield from self.kept
             return
         kept: list[Pair] | None = [] if self.budget_bytes > 0 else None
-        store = FrameStore() if kept is not None else None
+        store = FrameStore()
         loose = 0  # bytes of frames that no key identifies, copied per pair
         for pair in super().__iter__():
             if kept is not None:
@@ -60,10 +60,10 @@ class TestPairs(Stream):
                 if frame_keys(pair) is None:
                     loose += pair.first.nbytes + pair.second.nbytes
                 if store.nbytes + loose > self.budget_bytes:
-                    kept, store = None, None  # over budget: let the frames go now
+                    kept, store = None, FrameStore()  # over budget: let the frames go now
             yield pair
         self.kept = kept  # only a pass that ran to the end is replayed
-        self.store = store  # the frames the replay holds, once each (None: it streams)
+        self.store = store if kept is not None else None  # the frames the replay holds, once each (None: it streams)
 
 
 def _kept(pair: Pair, store: FrameStore) -> Pair:

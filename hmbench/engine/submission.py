@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 
 from hmbench.dataset import PairTruth
-from hmbench.engine.evaluation import Evaluation
+from hmbench.engine.evaluation import Evaluation, joined
 from hmbench.errors import HmbenchError
 from hmbench.results.store import PREDICT_DIRECTION_COLUMNS
 
@@ -334,7 +334,7 @@ def match(truths: Sequence[PairTruth], rows: pd.DataFrame, submission: Submissio
         pair_ids=ids, dt_s=dt_s,
         truth_deg_s=np.asarray([t.truth_deg_s for t in truths], dtype=np.float64),
         prediction_deg_s=speed,
-        truth_omega_rad_s=np.stack(truth_omega) if all(w is not None for w in truth_omega) else None,
+        truth_omega_rad_s=joined(np.stack, truth_omega),
         prediction_omega_rad_s=omega,
     )
     return ev, report

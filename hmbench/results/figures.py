@@ -159,7 +159,7 @@ def _gt_histogram(table: pd.DataFrame, protocol: Protocol, label: str) -> tuple[
     top = max(float(truth.max()), float(edges[-1])) + 1.0
     fig = Figure(figsize=(6.4, 3.6), layout="constrained")
     ax = fig.subplots()
-    ax.hist(truth, bins=np.arange(0.0, math.ceil(top) + 1.0, 1.0), color="#4c72b0", edgecolor="white", linewidth=0.3)
+    ax.hist(truth, bins=list(np.arange(0.0, math.ceil(top) + 1.0, 1.0)), color="#4c72b0", edgecolor="white", linewidth=0.3)
     ax.set_yscale("log")
     ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     for e in edges:

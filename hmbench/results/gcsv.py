@@ -38,6 +38,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -122,7 +123,9 @@ def logs(frame: pd.DataFrame, estimator: str, videos: dict[str, str] | None = No
 
 def _header(estimator: str, video: str | None, lens_profile: str | None) -> str:
     # Values may hold no comma: the parser splits every line as CSV.
-    clean = (lambda s: str(s).replace(",", " ").replace("\n", " "))
+    def clean(value: object) -> str:
+        return str(value).replace(",", " ").replace("\n", " ")
+
     lines = ["GYROFLOW IMU LOG", "version,1.3", f"id,hmbench_{clean(estimator)}", f"orientation,{ORIENTATION}",
              f"note,angular velocity estimated from the video by hmbench {clean(estimator)} (no gyro)",
              "vendor,hmbench"]
@@ -149,16 +152,7 @@ def targets(found: list[GyroLog], out: Path | None) -> list[Path | None]:
     return [out / f"{g.recording.replace('/', '_')}.gcsv" for g in found]
 
 
-def frame_step(given: int) -> int:
-    """The frame step of a gcsv: 1, unless the user gave another on the command line (an error later)."""
-    import click
-
-    ctx = click.get_current_context(silent=True)
-    source = ctx.get_parameter_source("frame_step") if ctx is not None else None
-    return given if source is not None and source != click.core.ParameterSource.DEFAULT else 1
-
-
-def write_logs(frame: pd.DataFrame, estimator: str, sources: Sequence, out: Path | None) -> list[str]:
+def write_logs(frame: pd.DataFrame, estimator: str, sources: Sequence[Any], out: Path | None) -> list[str]:
     """Write the logs of predict's rows, atomically (stdout for one log without ``out``); where they went.
 
     ``sources`` are ``prediction.Source``s: their datasets' recordings give each log's video
@@ -168,11 +162,13 @@ def write_logs(frame: pd.DataFrame, estimator: str, sources: Sequence, out: Path
 
     from hmbench.results import atomic_write_text
 
-    videos, profiles = {}, {}
+    videos: dict[str, str] = {}
+    profiles: dict[str, str] = {}
     for source in sources:
         for rec in getattr(source.dataset, "recordings", []):
             path = getattr(rec.frames, "path", None)
-            videos[rec.name] = Path(path).name if path is not None else None
+            if path is not None:
+                videos[rec.name] = Path(path).name
             profile = str(rec.info.get("lens_profile_source") or "")
             if profile.startswith("lens_profiles/"):  # one of the database's: Gyroflow knows it by this name
                 profiles[rec.name] = profile.removeprefix("lens_profiles/").removesuffix(".json")

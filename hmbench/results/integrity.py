@@ -67,14 +67,15 @@ def owned_bytes(csv: Path, run_file: Path, meta: dict[str, Any]) -> bytes:
     if changed:
         where = "; ".join(f"{_name(p)} ({p['rows']:,} rows, bytes {p['offset']:,} to {p['offset'] + p['bytes']:,})"
                           for p in changed[:_SHOWN]) + _more(changed)
-        shorter = f", and it is {owned - len(data):,} bytes shorter than recorded" if short else ""
+        shorter = f", and it is {owned - len(data):,} bytes shorter than recorded" \
+            if isinstance(owned, int) and short else ""
         raise DamagedRun(f"{csv} was changed after the run wrote it: {where} no longer match the checksums "
                          f"{run_file} records ('predictions_parts'){shorter}", hint=_fix(csv, meta))
     if short:
         # A part cut at the end of the file has lost at least its last row's line end.
-        lost = [(p, p["rows"] - min(data[p["offset"]:].count(b"\n"), max(p["rows"] - 1, 0)))
-                for p in parts if p["offset"] + p["bytes"] > len(data)]
-        what = f"; missing: {_jobs_text(lost, of=True)}" if lost else ""
+        cut = [(p, p["rows"] - min(data[p["offset"]:].count(b"\n"), max(p["rows"] - 1, 0)))
+               for p in parts if p["offset"] + p["bytes"] > len(data)]
+        what = f"; missing: {_jobs_text(cut, of=True)}" if cut else ""
         raise DamagedRun(f"{csv} is cut short: it holds {len(data):,} of the {owned:,} bytes {run_file} records "
                          f"('predictions_bytes'){what}", hint=_fix(csv, meta))
     return data
@@ -117,7 +118,8 @@ def _parts(meta: dict[str, Any], owned: Any, run_file: Path) -> list[dict[str, A
     if not ok:
         raise DamagedRun(f"{run_file}: 'predictions_parts' does not add up to 'predictions_bytes' ({owned!r}): "
                          "run.json was edited", hint=_fix(run_file.parent / "predictions.csv", meta))
-    return parts
+    checked: list[dict[str, Any]] = parts
+    return checked
 
 
 def _name(p: dict[str, Any]) -> str:
