@@ -238,3 +238,84 @@ def registered(name, estimators=(), datasets=(TinyDataset,)):
         yield
     finally:
         plugins.unregister_plugin(name)
+
+
+class SeededMean(hmbench.Estimator):
+    """Learns the mean train speed plus an offset drawn from its ``seed``, and a direction of its own.
+
+    A cheap learned estimator that takes ``--seed``: each seed is another model. Its angular
+    velocity points in the x-y plane at an angle drawn from the seed, so the seeds differ in
+    each axis and the speed (the vector's norm) is the learned mean.
+    """
+
+    name = "seeded-mean"
+    fits = 0
+
+    def __init__(self, seed=0, **config):
+        super().__init__(seed=seed, **config)
+        self.seed = int(seed)
+        self.omega_rad_s = None
+
+    def fit(self, train_pairs):
+        type(self).fits += 1
+        rng = np.random.default_rng(self.seed)
+        speed = float(np.mean([p.truth for p in train_pairs])) + float(rng.normal(0.0, 30.0))
+        angle = float(rng.uniform(-0.6, 0.6))
+        self.omega_rad_s = (np.radians(abs(speed)) * np.array([np.cos(angle), np.sin(angle), 0.0])).tolist()
+
+    def estimate_angular_velocity_batch(self, pairs):
+        return np.tile(np.asarray(self.omega_rad_s, dtype=np.float64), (len(pairs), 1))
+
+    def state(self):
+        return {"omega_rad_s": self.omega_rad_s}
+
+    def set_state(self, state):
+        self.omega_rad_s = state["omega_rad_s"]
+
+
+class FailsSeedOnce(SeededMean):
+    """``SeededMean`` whose training of seed ``fail_seed`` raises the first time (remembered in ``marker_dir``)."""
+
+    name = "fails-seed-once"
+
+    def __init__(self, marker_dir, seed=0, fail_seed=1, **config):
+        super().__init__(seed=seed, marker_dir=str(marker_dir), fail_seed=fail_seed, **config)
+        self.marker_dir, self.fail_seed = marker_dir, fail_seed
+
+    def fit(self, train_pairs):
+        from pathlib import Path
+
+        marker = Path(self.marker_dir) / f"{self.name}-seed-{self.seed}"
+        if self.seed == self.fail_seed and not marker.exists():
+            marker.write_text("failed once")
+            raise RuntimeError(f"seed {self.seed} fails its first training")
+        super().fit(train_pairs)
+
+
+class MeetsOtherSeeds(SeededMean):
+    """``SeededMean`` whose training waits, up to a minute, until ``together`` trainings have started.
+
+    Each training leaves ``started-<seed>`` in ``marker_dir`` (files, as the trainings may run in other
+    processes), and ``alone-<seed>`` when the others never came: trainings that run one after another
+    leave that mark, trainings that run at once do not.
+    """
+
+    name = "meets-other-seeds"
+
+    def __init__(self, marker_dir, seed=0, together=2, **config):
+        super().__init__(seed=seed, marker_dir=str(marker_dir), together=together, **config)
+        self.marker_dir, self.together = marker_dir, int(together)
+
+    def fit(self, train_pairs):
+        import time
+        from pathlib import Path
+
+        folder = Path(self.marker_dir)
+        (folder / f"started-{self.seed}").write_text(str(time.time()))
+        deadline = time.monotonic() + 60.0
+        while len(list(folder.glob("started-*"))) < self.together:
+            if time.monotonic() > deadline:
+                (folder / f"alone-{self.seed}").write_text("the other trainings never started meanwhile")
+                break
+            time.sleep(0.05)
+        super().fit(train_pairs)

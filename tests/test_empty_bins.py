@@ -9,6 +9,7 @@ from rich.console import Console
 
 from hmbench import results
 from hmbench.cli import main
+from hmbench.errors import HmbenchError
 from hmbench.protocol import Protocol
 from hmbench.results import board, compare, leaderboard, terminal
 from tests import fakes
@@ -64,9 +65,12 @@ def test_compare_says_so_once_per_dataset_and_when_the_runs_average_different_bi
     full_a, full_b = results.load(_run(tmp_path, "c", EVERY_BIN)), results.load(_run(tmp_path, "d", EVERY_BIN))
     assert not [w for w in compare.compare_runs(full_a, full_b).warnings if "bins" in w]
 
-    # Same fingerprint and --limit, but other pairs (a dataset without a real fingerprint): other bins.
+    # Same fingerprint and --limit, but other pairs (a dataset without a real fingerprint): the paired test
+    # refuses them, and the bins' warnings say why their WMEs would not compare.
     slow = results.load(_run(tmp_path, "e", SLOW))
-    warnings = compare.compare_runs(full_a, slow).warnings
+    with pytest.raises(HmbenchError, match="scored on other pairs .* the paired comparison needs the same pairs"):
+        compare.compare_runs(full_a, slow)
+    warnings = compare.bin_warnings(full_a.meta, slow.meta)
     assert any("the runs' WMEs average different bins" in w for w in warnings)
     assert [w for w in warnings if "not comparable" in w] == [
         next(w for w in warnings if w.startswith("toy: in the new run the test pairs leave 9 of the 10 bins"))]

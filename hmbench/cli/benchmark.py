@@ -48,6 +48,7 @@ def run(**params: Any) -> None:
       hmbench run -e zero,linreg,homography                  # the paper's baselines, synthetic lab
       hmbench run -e kornia-rotation -d synthetic:textured --out results/textured
       hmbench run --dry-run                                  # what `run` would train and run, and how long
+      hmbench run --seeds 0,1,2 --ensemble                   # each learned estimator from three seeds
       hmbench run --resume results/textured                  # finish an interrupted run
     """
     ctx = click.get_current_context()
@@ -110,7 +111,7 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> Path | Non
     resumed run keeps its own). Returns the run's folder (None for a dry run)."""
     from hmbench import plugins, results
     from hmbench.cli.forecast import forecast_line, forecast_table
-    from hmbench.engine import costs, executors, runner
+    from hmbench.engine import costs, executors, runner, seeds
     from hmbench.engine.plan import check_shard_size
     from hmbench.results import folders, leaderboard
 
@@ -125,6 +126,9 @@ def _run(params: dict[str, Any], resume: bool, command: list[str]) -> Path | Non
     plan = make_plan(params, entries, out_dir=requested or Path("results"), command=command, resume=resume,
                      executor=executor, workers=workers, scheduler=scheduler, **run_fields)
     check_shard_size(plan)
+    seeds.check_plan(plan)
+    for notice in seeds.notices(plan, seeds.job_specs(plan)):
+        err.print(f"[yellow]notice:[/] {notice}", highlight=False, soft_wrap=True)
     forecast = costs.forecast(plan)
     if dry_run:
         out.print(forecast_table(forecast))
@@ -169,15 +173,17 @@ def train(names: str, **params: Any) -> None:
 
     hmbench run (and predict --train-on) with the same datasets, protocol, --profile,
     --seed, --limit and training options then use the cached state instead of training.
+    With --seeds, each learned estimator trains once per seed (as run --seeds will).
     An interrupted training resumes from its last finished epoch.
 
     \b
     Examples:
       hmbench train vgg-flow,flownet-only                      # on the synthetic lab's train split
       hmbench train vgg-flow --datasets synthetic:varied --speed-loss log
+      hmbench train vgg-flow,flownet-only --seeds 0,1,2          # three seeds each, for run --seeds 0,1,2
     """
     from hmbench import plugins
-    from hmbench.engine import fitting
+    from hmbench.engine import fitting, seeds
 
     entries = plugins.estimator_registry().select(names)
     if params["train_on"] is not None:  # for train, the dataset to train on is --datasets' job
@@ -188,16 +194,21 @@ def train(names: str, **params: Any) -> None:
         params["datasets"], params["train_on"] = params["train_on"], None
     plan = make_plan(params, entries, out_dir=Path("."),
                      command=["hmbench", "train", names, *given_arguments(click.get_current_context())])
+    seeds.check_plan(plan)
+    for notice in seeds.notices(plan, seeds.job_specs(plan)):
+        err.print(f"[yellow]notice:[/] {notice}", highlight=False, soft_wrap=True)
     with progress() as bars:
         rows = fitting.train(plan, RichReporter(bars))
     table = Table(title="hmbench train")
-    for col in ("estimator", "dataset", "status", "cache", "fit s", "fitted state"):
+    with_seeds = len(plan.seeds) > 1
+    for col in ("estimator", *(("seed",) if with_seeds else ()), "dataset", "status", "cache", "fit s", "fitted state"):
         table.add_column(col)
     for r in rows:
         status = {"ok": "[green]ok[/]", "skipped": "[yellow]skipped[/]"}.get(r["status"], "[red]failed[/]")
         detail = r.get("fitted_dir") or r.get("error") or ""
         fit_s = f"{r['fit_s']:.1f}" if "fit_s" in r else ""
-        table.add_row(r["estimator"], r["dataset"], status, r.get("fit_cache", ""), fit_s, Text(detail))
+        seed = (("–" if r.get("seed") is None else str(r["seed"]),) if with_seeds else ())
+        table.add_row(r["estimator"], *seed, r["dataset"], status, r.get("fit_cache", ""), fit_s, Text(detail))
     out.print(table)
     failed = [r for r in rows if r["status"] == "failed"]
     for r in failed:

@@ -28,21 +28,22 @@ def format_option(default: str, what: str) -> Callable[[Any], Any]:
                              "json or csv (for scripts; numbers with units in the field names)")
 
 
-def text(sources: Sequence[Source], fmt: str) -> str:
-    """The leaderboards of ``sources`` as text in ``fmt`` (``table``: the plain text of a pipe)."""
+def text(sources: Sequence[Source], fmt: str, *, paired: bool | None = None) -> str:
+    """The leaderboards of ``sources`` as text in ``fmt`` (``table``: the plain text of a pipe); ``paired``:
+    the "vs next" marks (None: for runs of several seeds, see ``board.build``)."""
     from hmbench.results import exports, leaderboard, terminal
     from hmbench.results.board import grouped
 
     if fmt == "md":
-        return leaderboard.markdown_report_runs(sources)
+        return leaderboard.markdown_report_runs(sources, paired=paired)
     if fmt == "json":
-        return exports.to_json(sources)
+        return exports.to_json(sources, paired=paired)
     if fmt == "csv":
-        return exports.to_csv(sources)
-    return "\n".join(terminal.plain(board) for _, board in grouped(sources))
+        return exports.to_csv(sources, paired=paired)
+    return "\n".join(terminal.plain(board) for _, board in grouped(sources, paired=paired))
 
 
-def show(sources: Sequence[Source], fmt: str, *, see_all: str) -> None:
+def show(sources: Sequence[Source], fmt: str, *, see_all: str, paired: bool | None = None) -> None:
     """Print the leaderboards of ``sources`` to stdout in ``fmt``: ``table`` in a terminal is fitted to its
     width and names ``see_all``, where every column can be seen, when it leaves columns out."""
     from hmbench.results import terminal
@@ -51,7 +52,7 @@ def show(sources: Sequence[Source], fmt: str, *, see_all: str) -> None:
     if out.quiet:  # hmbench.run(quiet=True)
         return
     if fmt != "table" or not sys.stdout.isatty():  # not rich's is_terminal, which FORCE_COLOR turns on
-        click.echo(text(sources, fmt), nl=False)
+        click.echo(text(sources, fmt, paired=paired), nl=False)
         return
-    for _, board in grouped(sources):
+    for _, board in grouped(sources, paired=paired):
         out.print(terminal.fitted(board, out.width, see_all=see_all))

@@ -14,11 +14,16 @@ def forecast_line(result: Forecast) -> str:
     cached = [j for j in result.jobs if j.action == "cached"]
     total_s, known = result.total_s()
     parts = [f"{len(result.jobs)} job(s)"]
-    if trains:
+    if trains and result.seeds:
+        parts.append(_seed_trainings(result))
+    elif trains:
         names = ", ".join(sorted({j.estimator for j in trains}))
         parts.append(f"{len(trains)} train first ({names})")
     if cached:
         parts.append(f"{len(cached)} use a cached training")
+    ensembles = [j for j in result.jobs if j.action == "ensemble"]
+    if ensembles:
+        parts.append(f"{len(ensembles)} seed ensemble(s), no training")
     skipped = [j for j in result.jobs if j.action == "skip"]
     if skipped:
         parts.append(f"{len(skipped)} skipped")
@@ -32,17 +37,32 @@ def forecast_line(result: Forecast) -> str:
     return "plan: " + ", ".join(parts) + f"; {when}"
 
 
+def _seed_trainings(result: Forecast) -> str:
+    """``"27 trainings, about 81 min (9 estimators × seeds 0, 1, 2: ...)"``: every seed's training counted."""
+    trains = result.trainings
+    names = sorted({j.estimator for j in trains})
+    fits = [j.fit_s for j in trains]
+    known = [s for s in fits if s is not None]
+    when = (f"about {format_duration(sum(known))}" if len(known) == len(fits)
+            else f"{len(fits) - len(known)} never timed here" + (f", the others about {format_duration(sum(known))}"
+                                                                 if known else ""))
+    listed = ", ".join(str(s) for s in result.seeds)
+    return f"{len(trains)} trainings, {when} ({len(names)} estimator(s) × seeds {listed}: {', '.join(names)})"
+
+
 def forecast_table(result: Forecast) -> Table:
     """The forecast as a table: one row per job."""
+    ensemble = ("ensemble: the median of its seeds' predictions (--ensemble), no training; "
+                if any(j.action == "ensemble" for j in result.jobs) else "")
     table = Table(title=Text("hmbench run --dry-run: the plan"), caption=Text(
         "train: no fitted state in the cache, it trains first; cached: its fitted state is in the cache; "
-        "times from rates measured on this machine, else the estimator's typical time scaled to this "
+        f"{ensemble}times from rates measured on this machine, else the estimator's typical time scaled to this "
         "machine's speed"), caption_justify="left")
     for col in ("estimator", "dataset", "will", "fit", "estimate", "from"):
         table.add_column(Text(col), justify="right" if col in ("fit", "estimate") else "left", overflow="fold")
     for j in result.jobs:
         will = j.action if j.reason is None else f"{j.action}: {j.reason}"
-        table.add_row(Text(j.estimator), Text(j.dataset), Text(will), Text(_cell(j.fit_s, j.action)),
+        table.add_row(Text(j.name), Text(j.dataset), Text(will), Text(_cell(j.fit_s, j.action)),
                       Text(_cell(j.estimate_s, j.action)), Text(j.basis if j.action != "skip" else ""))
     return table
 

@@ -40,8 +40,11 @@ SHARED = (
     Option("--limit", type=click.IntRange(min=1), default=None, metavar="N",
            help="at most N pairs per split: a quick run, whose WME leaves out the bins its pairs do not "
                 "reach (part of the trained state's cache key)"),
-    Option("--seed", type=int, default=0, show_default=True, metavar="N",
+    Option("--seed", type=int, default=None, show_default="0", metavar="N",
            help="seed of the estimators' training (and of run's bootstrap intervals)"),
+    Option("--seeds", default=None, metavar="S1,S2,...",
+           help="train and score each learned estimator once per seed (the leaderboard: their mean and spread, "
+                "and each seed); estimators that do not train run once; not with --seed"),
     Option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True,
            help="where torch runs the learned estimators and kornia-rotation (cuda: a CUDA build of torch)"),
     Option("--frame-step", type=click.IntRange(min=1), default=5, show_default=True, metavar="N",
@@ -69,6 +72,9 @@ RUN_ONLY = (
                 "and --overwrite)  [default: results/<timestamp>]"),
     Option("--overwrite", is_flag=True, default=False,
            help="replace the run already in --out: it is deleted whole once the new run's checks pass"),
+    Option("--ensemble", is_flag=True, default=False,
+           help="with --seeds: one more job per learned estimator, the median of its seeds' predictions "
+                "(no training)"),
     Option("--dry-run", is_flag=True, default=False,
            help="print the plan (jobs, cached states, trainings, a time estimate) and run nothing"),
     Option("--weights", multiple=True, metavar="[NAME=]PATH",
@@ -146,6 +152,11 @@ def make_plan(params: dict[str, Any], entries: list[Entry], datasets: list[tuple
                                hint="install a CUDA build of torch, or use --device cpu")
     protocol = from_command_line(params.pop("frame_step"), params.pop("resolution"))
     seed, threads, train_on = params.pop("seed"), params.pop("threads"), params.pop("train_on")
+    seeds = _seeds(seed, params.pop("seeds", None))
+    seed = seeds[0] if seeds else (0 if seed is None else seed)
+    run_fields["ensemble"] = run_fields.get("ensemble", False) or bool(params.pop("ensemble", False))
+    if seeds:
+        run_fields["seeds"] = seeds
     if train_on is not None:
         trains = dataset_entries(train_on)
         if len(trains) != 1:
@@ -160,6 +171,18 @@ def make_plan(params: dict[str, Any], entries: list[Entry], datasets: list[tuple
     return RunPlan(estimators=entries, datasets=datasets, protocol=protocol, limit=params.pop("limit"), seed=seed,
                    device=device, estimator_options=estimator_options,
                    threads=budget.usable_cores() if threads is None else threads, **run_fields)
+
+
+def _seeds(seed: int | None, seeds: str | None) -> tuple[int, ...]:
+    """``--seeds``, parsed; () without it. Raises HmbenchError with ``--seed`` too, or for a malformed list."""
+    from hmbench.engine.seeds import parse_seeds
+
+    if seeds is None:
+        return ()
+    if seed is not None:
+        raise HmbenchError(f"give --seed or --seeds, not both (--seed {seed} --seeds {seeds})",
+                           hint=f"--seeds {seeds} trains each learned estimator once per seed; --seed {seed} once")
+    return parse_seeds(seeds)
 
 
 def dataset_entries(datasets: str | Sequence[str]) -> list[tuple[Entry, str | None]]:

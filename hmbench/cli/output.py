@@ -62,7 +62,7 @@ class RichReporter:
             self.progress.remove_task(self.task)
             self.task = None
         status = result.status
-        name = f"{result.estimator} on {result.dataset}"
+        name = f"{result.label} on {result.dataset}"
         if status == "ok":
             timing = result.timing or {}
             pps = timing.get("pairs_per_s")

@@ -36,7 +36,7 @@ _REWORDED = {
                   "cached (trained first when there is none); give the same training options as then "
                   "(--seed, --limit, --profile, --speed-loss, --natural-share, ...: see `hmbench train --help`)",
 }
-_FROM_SHARED = tuple(o for o in SHARED if "--datasets" not in o.flags)
+_FROM_SHARED = tuple(o for o in SHARED if not {"--datasets", "--seeds"} & set(o.flags))  # one model, one seed
 _FROM_RUN = tuple(o for o in RUN_ONLY if o.flags[0] in
                   ("--weights", "--batch-size", "--executor", "--workers", "--scheduler", "--retries", "--shard-size"))
 #: Where run trains by default: the example a learned estimator's error gives for --train-on.

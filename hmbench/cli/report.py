@@ -56,20 +56,25 @@ def _run_tags(run_dirs: tuple[Path, ...]) -> list[str]:
 @click.option("--figures/--no-figures", "with_figures", default=None,
               help="draw PNG figures into OUT's folder as NAME-figures/ and embed them (--format md)  "
                    "[default: with --out]")
+@click.option("--paired/--no-paired", "paired", default=None,
+              help="mark whether each row's WME differs from the next row's (a paired bootstrap over the same pairs, "
+                   "recorded in run.json)  [default: for runs of several seeds]")
 @boards.format_option("md", "the report")
 def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, with_figures: bool | None,
-           format: str) -> None:
+           paired: bool | None, format: str) -> None:
     """Write the leaderboard of finished runs: one table per dataset across the runs.
 
     Markdown by default; --format json or csv for scripts, table for the terminal's table.
     Runs must share one protocol; rows of several runs are named ESTIMATOR (RUN). Without
     --out the report goes to stdout; with --out, figures are drawn beside the Markdown.
+    --paired marks which ranks are real (on by default for runs of several seeds).
 
     \b
     Examples:
       hmbench report results/make-run
       hmbench report results/a results/b --out reports/ab.md --with-paper
       hmbench report results/make-run --format csv > board.csv
+      hmbench report results/make-run --paired                # which rows differ from the next
     """
     from hmbench.results import leaderboard
     from hmbench import results
@@ -84,7 +89,7 @@ def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, 
     runs = [results.load(d) for d in run_dirs]
     leaderboard.require_same_protocol([(r.path / results.RUN_FILE, r.meta) for r in runs])
     tags: list[str | None] = [None] if len(runs) == 1 else list(_run_tags(run_dirs))
-    sources = [(tag, r.meta) for tag, r in zip(tags, runs)]
+    sources = [(tag, _with_comparisons(r) if paired else r.meta) for tag, r in zip(tags, runs)]
     figure_refs = None
     if out_path is not None:
         out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -94,17 +99,29 @@ def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, 
             figure_refs = figures.write_figures(list(zip(tags, runs)), out_path.parent / f"{out_path.stem}-figures",
                                                 out_path.parent, log=lambda text: err.print(text, highlight=False))
     if format == "md":
-        text = leaderboard.markdown_report_runs(sources, with_paper=with_paper, figures=figure_refs)
+        text = leaderboard.markdown_report_runs(sources, with_paper=with_paper, figures=figure_refs, paired=paired)
     elif out_path is None:  # the terminal's table is fitted to its width
-        boards.show(sources, format, see_all=f"hmbench report {' '.join(str(d) for d in run_dirs)} --format md")
+        boards.show(sources, format, see_all=f"hmbench report {' '.join(str(d) for d in run_dirs)} --format md",
+                    paired=paired)
         return
     else:
-        text = boards.text(sources, format)
+        text = boards.text(sources, format, paired=paired)
     if out_path is None:
         click.echo(text, nl=format == "md")
     else:
         results.atomic_write_text(out_path, text)
         err.print(f"wrote {out_path}", highlight=False)
+
+
+def _with_comparisons(run: Any) -> dict[str, Any]:
+    """A run's run.json, with its paired comparisons made now from predictions.csv where it records none
+    (a run an older hmbench wrote)."""
+    from hmbench.results import paired
+
+    if "comparisons" in run.meta:
+        return dict(run.meta)
+    seed = run.meta.get("seed")
+    return {**run.meta, **paired.run_statistics(run, seed if isinstance(seed, int) else 0)}
 
 
 @click.command()
@@ -119,7 +136,9 @@ def compare(base_run: Path, new_run: Path, fail_specs: tuple[str, ...], as_json:
 
     Refuses runs that scored different pairs (protocol, dataset fingerprint, --limit); warns
     when machines, thread counts or library versions differ, since timings then do not
-    compare. With --fail it exits 1 on a regression beyond the thresholds (for CI).
+    compare. Each job ok in both runs gets a paired test of its WME change: the 95% interval
+    of new minus base from a bootstrap over the same pairs, and whether it excludes 0. With
+    --fail it exits 1 on a regression beyond the thresholds (for CI).
 
     \b
     Examples:
@@ -154,9 +173,11 @@ def _comparison_table(comparison: Any, base_run: Path, new_run: Path) -> Table:
     def num(value: float, fmt: str) -> str:
         return format(value, fmt) if value == value and abs(value) != float("inf") else "–"
 
-    table = Table(title=Text(f"{new_run} against {base_run}: WME in degrees per Δt, speed in pairs/s"))
-    for col in ("dataset", "estimator", "WME base", "WME new", "Δ WME", "Δ WME %", "pairs/s base", "pairs/s new",
-                "Δ pairs/s %", "verdict"):
+    table = Table(title=Text(f"{new_run} against {base_run}: WME in degrees per Δt, speed in pairs/s"), caption=Text(
+        "Δ WME 95% CI: paired bootstrap over the same test pairs, stratified by bin; paired: differs where it "
+        "excludes 0"), caption_justify="left")
+    for col in ("dataset", "estimator", "WME base", "WME new", "Δ WME", "Δ WME 95% CI", "paired", "Δ WME %",
+                "pairs/s base", "pairs/s new", "Δ pairs/s %", "verdict"):
         table.add_column(Text(col), justify="left" if col in ("dataset", "estimator", "verdict") else "right")
     for r in comparison.rows:
         if r.base_status is None or r.new_status is None:
@@ -167,8 +188,11 @@ def _comparison_table(comparison: Any, base_run: Path, new_run: Path) -> Table:
             verdict = "ok"
         if r.regressions:
             verdict = "REGRESSION"
+        lo, hi = r.wme_change_ci95_deg
+        ci = "–" if lo != lo else f"[{lo:+.2f}, {hi:+.2f}]"
+        change = "–" if r.differs is None else ("differs" if r.differs else "within noise")
         table.add_row(*(Text(c) for c in (
             r.dataset, r.estimator, num(r.base_wme_deg, ".2f"), num(r.new_wme_deg, ".2f"),
-            num(r.wme_change_deg, "+.2f"), num(r.wme_change_pct, "+.1f"), num(r.base_pairs_per_s, ".0f"),
+            num(r.wme_change_deg, "+.2f"), ci, change, num(r.wme_change_pct, "+.1f"), num(r.base_pairs_per_s, ".0f"),
             num(r.new_pairs_per_s, ".0f"), num(r.speed_change_pct, "+.1f"), verdict)))
     return table

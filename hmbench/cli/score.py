@@ -27,7 +27,8 @@ SCORE_OPTIONS = (
     _shared("--frame-step", help="Δt in frames the predictions were made with (the paper: 5); it decides which "
                                  "pair an id names"),
     _shared("--resolution", help="WIDTHxHEIGHT of the protocol the run is recorded under (the paper: 128x128)"),
-    _shared("--seed", help="seed of the bootstrap intervals (hmbench run's --seed gives the same ones)"),
+    _shared("--seed", default=0, show_default=True,
+            help="seed of the bootstrap intervals (hmbench run's --seed gives the same ones)"),
     _shared("--out", help="a new or empty folder for the run's files  [default: results/score-<timestamp>]"),
     _shared("--overwrite", help="replace the run already in --out: deleted whole once the scores are ready"),
     Option("--name", default=None, metavar="NAME",

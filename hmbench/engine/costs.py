@@ -5,16 +5,19 @@ state's cache key) without fitting or estimating anything, and estimates each jo
 from the rates measured on this machine (``hmbench.engine.rates``), else from what the
 estimator declares scaled to this machine's speed; with neither, its time is unknown and
 the forecast says so. ``hmbench run`` prints a summary before training, and ``--dry-run``
-the whole forecast instead of running.
+the whole forecast instead of running. With several seeds (``--seeds``) every seed of a
+learned estimator is a job of its own, with its own training (its own cache key), so three
+seeds of nine networks are 27 trainings; a seed ensemble costs nothing.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from hmbench import cache
 from hmbench.dataset import Dataset, dataset_label
-from hmbench.engine import fitting, rates
+from hmbench.engine import fitting, rates, seeds
 from hmbench.engine.plan import RunPlan
 from hmbench.engine.replay import TEST_SPLIT
 from hmbench.estimator import Estimator
@@ -25,9 +28,10 @@ class JobForecast:
     """One job of the plan as the run will do it.
 
     Attributes:
-        estimator, dataset: the job.
+        estimator, dataset: the job (the estimator's registry name).
         action: ``"train"`` (no fitted state cached: it fits first), ``"cached"`` (its fitted
-            state is in the cache), ``"run"`` (nothing to fit), or ``"skip"`` (``reason``).
+            state is in the cache), ``"run"`` (nothing to fit), ``"ensemble"`` (a seed
+            ensemble: no training, no estimate), or ``"skip"`` (``reason``).
         fit_s, estimate_s: expected seconds of the fit and of the estimate step (None:
             unknown); fit_s is 0 unless the action is ``"train"``.
         basis: where the figures come from: ``"measured here"``, ``"typical × machine"`` or
@@ -41,11 +45,22 @@ class JobForecast:
     estimate_s: float | None = None
     basis: str = "unknown"
     reason: str | None = None
+    #: The job's label (``JobResult.label``: ``NAME (seed N)`` for one of several seeds); None: the estimator.
+    label: str | None = None
+    #: One of several seeds' jobs: its seed.
+    seed: int | None = None
+
+    @property
+    def name(self) -> str:
+        return self.label or self.estimator
 
 
 @dataclass
 class Forecast:
+    """Every job of a plan as the run will do it; ``seeds``: the plan's ``--seeds`` (empty: one seed)."""
+
     jobs: list[JobForecast] = field(default_factory=list)
+    seeds: tuple[int, ...] = ()
 
     @property
     def trainings(self) -> list[JobForecast]:
@@ -65,20 +80,28 @@ def forecast(plan: RunPlan, opened: dict[str, Dataset] | None = None) -> Forecas
     """
     opened = dict(opened or {})
     train_dataset = fitting.open_train_on(plan)
-    result = Forecast()
+    result = Forecast(seeds=plan.seeds if len(plan.seeds) > 1 else ())
+    specs = seeds.job_specs(plan)
     for dataset_entry, arg in plan.datasets:
         label = dataset_label(dataset_entry.name, arg)
         dataset = opened.get(label) or dataset_entry.load()(arg)
         opened[label] = dataset
         test_pairs = dataset.count(TEST_SPLIT, plan.protocol, plan.limit)
-        for entry in plan.estimators:
-            try:
-                setup = fitting.set_up_job(entry, dataset, plan, train_dataset)
-            except Exception as exc:  # the run records it as a failed job; the forecast says so
-                result.jobs.append(JobForecast(entry.name, label, "skip", None, None,
-                                               reason=f"fails to set up: {type(exc).__name__}: {exc}"))
+        for spec in specs:
+            job_label = spec.label if spec.seed is not None or spec.ensemble else None
+            if spec.ensemble:
+                result.jobs.append(JobForecast(spec.entry.name, label, "ensemble", 0.0, 0.0, "no training",
+                                               label=job_label))
                 continue
-            result.jobs.append(_job(setup.estimator, label, setup.skip, train_dataset or dataset, plan, test_pairs))
+            try:
+                setup = fitting.set_up_job(spec.entry, dataset, seeds.plan_for(plan, spec.seed), train_dataset)
+            except Exception as exc:  # the run records it as a failed job; the forecast says so
+                result.jobs.append(JobForecast(spec.entry.name, label, "skip", None, None,
+                                               reason=f"fails to set up: {type(exc).__name__}: {exc}",
+                                               label=job_label, seed=spec.seed))
+                continue
+            job = _job(setup.estimator, label, setup.skip, train_dataset or dataset, plan, test_pairs)
+            result.jobs.append(dataclasses.replace(job, label=job_label, seed=spec.seed))
     return result
 
 

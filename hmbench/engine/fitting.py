@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from hmbench import cache, threads
-from hmbench.engine import options, rates
+from hmbench.engine import options, rates, seeds
 from hmbench.dataset import Dataset, dataset_label, open_pairs, wants_clip
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
@@ -89,7 +89,19 @@ def fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporte
         except Exception as exc:  # an unreadable entry is refitted, not fatal
             reporter.message(f"cached state of {estimator.name} in {directory} unreadable ({exc}); refitting")
             shutil.rmtree(directory, ignore_errors=True)
-    reporter.job_started(estimator.name, dataset.label, "fit", dataset.count(TRAIN_SPLIT, plan.protocol, plan.limit))
+    fit_s = train_fresh(estimator, dataset, plan.protocol, plan.limit, reporter)
+    cache.write_dir_atomically(directory, estimator.save_fitted)
+    rates.record_fit(estimator, fit_s, dataset.count(TRAIN_SPLIT, plan.protocol, plan.limit))
+    return {"fit_s": fit_s, "fit_cache": "miss", "fit_key": key}
+
+
+def train_fresh(estimator: Estimator, dataset: Dataset, protocol: Protocol, limit: int | None,
+                reporter: Reporter) -> float:
+    """``estimator.fit`` on ``dataset``'s train split, whatever the cache holds; returns the seconds it took.
+
+    What ``fit`` does on a cache miss, and a training task on a worker (``train_tasks``) does.
+    """
+    reporter.job_started(estimator.name, dataset.label, "fit", dataset.count(TRAIN_SPLIT, protocol, limit))
 
     def counted(pairs: Iterable[Pair]) -> Iterator[Pair]:
         for p in pairs:
@@ -97,40 +109,44 @@ def fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporte
             reporter.advance(1)
 
     estimator.prepare_fit(reporter=reporter, dataset_label=dataset.label, train_key=cache.cache_key(
-        {"dataset": dataset.fingerprint(), "protocol": plan.protocol.to_dict(), "train_limit": plan.limit}))
+        {"dataset": dataset.fingerprint(), "protocol": protocol.to_dict(), "train_limit": limit}))
     t0 = time.perf_counter()
-    estimator.fit(counted(open_pairs(dataset, TRAIN_SPLIT, plan.protocol, plan.limit,
-                                     with_clip=wants_clip(dataset, estimator.needs))))
-    fit_s = time.perf_counter() - t0
-    cache.write_dir_atomically(directory, estimator.save_fitted)
-    rates.record_fit(estimator, fit_s, dataset.count(TRAIN_SPLIT, plan.protocol, plan.limit))
-    return {"fit_s": fit_s, "fit_cache": "miss", "fit_key": key}
+    clips = wants_clip(dataset, estimator.needs)
+    estimator.fit(counted(open_pairs(dataset, TRAIN_SPLIT, protocol, limit, with_clip=clips)))
+    return time.perf_counter() - t0
 
 
 def train(plan: RunPlan, reporter: Reporter | None = None) -> list[dict[str, Any]]:
     """Fit every trainable estimator of the plan on each dataset's train split, into the cache.
 
     What ``hmbench train`` does: the same fit (and cache key) as ``run``'s, without the test
-    split. Returns one row per estimator x dataset: ``status`` (ok, skipped or failed),
-    ``error``, and for ok rows ``fit_s``, ``fit_cache`` (hit or miss), ``fit_key``, ``fitted_dir``.
+    split; with several seeds (``plan.seeds``), once per seed of each estimator that trains
+    from one. Returns one row per estimator x dataset (x seed): ``status`` (ok, skipped or
+    failed), ``error``, ``seed`` (with several seeds: the job's, None for one that runs once),
+    and for ok rows ``fit_s``, ``fit_cache`` (hit or miss), ``fit_key``, ``fitted_dir``.
     """
     reporter = reporter or Reporter()
+    seeds.check_plan(plan)
     if plan.threads is not None:
         threads.configure(plan.threads)
     rows: list[dict[str, Any]] = []
+    specs = [spec for spec in seeds.job_specs(plan) if not spec.ensemble]
     for dataset_entry, arg in plan.datasets:
         dataset = dataset_entry.load()(arg)
-        for entry in plan.estimators:
+        for spec in specs:
+            entry = spec.entry
             row: dict[str, Any] = {"estimator": entry.name, "dataset": dataset.label, "status": "ok", "error": None}
+            if plan.seeds:
+                row["seed"] = spec.seed
             rows.append(row)
             try:
-                job = set_up_job(entry, dataset, plan)
+                job = set_up_job(entry, dataset, seeds.plan_for(plan, spec.seed))
                 if not job.estimator.trainable:
                     row.update(status="skipped", error="nothing to train (not a learned estimator, or given --weights)")
                 elif job.skip:
                     row.update(status="skipped", error=job.skip)
                 else:
-                    info = fit(job.estimator, dataset, plan, reporter)
+                    info = fit(job.estimator, dataset, seeds.plan_for(plan, spec.seed), reporter)
                     row.update(info, fitted_dir=str(cache.fitted_dir(entry.name, info["fit_key"])))
             except Exception as exc:  # one broken estimator never takes down the others
                 error, trace = failure_text(exc)

@@ -57,6 +57,12 @@ class RunPlan:
     #: Where learned estimators train (``--train-on``): this dataset's train split for
     #: every dataset scored; None: each dataset's own.
     train_on: tuple[Entry, str | None] | None = None
+    #: Several training seeds (``--seeds``, see ``engine.seeds``): every learned estimator that
+    #: takes a seed trains and is scored once per seed, ``seed`` being the first; empty: one seed,
+    #: ``seed``, as always.
+    seeds: tuple[int, ...] = ()
+    #: With several seeds, one more job per such estimator: the median of its seeds (``--ensemble``).
+    ensemble: bool = False
 
 
 def effective_retries(plan: RunPlan, executor: Executor) -> int:

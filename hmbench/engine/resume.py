@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import hmbench
-from hmbench.engine import options
+from hmbench.engine import options, seeds
 from hmbench.engine.plan import RunPlan
 from hmbench import results
 from hmbench.dataset import Dataset, dataset_label
@@ -70,12 +70,15 @@ def check_unchanged(plan: RunPlan, meta: dict[str, Any], run_file: Path,
                            hint=f"resume it with hmbench {recorded}, or {_NEW_RUN}")
     kept = kept_jobs(meta)
     entries = {entry.name: entry for entry in plan.estimators}
-    for name in sorted({job.estimator for job in kept if job.estimator_info is not None}):
+    for name, seed in sorted({(job.estimator, job.seed) for job in kept if job.estimator_info is not None},
+                             key=lambda k: (k[0], -1 if k[1] is None else k[1])):
         if name not in entries:
             raise HmbenchError(f"{run_file}: estimator {name!r} of a finished job is no longer installed",
                                hint=_NEW_RUN)
-        now = results.json_safe(options.construct_estimator(entries[name], plan.estimator_options).describe())
-        then = next(job.estimator_info for job in kept if job.estimator == name and job.estimator_info)
+        built = options.construct_estimator(entries[name], seeds.plan_for(plan, seed).estimator_options)
+        now = results.json_safe(built.describe())
+        then = next(job.estimator_info for job in kept if job.estimator == name and job.seed == seed
+                    and job.estimator_info)
         for field in ("version", "config"):
             if now.get(field) != then.get(field):
                 raise HmbenchError(f"{run_file}: {name}'s {field} was {then.get(field)!r} ('estimator_info.{field}'), "

@@ -7,9 +7,14 @@ job is already on disk (``results.RunWriter`` rewrites run.json after each).
 
 The estimate step is cut into tasks, (estimator, dataset, shard of pairs), that an
 executor runs (``executors``: in this process, a process pool, a Dask cluster; ``shards``:
-the task itself). Fitting (``fitting``) happens here, once per job; the fitted state
-travels to the workers. ``local`` without ``shard_size`` runs the whole split as one
-in-process task.
+the task itself). Fitting (``fitting``) happens here, once per job, on ``local``; on other
+executors a dataset's trainings run first as tasks of their own (``train_tasks``), and the
+fitted state travels to the workers. ``local`` without ``shard_size`` runs the whole split as
+one in-process task.
+
+With several seeds (``plan.seeds``, ``seeds``) a learned estimator is one job per seed, and
+with ``plan.ensemble`` one more made of their predictions (``ensemble``). When the jobs are
+done, the run records its paired comparisons and seed groups (``results.paired``).
 """
 
 from __future__ import annotations
@@ -29,7 +34,7 @@ from hmbench import cache, results, threads
 from hmbench import flow as hflow
 from hmbench.clip import input_frames
 from hmbench.dataset import Dataset, dataset_label, open_range, wants_clip
-from hmbench.engine import environment, executors, fitting, rates, resume
+from hmbench.engine import ensemble, environment, executors, fitting, rates, resume, seeds, train_tasks
 from hmbench.engine.evaluation import Evaluation, InvalidPredictions, evaluate  # noqa: F401 (re-exported)
 from hmbench.engine.executors import Executor, TaskInterrupted, TaskOutcome
 from hmbench.engine.plan import RunPlan, check_shard_size, effective_retries, parse_dataset_specs  # noqa: F401
@@ -43,21 +48,27 @@ from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 from hmbench.registry import Entry
 from hmbench.reporter import Reporter
+from hmbench.results import paired
 
 
 def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
             test_pairs: Iterable[Pair] | None = None, executor: Executor | None = None,
             dataset_factory: Callable[[str | None], Dataset] | None = None,
-            train_dataset: Dataset | None = None) -> tuple[results.JobResult, pd.DataFrame | None]:
+            train_dataset: Dataset | None = None, seed: int | None = None,
+            trainings: train_tasks.Trainings | None = None) -> tuple[results.JobResult, pd.DataFrame | None]:
     """One estimator on one dataset. Raises only KeyboardInterrupt; failures are returned.
 
     ``executor`` runs the estimate step's tasks (default: in this process); workers open
     the dataset as ``dataset_factory(dataset.arg)`` (default: its class). A learned
-    estimator trains on ``train_dataset`` (default: ``dataset``).
+    estimator trains on ``train_dataset`` (default: ``dataset``). ``seed``: the training seed
+    of one of several seeds' jobs (``seeds.JobSpec.seed``). ``trainings``: what the training
+    tasks on the executor came to (``train_tasks.train_all``).
     """
     result = results.JobResult(entry.name, dataset.label, plugin=entry.plugin,
-                               plugin_version=_distribution_version(entry.plugin))
+                               plugin_version=_distribution_version(entry.plugin), seed=seed)
     executor = executor or executors.LocalExecutor()
+    bootstrap_seed = plan.seed
+    plan = seeds.plan_for(plan, seed)
     try:
         setup = fitting.set_up_job(entry, dataset, plan, train_dataset)
         estimator = setup.estimator
@@ -68,17 +79,20 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         if setup.skip:
             result.status, result.error = "skipped", setup.skip
             return result, None
-        fit_info = {"fit_s": 0.0}
+        fit_info: dict[str, Any] = {"fit_s": 0.0}
         if estimator.trainable:
-            result.trained_on = (train_dataset or dataset).label
-            fit_info = fitting.fit(estimator, train_dataset or dataset, plan, reporter)
+            train = train_dataset or dataset
+            result.trained_on = train.label
+            on_worker = (trainings or train_tasks.Trainings()).fit_info(
+                estimator.name, fitting.fit_key(estimator, train, plan.protocol, plan.limit))
+            fit_info = {**fitting.fit(estimator, train, plan, reporter), **(on_worker or {})}
         total = dataset.count(TEST_SPLIT, plan.protocol, plan.limit)
         reporter.job_started(entry.name, dataset.label, "estimate", total)
         clips = wants_clip(dataset, estimator.needs)
         if test_pairs is None or (clips and not getattr(test_pairs, "with_clip", False)):
             test_pairs = Stream(dataset, plan.protocol, plan.limit, clips)
         job = _Job(entry, dataset, dataset_factory or type(dataset), plan, estimator, setup.recipe, fit_info,
-                   executor, test_pairs)
+                   executor, test_pairs, result.label)
         ev, result.tasks = job.estimate(total, reporter)
         if ev.n == 0:
             raise HmbenchError(f"{dataset.label} has no scorable pairs in its {TEST_SPLIT} split")
@@ -90,18 +104,22 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         if ev.raised.count:
             reporter.message(f"{entry.name} on {dataset.label}: {ev.raised.count} pair(s) raised and count as NaN; "
                              f"the first, {ev.raised.first_pair_id}: {ev.raised.first_error}")
-        result.metrics = score_evaluation(ev, plan.protocol, plan.seed)
+        result.metrics = score_evaluation(ev, plan.protocol, bootstrap_seed)
         result.split, result.dt_s = TEST_SPLIT, float(np.median(ev.dt_s))
         result.timing = {"setup_s": setup.setup_s, **fit_info, **ev.timing(), **threads.counts()}
         if executor.in_process and not plan.resume:  # the next forecast's rate; not a worker's or a part's
             rates.record_estimate(entry.name, ev.n, result.tasks.get("estimate_wall_s") or 0.0)
-        return result, predictions_frame(ev, entry.name, dataset.label, TEST_SPLIT)
+        return result, predictions_frame(ev, result.label, dataset.label, TEST_SPLIT)
     except (KeyboardInterrupt, TaskInterrupted):
         result.status, result.error = "interrupted", "interrupted by the user"
         raise _Interrupted(result) from None
     except _ShardFailed as failed:
         result.status, result.error, result.traceback = "failed", failed.outcome.error, failed.outcome.traceback
         result.tasks = failed.tasks
+        return result, None
+    except train_tasks.TrainingFailed as failed:
+        result.status, result.traceback = "failed", failed.outcome.traceback
+        result.error = f"training task: {failed.outcome.error}"
         return result, None
     except Exception as exc:  # one broken estimator never takes down the others
         result.status = "failed"
@@ -138,6 +156,7 @@ class _Job:
     fit_info: dict[str, Any]
     executor: Executor
     test_pairs: Iterable[Pair]
+    label: str
 
     def shard_size(self, total: int | None) -> int | None:
         if self.plan.shard_size is not None:
@@ -174,7 +193,7 @@ class _Job:
         size = self.shard_size(total)
         shards = plan_shards(total, size)
         store = ShardStore(self.plan.out_dir)
-        job_dir = store.job_dir(self.entry.name, self.dataset.label)
+        job_dir = store.job_dir(self.label, self.dataset.label)
         identity = {"estimator": self.estimator.describe(), "dataset": self.dataset.fingerprint(), "shard_size": size}
         # A resumed job keeps the shards its interrupted run finished, if they are this job's.
         parts: dict[Shard, Evaluation] = store.finished(job_dir, shards, identity) if self.plan.resume else {}
@@ -231,9 +250,11 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
 
     Raises:
         HmbenchError: before anything is written, for an executor that cannot start (see
-            ``executors.create``) or a ``shard_size`` that is not a multiple of ``batch_size``.
+            ``executors.create``), a ``shard_size`` that is not a multiple of ``batch_size``, or
+            seeds that cannot run (``seeds.check_plan``).
     """
     check_shard_size(plan)
+    seeds.check_plan(plan)
     if plan.retries is not None and plan.retries < 0:
         raise HmbenchError(f"--retries {plan.retries} must be 0 or more", hint="e.g. --retries 2")
     if executor is None:
@@ -258,14 +279,17 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
             "environment": environment.environment(), "datasets": {},
             "train_on": None if train_dataset is None else {"label": train_dataset.label,
                                                             "fingerprint": train_dataset.fingerprint()},
+            **({"seeds": list(plan.seeds)} if len(plan.seeds) > 1 else {}),
+            **({"ensemble": True} if plan.ensemble else {}),
         })
     done = [results.JobResult.from_json(job) for job in writer.meta["results"]]  # a resumed run's kept jobs
-    finished = {(job.estimator, job.dataset) for job in done}
+    finished = {(job.label, job.dataset) for job in done}
+    specs = seeds.job_specs(plan)
     status = "complete"
     try:
         for dataset_entry, arg in plan.datasets:
             label = dataset_label(dataset_entry.name, arg)
-            todo = [entry for entry in plan.estimators if (entry.name, label) not in finished]
+            todo = [spec for spec in specs if (spec.label, label) not in finished]
             if not todo:
                 continue
             try:
@@ -277,21 +301,30 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
                 hint = getattr(exc, "hint", None)
                 why = f"{exc} (hint: {hint})" if hint else str(exc)
                 reporter.message(f"dataset {label} failed: {why}")
-                for entry in todo:
-                    failed = results.JobResult(entry.name, label, "failed", f"dataset: {type(exc).__name__}: {why}",
-                                               plugin=entry.plugin)
+                for spec in todo:
+                    failed = results.JobResult(spec.entry.name, label, "failed",
+                                               f"dataset: {type(exc).__name__}: {why}", plugin=spec.entry.plugin,
+                                               seed=spec.seed,
+                                               ensemble={"seeds": list(spec.ensemble)} if spec.ensemble else None)
                     writer.add_result(failed, None)
                     done.append(failed)
                     reporter.job_finished(failed)
                 continue
             test_pairs = TestPairs(dataset, plan.protocol, plan.limit, plan.pair_cache_mb,
-                                   with_clip=any(wants_clip(dataset, entry.needs) for entry in todo))
-            for entry in todo:
-                result, predictions = run_job(entry, dataset, plan, reporter, test_pairs, executor,
-                                              dataset_entry.load(), train_dataset)
+                                   with_clip=any(wants_clip(dataset, spec.entry.needs) for spec in todo))
+            trainings = train_tasks.train_all(todo, dataset, dataset_entry.load(), plan, executor, reporter,
+                                              train_dataset)
+            rows = ensemble.SeedRows(plan.out_dir, dataset.label)
+            for spec in todo:
+                if spec.ensemble:
+                    result, predictions = ensemble.ensemble_job(spec, dataset.label, done, rows.of, plan)
+                else:
+                    result, predictions = run_job(spec.entry, dataset, plan, reporter, test_pairs, executor,
+                                                  dataset_entry.load(), train_dataset, spec.seed, trainings)
                 if result.dt_s is not None:  # the leaderboard states Δt in seconds too
                     writer.meta["datasets"][dataset.label].setdefault("dt_s", result.dt_s)
                 writer.add_result(result, predictions)
+                rows.keep(result.label, predictions)
                 done.append(result)
                 reporter.job_finished(result)
     except _Interrupted as stop:
@@ -299,9 +332,23 @@ def run(plan: RunPlan, reporter: Reporter | None = None,
         done.append(stop.result)
         reporter.job_finished(stop.result)
         status = "interrupted"
-    except KeyboardInterrupt:  # between jobs, e.g. while a dataset is being opened
+    except (KeyboardInterrupt, TaskInterrupted):  # between jobs, opening a dataset, or in a training task
         status = "interrupted"
     if status != "interrupted" and any(r.status == "failed" for r in done):
         status = "failed"
+    _record_statistics(writer, plan, reporter)
     writer.finish(status)
     return status, done
+
+
+def _record_statistics(writer: results.RunWriter, plan: RunPlan, reporter: Reporter) -> None:
+    """run.json's paired ``comparisons`` and ``seed_groups`` of every finished job (``results.paired``).
+
+    They are extras over each job's own scores: a failure here is a message, never a failed run.
+    """
+    for key in ("comparisons", "seed_groups"):  # a resumed run's are made anew
+        writer.meta.pop(key, None)
+    try:
+        writer.meta.update(paired.run_statistics(results.load(plan.out_dir), plan.seed))
+    except Exception as exc:  # noqa: BLE001 - the jobs are saved; the comparisons are not needed to read them
+        reporter.message(f"paired comparisons not recorded: {type(exc).__name__}: {exc}")

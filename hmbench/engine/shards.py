@@ -85,13 +85,17 @@ class FittedState:
         return cls({p.relative_to(directory).as_posix(): p.read_bytes()
                     for p in sorted(directory.rglob("*")) if p.is_file()})
 
+    def write(self, directory: Path) -> None:
+        """The files into ``directory`` (as ``save_fitted`` wrote them)."""
+        for name, data in self.files.items():
+            path = Path(directory) / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+
     def restore(self, estimator: Estimator) -> None:
         """``estimator.load_fitted`` from a temporary copy of the files."""
         with tempfile.TemporaryDirectory(prefix="hmbench-fitted-") as tmp:
-            for name, data in self.files.items():
-                path = Path(tmp) / name
-                path.parent.mkdir(parents=True, exist_ok=True)
-                path.write_bytes(data)
+            self.write(Path(tmp))
             estimator.load_fitted(Path(tmp))
 
 

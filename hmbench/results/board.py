@@ -22,14 +22,17 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 from hmbench.protocol import Protocol
 from hmbench.results import JobResult
+from hmbench.results import seeds
+from hmbench.results.cells import (MISSING, first_line, fmt_1dp, fmt_bin, fmt_mae, fmt_quantity,  # noqa: F401
+                                   fmt_spread, fmt_wme)  # (re-exported: where they were before cells.py)
 from hmbench.results.metrics import BinError, Scores
+from hmbench.results.paired import PairedDiff, comparisons_of, next_mark, paired_note
 
-MISSING = "–"
 #: (tag, run.json document); tag None for a single run (rows are then not suffixed).
 Source = tuple[str | None, dict[str, Any]]
 #: The group of the columns a terminal table always shows.
@@ -67,17 +70,36 @@ class Row:
     """One ranked estimator: its job as run.json records it and its scores (degrees per Δt).
 
     Attributes:
-        name: as the tables show it: the estimator, `` (tag)`` with several runs, `` ‡`` when
-            pairs raised.
+        name: as the tables show it: the job's label (the estimator, ``(seed N)``,
+            ``(median of K seeds)``) or a seed group's name (``(mean of K seeds)``), `` (tag)``
+            with several runs, `` ‡`` when pairs raised.
         run: the run's tag, or None for a single run.
-        job: the job.
+        job: the job; for a seed group, its first seed's (input frames, training) with the median
+            of its seeds' timings.
         scores: its scores.
+        key: what run.json's ``comparisons`` call it (the label, or the seed group's name).
+        members: a seed group's rows of each seed, seeds ascending; () for one job.
+        next_diff: with paired marks, the paired comparison with the next row (None for the
+            last, or one not compared).
     """
 
     name: str
     run: str | None
     job: JobResult
     scores: Scores
+    key: str = ""
+    members: tuple["Row", ...] = ()
+    next_diff: PairedDiff | None = None
+
+    @property
+    def raised(self) -> bool:
+        """Whether pairs of its job (or of any of its seeds) raised and count as unanswered."""
+        return any(j.raised_pairs for j in [self.job, *(m.job for m in self.members)])
+
+    def spread(self, metric: str) -> tuple[float, float, float] | None:
+        """A seed group's (standard deviation, min, max) over its seeds of ``"wme"`` or ``"mae"``; None otherwise."""
+        values = [m.scores.wme_deg if metric == "wme" else m.scores.mae_deg for m in self.members]
+        return seeds.spread(values)
 
     @property
     def bins(self) -> list[BinError]:
@@ -204,6 +226,7 @@ class Board:
         columns: the columns in table order, every group.
         notes: the lines under the table.
         empty_bins: the bins the test pairs leave empty, or None when none is (or nothing ranked).
+        paired: whether the rows carry the paired "vs next" mark (``Row.next_diff``).
     """
 
     dataset: str
@@ -215,6 +238,7 @@ class Board:
     columns: list[Column]
     notes: list[Note]
     empty_bins: EmptyBins | None
+    paired: bool = False
 
     @property
     def bin_counts(self) -> list[int] | None:
@@ -223,23 +247,60 @@ class Board:
         return [b.count for b in self.rows[0].bins] if self.rows else None
 
 
-def build(sources: Sequence[Source], dataset: str) -> Board:
-    """The leaderboard of ``dataset`` across ``sources`` (one protocol: the first's)."""
+def build(sources: Sequence[Source], dataset: str, *, paired: bool | None = None) -> Board:
+    """The leaderboard of ``dataset`` across ``sources`` (one protocol: the first's).
+
+    ``paired``: mark whether each row differs from the next (run.json's ``comparisons``); None:
+    only for runs of several seeds, so that a one-seed run's board stays as it always was.
+    """
     protocol = Protocol.from_dict(sources[0][1]["protocol"])
     limit = sources[0][1].get("limit")
     jobs = [(tag, job) for tag, meta in sources for job in jobs_of(meta) if job.dataset == dataset]
-    ranked = [(tag, job, Scores.from_dict(job.metrics)) for tag, job in jobs if job.status == "ok" and job.metrics]
-    ranked.sort(key=lambda r: (math.isnan(r[2].wme_deg), r[2].wme_deg, r[1].estimator, r[0] or ""))
-    rows = [Row(run_name(tag, job) + (" ‡" if job.raised_pairs else ""), tag, job, scores)
-            for tag, job, scores in ranked]
+    rows = _ranked_rows(sources, dataset, jobs)
+    if paired is None:
+        paired = any(seeds.is_multi_seed(meta) for _, meta in sources)
+    if paired:
+        rows = _with_next_diffs(sources, dataset, rows)
     dt_s = next((d for _, meta in sources if (d := dataset_info(meta, dataset).get("dt_s"))), None)
     unit = f"degrees per Δt = {protocol.frame_step} frames" + (f" ({dt_s:.3g} s)" if dt_s else "")
     parallel = any(r.workers > 1 for r in rows)  # only then: for serial jobs pairs/s already is the throughput
     counts = [b.count for b in rows[0].bins] if rows else None
     return Board(dataset=dataset, protocol=protocol, unit=unit, limit=limit, rows=rows,
                  unranked=[Unranked(run_name(tag, job), tag, job) for tag, job in jobs if job.status != "ok"],
-                 columns=_columns(protocol, counts, parallel), notes=_notes(protocol, dataset, rows, parallel),
-                 empty_bins=None if counts is None else empty_bins(protocol, counts[:-1], limit))
+                 columns=_columns(protocol, counts, parallel, any(r.members for r in rows), paired),
+                 notes=_notes(protocol, dataset, rows, parallel) + _seed_notes(sources, jobs, rows, paired),
+                 empty_bins=None if counts is None else empty_bins(protocol, counts[:-1], limit), paired=paired)
+
+
+def _ranked_rows(sources: Sequence[Source], dataset: str, jobs: list[tuple[str | None, JobResult]]) -> list[Row]:
+    """The finished jobs as rows, best WME first; a learned estimator's seeds as one row of their seed group."""
+    rows: list[Row] = []
+    grouped: set[tuple[str | None, str]] = set()
+    finished = {(tag, job.label): job for tag, job in jobs if job.status == "ok" and job.metrics}
+    for tag, meta in sources:
+        for group in seeds.groups_of(meta, dataset):
+            members = [Row(run_name(tag, job), tag, job, Scores.from_dict(job.metrics or {}), job.label)
+                       for label in group.jobs if (job := finished.get((tag, label))) is not None]
+            if not members:
+                continue
+            grouped |= {(tag, label) for label in group.jobs}
+            job = replace(members[0].job, timing=seeds.median_timing([m.job for m in members]))
+            row = Row(group.name + ("" if tag is None else f" ({tag})"), tag, job, group.scores, group.name,
+                      tuple(members))
+            rows.append(replace(row, name=row.name + (" ‡" if row.raised else "")))
+    rows += [Row(run_name(tag, job) + (" ‡" if job.raised_pairs else ""), tag, job, Scores.from_dict(job.metrics or {}),
+                 job.label) for (tag, label), job in finished.items() if (tag, label) not in grouped]
+    return sorted(rows, key=lambda r: (math.isnan(r.scores.wme_deg), r.scores.wme_deg, r.key, r.run or ""))
+
+
+def _with_next_diffs(sources: Sequence[Source], dataset: str, rows: list[Row]) -> list[Row]:
+    """``rows`` with each one's paired comparison with the next row of the same run, where recorded."""
+    recorded = {tag: comparisons_of(meta, dataset) for tag, meta in sources}
+    out = []
+    for row, below in zip(rows, [*rows[1:], None]):
+        diff = None if below is None or below.run != row.run else recorded[row.run].get((row.key, below.key))
+        out.append(replace(row, next_diff=diff))
+    return out
 
 
 def empty_bins(protocol: Protocol, counts: Sequence[int], limit: int | None) -> EmptyBins | None:
@@ -261,7 +322,8 @@ def run_empty_bins(run_meta: dict[str, Any], dataset: str) -> tuple[EmptyBins | 
     return None, ()
 
 
-def _columns(protocol: Protocol, counts: list[int] | None, parallel: bool) -> list[Column]:
+def _columns(protocol: Protocol, counts: list[int] | None, parallel: bool, seeded: bool, paired: bool
+             ) -> list[Column]:
     labels = protocol.bin_labels()
     headers = labels if counts is None else [f"{label} ({n})" for label, n in zip(labels, counts)]
     headers[-1] += " †"
@@ -269,7 +331,10 @@ def _columns(protocol: Protocol, counts: list[int] | None, parallel: bool) -> li
     columns += [Column(header, "bins", _bin_cell(i)) for i, header in enumerate(headers)]
     columns += [
         Column("WME [95% CI]", KEY, lambda r: fmt_wme(r.scores), lambda r: fmt_wme(r.scores).replace(" [", "\n[")),
+        *([Column("vs next", KEY, lambda r: next_mark(r.next_diff))] if paired else []),
         Column("MAE", KEY, lambda r: fmt_mae(r.scores.mae_deg)),
+        *([Column("WME spread", KEY, lambda r: fmt_spread(r.spread("wme"))),
+           Column("MAE spread", KEY, lambda r: fmt_spread(r.spread("mae"), ".2f"))] if seeded else []),
         Column("Bins used", "bins used", lambda r: f"{r.scores.nonempty_bins}/{len(r.scores.per_bin)}"),
         Column("Input frames", "input frames", lambda r: str(r.input_frames)),
         Column("Coverage (%)", KEY, lambda r: fmt_1dp(100.0 * r.scores.coverage)),
@@ -317,10 +382,10 @@ def _notes(protocol: Protocol, dataset: str, rows: list[Row], parallel: bool) ->
             "track): more input than the paper's methods had.",
             f"Input frames: clip estimators see all {protocol.frame_step + 1} frames of a pair, more input than "
             "the paper's methods (2).", "input frames"))
-    for r in rows:
-        if r.job.raised_pairs:
-            raised = r.job.raised_pairs
-            text = (f"‡ {run_name(r.run, r.job)}: {raised['count']} pair(s) raised an error and count as unanswered "
+    for job, tag in [(j, r.run) for r in rows for j in ([m.job for m in r.members] or [r.job])]:
+        if job.raised_pairs:
+            raised = job.raised_pairs
+            text = (f"‡ {run_name(tag, job)}: {raised['count']} pair(s) raised an error and count as unanswered "
                     f"(the first, {raised['first_pair_id']}: {first_line(raised['first_error'])}).")
             notes.append(Note(text, text))
     elsewhere: dict[str, list[str]] = {}
@@ -331,6 +396,23 @@ def _notes(protocol: Protocol, dataset: str, rows: list[Row], parallel: bool) ->
         text = (f"Trained on {source}'s train split (`--train-on`), not on {dataset}'s: "
                 f"{', '.join(f'`{n}`' for n in names)}.")
         notes.append(Note(text, text))
+    return notes
+
+
+def _seed_notes(sources: Sequence[Source], jobs: list[tuple[str | None, JobResult]], rows: list[Row],
+                paired: bool) -> list[Note]:
+    """The notes of a board with seeds (groups, ensembles, estimators run once) and paired marks."""
+    notes = []
+    if any(r.members for r in rows):
+        notes.append(Note(*seeds.seeds_note(next(m.get("seeds") for _, m in sources if seeds.is_multi_seed(m)))))
+    if any(r.job.ensemble for r in rows):
+        notes.append(Note(*seeds.ensemble_note()))
+    once = list(dict.fromkeys(name for tag, meta in sources
+                              for name in seeds.run_once(meta, [job for t, job in jobs if t == tag])))
+    if once:
+        notes.append(Note(*seeds.run_once_note(once)))
+    if paired and len(rows) > 1:
+        notes.append(Note(*paired_note(any(r.members for r in rows))))
     return notes
 
 
@@ -367,9 +449,10 @@ def dataset_groups(sources: Sequence[Source]) -> list[DatasetGroup]:
     return list(groups.values())
 
 
-def grouped(sources: Sequence[Source]) -> list[tuple[DatasetGroup, Board]]:
-    """Every leaderboard of ``sources`` with its group, in ``dataset_groups`` order."""
-    return [(group, build([sources[i] for i in group.members], group.label)) for group in dataset_groups(sources)]
+def grouped(sources: Sequence[Source], *, paired: bool | None = None) -> list[tuple[DatasetGroup, Board]]:
+    """Every leaderboard of ``sources`` with its group, in ``dataset_groups`` order (``paired``: see ``build``)."""
+    return [(group, build([sources[i] for i in group.members], group.label, paired=paired))
+            for group in dataset_groups(sources)]
 
 
 def jobs_of(run_meta: dict[str, Any]) -> list[JobResult]:
@@ -378,8 +461,8 @@ def jobs_of(run_meta: dict[str, Any]) -> list[JobResult]:
 
 
 def run_name(tag: str | None, job: JobResult) -> str:
-    """The estimator, with `` (tag)`` when rows come from several runs."""
-    return job.estimator + ("" if tag is None else f" ({tag})")
+    """The job's label (``JobResult.label``), with `` (tag)`` when rows come from several runs."""
+    return job.label + ("" if tag is None else f" ({tag})")
 
 
 def dataset_info(run_meta: dict[str, Any], label: str) -> dict[str, Any]:
@@ -388,47 +471,10 @@ def dataset_info(run_meta: dict[str, Any], label: str) -> dict[str, Any]:
     return info if isinstance(info, dict) else {}
 
 
-def fmt_wme(scores: Scores) -> str:
-    """``"5.4 [4.5, 6.2]"``: the WME and its 95% interval, one decimal."""
-    lo, hi = scores.wme_ci95_deg
-    wme = fmt_1dp(scores.wme_deg)
-    if wme != MISSING and math.isfinite(lo) and math.isfinite(hi):
-        wme += f" [{lo:.1f}, {hi:.1f}]"
-    return wme
-
-
 def fmt_wall_throughput(row: Row) -> str:
     """``"1530 (2)"``: the parallel step's pairs/s and its workers; '–' where ``Row.wall_pairs_per_s`` is None."""
     wall = row.wall_pairs_per_s
     return MISSING if wall is None else f"{fmt_quantity(wall)} ({row.workers})"
-
-
-def fmt_mae(mae_deg: float) -> str:
-    """Two decimals below 10° per Δt: still footage is told apart in hundredths of a degree."""
-    if not math.isfinite(mae_deg):
-        return MISSING
-    return f"{mae_deg:.2f}" if mae_deg < 10 else f"{mae_deg:.1f}"
-
-
-def fmt_bin(b: BinError) -> str:
-    """``"2.0 ± 1.0"``: mean ± std of a bin's absolute error; '–' for an empty bin."""
-    return MISSING if b.count == 0 else f"{b.mae_deg:.1f} ± {b.std_deg:.1f}"
-
-
-def fmt_1dp(value: float) -> str:
-    return f"{value:.1f}" if math.isfinite(value) else MISSING
-
-
-def fmt_quantity(value: float | None) -> str:
-    """Three significant digits below 100, whole numbers above; '–' when unknown."""
-    if value is None or not math.isfinite(value):
-        return MISSING
-    return f"{value:.0f}" if abs(value) >= 100 else f"{value:.3g}"
-
-
-def first_line(text: str | None) -> str:
-    """The first line of an error, or 'no reason recorded'."""
-    return text.strip().splitlines()[0] if text and text.strip() else "no reason recorded"
 
 
 def _number(value: Any) -> float | None:

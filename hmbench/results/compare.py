@@ -14,6 +14,12 @@ reads ``--fail`` specifications:
 
 With any threshold, a job that was ok in the base run and is not ok in the new one is a
 regression too. A change equal to the threshold passes.
+
+Beside the thresholds, each job that is ok in both runs gets the paired test of its WME change
+(``paired.paired_change``): the 95% interval of new minus base from a paired bootstrap over
+the same test pairs, stratified by bin, and whether it excludes 0 (``differs``), so a change
+the thresholds let through can still be told from noise, and one they flag from a real one.
+Two runs whose rows of a job are not the same pairs are refused, as other protocols are.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from hmbench.errors import HmbenchError
 from hmbench.results import RUN_FILE, Run
 from hmbench.results.board import dataset_labels, run_empty_bins
 from hmbench.results.leaderboard import require_same_protocol
+from hmbench.results.paired import paired_change
 
 METRICS = ("wme", "speed")
 #: Environment fields that, when they differ, make timings incomparable.
@@ -112,6 +119,11 @@ class Row:
     base_pairs_per_s: float = math.nan
     new_pairs_per_s: float = math.nan
     regressions: list[str] = field(default_factory=list)
+    #: The paired bootstrap 95% interval of the WME change (new minus base), degrees per Δt; NaN when
+    #: the job is not ok in both runs.
+    wme_change_ci95_deg: tuple[float, float] = (math.nan, math.nan)
+    #: Whether that interval excludes 0; None when there is none.
+    differs: bool | None = None
 
     @property
     def wme_change_deg(self) -> float:
@@ -131,6 +143,7 @@ class Row:
                 "new_wme_deg": _json(self.new_wme_deg), "wme_change_deg": _json(self.wme_change_deg),
                 "wme_change_pct": _json(self.wme_change_pct), "base_pairs_per_s": _json(self.base_pairs_per_s),
                 "new_pairs_per_s": _json(self.new_pairs_per_s), "speed_change_pct": _json(self.speed_change_pct),
+                "wme_change_ci95_deg": [_json(v) for v in self.wme_change_ci95_deg], "differs": self.differs,
                 "regressions": list(self.regressions)}
 
 
@@ -152,7 +165,8 @@ def compare_runs(base: Run, new: Run, thresholds: Iterable[Threshold] = ()) -> C
 
     Raises:
         HmbenchError: the runs used different protocols, a shared dataset has another
-            fingerprint, or the runs had different ``--limit`` (they scored different pairs).
+            fingerprint, the runs had different ``--limit``, or a job's rows are of other pairs
+            in one run than in the other (they scored different pairs).
     """
     thresholds = list(thresholds)
     require_same_protocol([(base.path / RUN_FILE, base.meta), (new.path / RUN_FILE, new.meta)])
@@ -168,10 +182,28 @@ def compare_runs(base: Run, new: Run, thresholds: Iterable[Threshold] = ()) -> C
             row.new_wme_deg, row.new_pairs_per_s = n["wme_deg"], n["pairs_per_s"]
         if thresholds and b is not None and n is not None:
             row.regressions = _judge(row, thresholds)
+        if row.base_status == "ok" and row.new_status == "ok":
+            _paired_test(row, base, new)
         rows.append(row)
     warnings = (bin_warnings(base.meta, new.meta) + environment_warnings(base.meta, new.meta)
                 + track_warnings(base.meta, new.meta))
     return Comparison(rows=rows, warnings=warnings, thresholds=thresholds)
+
+
+def _paired_test(row: Row, base: Run, new: Run) -> None:
+    """``row``'s paired interval of the WME change, from the two runs' predictions of the job."""
+    def rows_of(run: Run) -> Any:
+        table = run.predictions
+        return table[(table["estimator"] == row.estimator) & (table["dataset"] == row.dataset)]
+
+    seed = base.meta.get("seed")
+    diff = paired_change(row.dataset, row.estimator, rows_of(base), rows_of(new), base.protocol.bin_edges_deg,
+                         seed if isinstance(seed, int) else 0)
+    if diff is None:
+        raise HmbenchError(f"{row.estimator} on {row.dataset} was scored on other pairs in {new.path / RUN_FILE} than "
+                           f"in {base.path / RUN_FILE}: the paired comparison needs the same pairs",
+                           hint="compare runs of the same dataset, protocol and --limit")
+    row.wme_change_ci95_deg, row.differs = diff.ci95_deg, diff.differs
 
 
 def _judge(row: Row, thresholds: list[Threshold]) -> list[str]:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import hashlib
 import shlex
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,21 @@ _SHOWN = 4
 
 class DamagedRun(HmbenchError):
     """A run folder lacks what its run.json records (a file cut, changed or missing)."""
+
+
+def row_name(job: Mapping[str, Any]) -> str:
+    """The ``estimator`` column of a job's rows in predictions.csv (run.json's job record ``job``).
+
+    The estimator's name; with ``(seed N)`` after it for one of several seeds' jobs
+    (``seed`` recorded, ``--seeds``), and ``(median of K seeds)`` for a seed ensemble
+    (``ensemble`` recorded, ``--ensemble``): each job's rows stay its own.
+    """
+    name = str(job.get("estimator"))
+    ensemble = job.get("ensemble")
+    if isinstance(ensemble, Mapping):
+        return f"{name} (median of {len(ensemble.get('seeds') or ())} seeds)"
+    seed = job.get("seed")
+    return name if seed is None else f"{name} (seed {seed})"
 
 
 def part(offset: int, data: bytes, rows: int, estimator: str | None = None,
@@ -95,9 +111,9 @@ def check_rows(table: pd.DataFrame, csv: Path, run_file: Path, meta: dict[str, A
     for job in meta.get("results") or []:
         n = (job.get("metrics") or {}).get("n") if isinstance(job, dict) else None
         if isinstance(n, int):
-            have = int(counts.get((job.get("estimator"), job.get("dataset")), 0))
+            have = int(counts.get((row_name(job), job.get("dataset")), 0))
             if have != n:
-                wrong.append(f"{job.get('estimator')} on {job.get('dataset')} has {have:,} of its {n:,} rows")
+                wrong.append(f"{row_name(job)} on {job.get('dataset')} has {have:,} of its {n:,} rows")
     if wrong:
         raise DamagedRun(f"{csv} does not hold the rows {run_file} scored: {'; '.join(wrong[:_SHOWN])}"
                          f"{_more(wrong)}", hint=_fix(csv, meta))

@@ -35,6 +35,8 @@ from typing import Any
 from hmbench.errors import HmbenchError
 from hmbench.protocol import PAPER, PAPER_BIN_COUNTS, PAPER_CITATION, PAPER_LABEL, Protocol
 from hmbench.results.board import Board, Source, build, grouped, jobs_of
+from hmbench.results.cells import fmt_1dp, fmt_mae, fmt_quantity, fmt_wme
+from hmbench.results.seeds import is_multi_seed
 from hmbench.results.board import DatasetGroup as DatasetGroup  # re-exported: where they were before board.py
 from hmbench.results.board import dataset_groups as dataset_groups
 from hmbench.results.board import dataset_labels as dataset_labels
@@ -56,31 +58,33 @@ class FigureRef:
     note: str | None = None
 
 
-def markdown_table(run_meta: dict[str, Any], dataset: str) -> str:
+def markdown_table(run_meta: dict[str, Any], dataset: str, *, paired: bool | None = None) -> str:
     """The leaderboard of one dataset of one run as Markdown: units line, table, notes, unranked jobs."""
-    return _markdown_board(build([(None, run_meta)], dataset))
+    return _markdown_board(build([(None, run_meta)], dataset, paired=paired))
 
 
 def markdown_report(run_meta: dict[str, Any], *, with_paper: bool = False,
-                    figures: Mapping[str, Sequence[FigureRef]] | None = None) -> str:
+                    figures: Mapping[str, Sequence[FigureRef]] | None = None, paired: bool | None = None) -> str:
     """A whole run as Markdown: title, what makes it reproducible, then one table per dataset.
 
     Args:
         run_meta: the run.json document.
         with_paper: end with the paper's Table 1 as a labelled reference table.
         figures: figures to embed, by ``DatasetGroup.slug`` (see ``hmbench.figures``).
+        paired: the "vs next" marks (``board.build``; None: for runs of several seeds).
     """
-    return markdown_report_runs([(None, run_meta)], with_paper=with_paper, figures=figures)
+    return markdown_report_runs([(None, run_meta)], with_paper=with_paper, figures=figures, paired=paired)
 
 
 def markdown_report_runs(sources: Sequence[Source], *, with_paper: bool = False,
-                         figures: Mapping[str, Sequence[FigureRef]] | None = None) -> str:
+                         figures: Mapping[str, Sequence[FigureRef]] | None = None,
+                         paired: bool | None = None) -> str:
     """Several runs of one protocol as Markdown: one leaderboard per dataset across the runs.
 
     Args:
         sources: ``(tag, run.json document)`` pairs; with more than one, each row names its
             run's tag. Check protocols first with ``require_same_protocol``.
-        with_paper, figures: see ``markdown_report``.
+        with_paper, figures, paired: see ``markdown_report``.
     """
     figures = figures or {}
     lines = ["# hmbench leaderboard", ""]
@@ -95,7 +99,7 @@ def markdown_report_runs(sources: Sequence[Source], *, with_paper: bool = False,
         if tag is not None:
             lines += [f"### Run `{tag}`", ""]
         lines += [*(f"- {item}" for item in _reproducibility(meta)), ""]
-    for group, board in grouped(sources):
+    for group, board in grouped(sources, paired=paired):
         lines += [f"## {group.title}", ""]
         lines.append(_markdown_board(board))
         lines += _markdown_figures(figures.get(group.slug, ()))
@@ -178,12 +182,26 @@ def _markdown_board(board: Board) -> str:
         lines.extend(_md_row([c.cell(row) for c in board.columns]) for row in board.rows)
         for note in board.notes:
             lines += ["", note.text]
+        lines += _per_seed_table(board)
     else:
         lines.append("_No estimator finished on this dataset._")
     if board.unranked:
         lines += ["", "Not ranked:", ""]
         lines += [f"- `{u.name}`: {u.job.status} — {u.reason}" for u in board.unranked]
     return "\n".join(lines) + "\n"
+
+
+def _per_seed_table(board: Board) -> list[str]:
+    """Under a board with seed groups: each group's seeds, one row each, in the board's order."""
+    groups = [row for row in board.rows if row.members]
+    if not groups:
+        return []
+    lines = ["", "Per seed:", "", _md_row(["Estimator", "Seed", "WME [95% CI]", "MAE", "Coverage (%)", "pairs/s"]),
+             "|:---|---:|---:|---:|---:|---:|"]
+    for group in groups:
+        lines += [_md_row([m.name, str(m.job.seed), fmt_wme(m.scores), fmt_mae(m.scores.mae_deg),
+                           fmt_1dp(100.0 * m.scores.coverage), fmt_quantity(m.pairs_per_s)]) for m in group.members]
+    return lines
 
 
 def _markdown_figures(figures: Sequence[FigureRef]) -> list[str]:
@@ -212,8 +230,7 @@ def _reproducibility(run_meta: dict[str, Any]) -> list[str]:
     items = [
         f"Date: {_known(run_meta.get('created'))} (finished {_known(run_meta.get('finished'))})",
         f"Command: `{command}`" if command else "Command: not recorded",
-        f"Seed: {_known(run_meta.get('seed'))}"
-        + (f"; bootstrap resamples: {run_meta['bootstrap_resamples']}" if run_meta.get("bootstrap_resamples") else ""),
+        _seed_item(run_meta),
         f"Protocol: Δt = {protocol.frame_step} frames, frames resized to {protocol.width}×{protocol.height}, "
         f"pair stride {protocol.pair_stride}; ground-truth bins {', '.join(labels[:-1])} and {labels[-1]} "
         "(overflow, not in the WME); speeds and errors in degrees per Δt",
@@ -231,14 +248,28 @@ def _reproducibility(run_meta: dict[str, Any]) -> list[str]:
         f"torch threads {_known(env.get('torch_threads'))}, OpenCV threads {_known(env.get('opencv_threads'))}; "
         f"{_known(env.get('platform'))}, host {_known(env.get('hostname'))}",
     ]
+    seeded = {job.estimator for job in jobs_of(run_meta) if job.seed is not None}
     for name, info in _estimator_infos(run_meta).items():
         item = f"Estimator `{name}`: version {_known(info.get('version'))}"
         if info.get("config"):
-            item += f", config `{json.dumps(info['config'], sort_keys=True)}`"
+            config = {**info["config"], **({"seed": "each of the seeds"} if name in seeded else {})}
+            item += f", config `{json.dumps(config, sort_keys=True)}`"
         if info.get("training"):
             item += f", training `{json.dumps(info['training'], sort_keys=True)}`"
         items.append(item)
     return items
+
+
+def _seed_item(run_meta: dict[str, Any]) -> str:
+    """The header's seed bullet: one seed (as it always read), or the seeds of ``--seeds``."""
+    resamples = run_meta.get("bootstrap_resamples")
+    resamples = f"; bootstrap resamples: {resamples}" if resamples else ""
+    if not is_multi_seed(run_meta):
+        return f"Seed: {_known(run_meta.get('seed'))}" + resamples
+    listed = ", ".join(str(s) for s in run_meta["seeds"])
+    ensemble = "; seed ensembles (`--ensemble`)" if run_meta.get("ensemble") else ""
+    return (f"Seeds: {listed} (each learned estimator trained and scored once per seed){ensemble}; bootstrap seed "
+            f"{_known(run_meta.get('seed'))}" + resamples)
 
 
 def _estimator_infos(run_meta: dict[str, Any]) -> dict[str, dict[str, Any]]:

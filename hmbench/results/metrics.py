@@ -145,9 +145,29 @@ def score(truth_deg: np.ndarray, pred_deg: np.ndarray, bin_edges_deg: Sequence[f
 
     finite = np.isfinite(pred)
     errors = np.abs(np.where(finite, pred, 0.0) - truth)
+    return score_errors(truth, errors, edges, coverage=float(finite.mean()),
+                        pearson=pearson_r(truth, np.where(finite, pred, 0.0)), seed=seed, n_boot=n_boot)
+
+
+def score_errors(truth_deg: np.ndarray, errors_deg: np.ndarray, bin_edges_deg: Sequence[float] | np.ndarray, *,
+                 coverage: float, pearson: float, seed: int = 0, n_boot: int = 1000) -> Scores:
+    """``Scores`` of absolute errors already computed (what ``score`` does once NaN is scored as 0).
+
+    A learned estimator's mean over its seeds is scored this way: its errors are the seeds'
+    errors averaged pair by pair, so its WME, MAE and per-bin means are the means of theirs.
+
+    Args:
+        truth_deg: (N,) float, ground-truth speed in degrees per Δt, as ``score`` checks it.
+        errors_deg: (N,) float, finite absolute errors in degrees per Δt.
+        bin_edges_deg: increasing edges, as for ``score``.
+        coverage, pearson: recorded as given (they are not functions of the errors).
+        seed, n_boot: of the stratified bootstrap, as for ``score``.
+    """
+    truth = np.asarray(truth_deg, dtype=np.float64)
+    errors = np.asarray(errors_deg, dtype=np.float64)
+    edges = np.asarray(bin_edges_deg, dtype=np.float64)
     n_bins = edges.size - 1
-    # Bin index per pair: 0..n_bins-1 for the bins, n_bins for the overflow.
-    index = np.searchsorted(edges, truth, side="right") - 1
+    index = bin_index(truth, edges)
     counts = np.bincount(index, minlength=n_bins + 1)
     sums = np.bincount(index, weights=errors, minlength=n_bins + 1)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -160,35 +180,66 @@ def score(truth_deg: np.ndarray, pred_deg: np.ndarray, bin_edges_deg: Sequence[f
     wme = float(means[:n_bins][nonempty].mean()) if nonempty.any() else math.nan
     return Scores(
         n=int(truth.size),
-        coverage=float(finite.mean()),
+        coverage=float(coverage),
         wme_deg=wme,
         wme_ci95_deg=_bootstrap_wme_ci95(errors, index, n_bins, seed, n_boot),
         nonempty_bins=int(nonempty.sum()),
         mae_deg=float(errors.mean()),
         rmse_deg=float(np.sqrt(np.mean(errors**2))),
-        pearson_r=pearson_r(truth, np.where(finite, pred, 0.0)),
+        pearson_r=float(pearson),
         per_bin=bins[:n_bins],
         overflow=bins[n_bins],
     )
 
 
+def bin_index(truth_deg: np.ndarray, bin_edges_deg: Sequence[float] | np.ndarray) -> np.ndarray:
+    """(N,) int: each pair's bin, 0 to len(edges) - 2, and len(edges) - 1 for the overflow."""
+    return np.searchsorted(np.asarray(bin_edges_deg, dtype=np.float64), truth_deg, side="right") - 1
+
+
 def _bootstrap_wme_ci95(errors: np.ndarray, index: np.ndarray, n_bins: int, seed: int,
                         n_boot: int) -> tuple[float, float]:
     """Stratified percentile bootstrap of the WME; see ``score``."""
-    groups = [errors[index == i] for i in range(n_bins)]
+    wmes = bootstrap_wmes(errors[None, :], index, n_bins, seed, n_boot)
+    if wmes is None:
+        return (math.nan, math.nan)
+    lo, hi = np.percentile(wmes[0], [2.5, 97.5])
+    return (float(lo), float(hi))
+
+
+def bootstrap_wmes(errors: np.ndarray, index: np.ndarray, n_bins: int, seed: int, n_boot: int) -> np.ndarray | None:
+    """The WME of each row of ``errors`` in each of ``n_boot`` stratified resamples of the pairs.
+
+    Every row is resampled with the same pair indices (each resample redraws, with
+    replacement, as many pairs from each bin as it holds), so the difference of two rows'
+    WMEs in one resample is a paired bootstrap draw of their difference (``paired``). One
+    row draws exactly what ``score``'s interval draws with the same seed.
+
+    Args:
+        errors: (R, N) float absolute errors, degrees per Δt: R estimators on the same N pairs.
+        index: (N,) int bin of each pair (``bin_index``); the overflow (``n_bins``) is left out.
+        n_bins: bins below the last edge.
+        seed, n_boot: the bootstrap's seed and resamples.
+
+    Returns:
+        (R, n_boot) float64, or None when ``n_boot`` is 0 or every bin is empty.
+    """
+    groups = [np.flatnonzero(index == i) for i in range(n_bins)]
     groups = [g for g in groups if g.size]
     if n_boot == 0 or not groups:
-        return (math.nan, math.nan)
+        return None
     rng = np.random.default_rng(seed)
-    bin_means = np.empty((len(groups), n_boot))
-    for row, group in enumerate(groups):
-        chunk = max(1, _BOOTSTRAP_CHUNK // group.size)
+    bin_means = np.empty((errors.shape[0], len(groups), n_boot))
+    for column, members in enumerate(groups):
+        rows = errors[:, members]
+        chunk = max(1, _BOOTSTRAP_CHUNK // members.size)
         for start in range(0, n_boot, chunk):
             stop = min(n_boot, start + chunk)
-            draws = rng.integers(0, group.size, size=(stop - start, group.size))
-            bin_means[row, start:stop] = group[draws].mean(axis=1)
-    lo, hi = np.percentile(bin_means.mean(axis=0), [2.5, 97.5])
-    return (float(lo), float(hi))
+            draws = rng.integers(0, members.size, size=(stop - start, members.size))
+            for r in range(rows.shape[0]):
+                bin_means[r, column, start:stop] = rows[r][draws].mean(axis=1)
+    result: np.ndarray = bin_means.mean(axis=1)
+    return result
 
 
 def pearson_r(x: np.ndarray, y: np.ndarray) -> float:

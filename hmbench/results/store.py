@@ -36,7 +36,8 @@ import pandas as pd
 import hmbench
 from hmbench.errors import HmbenchError
 from hmbench.files import atomic_write_bytes, atomic_write_json, atomic_write_text, json_safe  # noqa: F401 (re-exported)
-from hmbench.results.integrity import DamagedRun, check_rows, owned_bytes, part  # noqa: F401 (re-exported)
+from hmbench.results.integrity import (DamagedRun, check_rows, owned_bytes, part,  # noqa: F401 (re-exported)
+                                       row_name)
 from hmbench.results.metrics import Scores
 from hmbench.protocol import Protocol
 
@@ -88,6 +89,12 @@ class JobResult:
         input_frames: frames the estimator sees per pair: 2 on the paper's two-frame track,
             Δt + 1 for clip estimators (``needs`` ``"clip"``); None in runs made before it
             was recorded (read as 2).
+        seed: the training seed of one of a learned estimator's several seeds' jobs
+            (``--seeds``); None in a one-seed run (its seed is the run's ``seed``) and for
+            estimators that do not train from a seed, which run once.
+        ensemble: set for a seed ensemble's job (``--ensemble``), which trained nothing: its
+            prediction of each pair is the median of its seeds' (``seeds``, ``speed``,
+            ``direction``: how); None for every other job.
     """
 
     estimator: str
@@ -107,10 +114,18 @@ class JobResult:
     raised_pairs: dict[str, Any] | None = None
     traceback: str | None = None
     input_frames: int | None = None
+    seed: int | None = None
+    ensemble: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.status not in JOB_STATUSES:
             raise ValueError(f"job status must be one of {', '.join(JOB_STATUSES)}, got {self.status!r}")
+
+    @property
+    def label(self) -> str:
+        """The job's name, unique in its run: the estimator, ``(seed N)`` for one of several seeds,
+        ``(median of K seeds)`` for an ensemble; its rows' ``estimator`` in predictions.csv."""
+        return row_name({"estimator": self.estimator, "seed": self.seed, "ensemble": self.ensemble})
 
     @property
     def wme_deg(self) -> float | None:
@@ -276,7 +291,7 @@ class RunWriter:
             os.fsync(f.fileno())
         self.meta["predictions_bytes"] += len(rows)
         if "predictions_parts" in self.meta:  # absent in a resumed run an older hmbench wrote
-            self.meta["predictions_parts"].append(part(offset, rows, len(predictions), result.estimator,
+            self.meta["predictions_parts"].append(part(offset, rows, len(predictions), result.label,
                                                        result.dataset))
 
 
@@ -287,11 +302,13 @@ class Run:
     Attributes:
         path: the run directory.
         meta: the run.json document.
-        results: one row per job: ``estimator, dataset, status, error``, the scores
+        results: one row per job: ``estimator`` (the job's ``JobResult.label``, as in
+            predictions.csv), ``dataset, status, error``, the scores
             (``n, coverage, wme_deg, wme_ci95_lo_deg, wme_ci95_hi_deg, nonempty_bins,
             mae_deg, rmse_deg, pearson_r``; NaN for jobs without metrics) and the timing
             (``setup_s, fit_s, ms_per_pair`` (wall, median over batches),
-            ``ms_per_pair_cpu, pairs_per_s``).
+            ``ms_per_pair_cpu, pairs_per_s``), then ``seed`` (NaN but for one of several
+            seeds) and ``ensemble`` (whether it is a seed ensemble).
         per_bin: one row per job with metrics and bin: ``estimator, dataset, lo_deg,
             hi_deg, count, mae_deg, std_deg, overflow``; the overflow bin has ``hi_deg`` inf.
         predictions: predictions.csv.
@@ -376,17 +393,18 @@ def _read_run_json(path: Path) -> dict[str, Any]:
 
 def _result_columns() -> list[str]:
     return ["estimator", "dataset", "status", "error", "n", "coverage", "wme_deg", "wme_ci95_lo_deg",
-            "wme_ci95_hi_deg", "nonempty_bins", "mae_deg", "rmse_deg", "pearson_r", *_TIMING_COLUMNS]
+            "wme_ci95_hi_deg", "nonempty_bins", "mae_deg", "rmse_deg", "pearson_r", *_TIMING_COLUMNS, "seed",
+            "ensemble"]
 
 
 def _job_row(raw: Any, i: int, path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """One row of ``Run.results`` and the job's rows of ``Run.per_bin``."""
     job = JobResult.from_json(raw, f"{path}: results[{i}]")
-    row: dict[str, Any] = {"estimator": job.estimator, "dataset": job.dataset, "status": job.status,
-                           "error": job.error}
+    row: dict[str, Any] = {"estimator": job.label, "dataset": job.dataset, "status": job.status, "error": job.error,
+                           "seed": _number(job.seed), "ensemble": job.ensemble is not None}
     timing = job.timing or {}
     row.update({col: _number(timing.get(key)) for col, key in _TIMING_COLUMNS.items()})
-    where = f"{path}: results[{i}] ({job.estimator} on {job.dataset})"
+    where = f"{path}: results[{i}] ({job.label} on {job.dataset})"
     if job.metrics is None:
         if job.status == "ok":
             raise HmbenchError(f"{where} is ok but has no metrics", hint="re-run `hmbench run` for this directory")
@@ -399,7 +417,7 @@ def _job_row(raw: Any, i: int, path: Path) -> tuple[dict[str, Any], list[dict[st
     row.update(n=scores.n, coverage=scores.coverage, wme_deg=scores.wme_deg, wme_ci95_lo_deg=scores.wme_ci95_deg[0],
                wme_ci95_hi_deg=scores.wme_ci95_deg[1], nonempty_bins=scores.nonempty_bins, mae_deg=scores.mae_deg,
                rmse_deg=scores.rmse_deg, pearson_r=scores.pearson_r)
-    bins = [{"estimator": job.estimator, "dataset": job.dataset, "lo_deg": b.lo_deg, "hi_deg": b.hi_deg,
+    bins = [{"estimator": job.label, "dataset": job.dataset, "lo_deg": b.lo_deg, "hi_deg": b.hi_deg,
              "count": b.count, "mae_deg": b.mae_deg, "std_deg": b.std_deg, "overflow": overflow}
             for b, overflow in [*((b, False) for b in scores.per_bin), (scores.overflow, True)]]
     return row, bins

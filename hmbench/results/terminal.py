@@ -8,6 +8,10 @@ column. Estimator names are never cut: the name column is as wide as the longest
 when even the key columns do not fit, their other cells wrap; when the name leaves no room
 for them at all, each estimator gets a line of its own with its key values under it.
 
+A board of several seeds (``--seeds``) adds, always shown, the seeds' spread of WME and MAE
+and, under the table, one line per seed group with each seed's WME and MAE
+(``per_seed_lines``); paired marks add the "vs next" column.
+
 ``plain(board)`` is for a pipe or a file: every column, aligned, no box drawing and no
 colour, one line per row. Columns are separated by at least two spaces and no cell holds two
 spaces in a row, so ``re.split(r"\\s{2,}", line)`` splits a row into its cells; scripts that
@@ -24,6 +28,7 @@ from rich.table import Table
 from rich.text import Text
 
 from hmbench.results.board import KEY, OPTIONAL_GROUPS, Board, Column, EmptyBins
+from hmbench.results.cells import fmt_1dp, fmt_mae
 
 #: Where every column can be seen; the command line names the run folder.
 SEE_ALL = "hmbench report RUN_DIR, or --format md"
@@ -56,6 +61,7 @@ def fitted(board: Board, width: int, *, see_all: str = SEE_ALL) -> RenderableTyp
         if left_out:
             caption.append(f"Left out to fit {width} columns: {_describe(left_out)}. Every column: {see_all}.")
         caption += [note.short for note in board.notes if note.group is None or note.group in shown]
+        caption += per_seed_lines(board)
     else:
         caption.append("No estimator finished on this dataset.")
     caption += [f"not ranked: {u.name}: {u.job.status} — {u.reason}" for u in board.unranked]
@@ -76,10 +82,22 @@ def plain(board: Board) -> str:
             padded += [_pad(cell, w, left=False) for cell, w in zip(cells[1:], widths[1:])]
             lines.append(_GAP.join(padded).rstrip())
         lines += [note.short for note in board.notes]
+        lines += per_seed_lines(board)
     else:
         lines.append("No estimator finished on this dataset.")
     lines += [f"not ranked: {u.name}: {u.job.status} — {u.reason}" for u in board.unranked]
     return "\n".join(lines) + "\n"
+
+
+def per_seed_lines(board: Board) -> list[str]:
+    """The per-seed table in compact form: one line per seed group, each seed's WME (and MAE)."""
+    lines = []
+    for row in board.rows:
+        if row.members:
+            seeds = ", ".join(f"{m.job.seed}: {fmt_1dp(m.scores.wme_deg)} ({fmt_mae(m.scores.mae_deg)})"
+                              for m in row.members)
+            lines.append(f"per seed, WME (MAE): {row.name}: {seeds}")
+    return lines
 
 
 def choose_columns(board: Board, width: int) -> list[Column]:
