@@ -15,6 +15,15 @@ ARIA := projectaria-tools==2.3.0
 # telemetry parser (one 1.6 MB wheel, no dependencies). `pip install 'hmbench[neon,telemetry]'`.
 READERS := pupil-labs-neon-recording==2.1.6 telemetry-parser==0.3.0
 
+# Several training seeds for the recipes below (docs/seeds.md): make run SEEDS=0,1,2 ENSEMBLE=1 trains
+# each learned estimator once per seed and adds their median ensembles; unset, one seed, as the paper.
+SEEDS ?=
+ENSEMBLE ?=
+comma := ,
+SEED_FLAGS := $(if $(SEEDS),--seeds $(SEEDS)) $(if $(ENSEMBLE),--ensemble)
+# The figure's FlowNet+ are those of the first seed.
+FIGURE_SEED := $(if $(SEEDS),--seed $(firstword $(subst $(comma), ,$(SEEDS))))
+
 .PHONY: setup run test bench sim-to-real clean
 
 setup: $(STAMP)
@@ -32,9 +41,9 @@ $(STAMP): pyproject.toml Makefile
 # committed leaderboard is refreshed from that run, with the paper's Figure 4c (where the
 # trained FlowNet+ suppresses flow) from the two FlowNet+ estimators it trained.
 run: setup
-	$(BIN)/hmbench run --estimators all --out results/make-run
+	$(BIN)/hmbench run --estimators all $(SEED_FLAGS) --out results/make-run
 	$(BIN)/hmbench report results/make-run --out reports/synthetic.md --with-paper
-	$(BIN)/hmbench figure flow-difference --limit 2000 --out reports/synthetic-figures/flow-difference.png
+	$(BIN)/hmbench figure flow-difference --limit 2000 $(FIGURE_SEED) --out reports/synthetic-figures/flow-difference.png
 
 # Every estimator trained on synthetic data only, scored on the real files in ../shared/data (a
 # GoPro HERO5 clip, a Project Aria sample): the paper's recipe, then the transfer recipe, which
@@ -43,8 +52,8 @@ run: setup
 REAL := -d gopro:../shared/data/gopro/hero5-karma.mp4 -d aria:../shared/data/aria/aea-sample.vrs
 TRANSFER := --train-on synthetic:varied --speed-loss log --natural-share 0.5 --input-camera canonical
 sim-to-real: setup
-	$(BIN)/hmbench run --estimators all --train-on synthetic $(REAL) --out results/sim-to-real-paper
-	$(BIN)/hmbench run --estimators all $(TRANSFER) $(REAL) -d synthetic --out results/sim-to-real-transfer
+	$(BIN)/hmbench run --estimators all --train-on synthetic $(REAL) $(SEED_FLAGS) --out results/sim-to-real-paper
+	$(BIN)/hmbench run --estimators all $(TRANSFER) $(REAL) -d synthetic $(SEED_FLAGS) --out results/sim-to-real-transfer
 	$(BIN)/hmbench report results/sim-to-real-paper results/sim-to-real-transfer --out reports/sim-to-real.md
 
 # Benchmarks run once each as correctness checks here; `make bench` times them.

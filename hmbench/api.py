@@ -75,7 +75,7 @@ def run(estimators: str | Sequence[str] | None = None, datasets: str | Sequence[
         **options: ``hmbench run``'s options by flag name, e.g. ``limit=200``,
             ``out="results/demo"``, ``overwrite=True``, ``executor="process"``,
             ``option=["kornia-rotation.grid_step_px=8"]``, ``resume="results/demo"``,
-            ``dry_run=True``.
+            ``dry_run=True``, ``seeds=[0, 1, 2]`` (or ``"0,1,2"``), ``ensemble=True``.
 
     Returns:
         ``hmbench.results.Run`` (``results``, ``per_bin``, ``predictions`` DataFrames);
@@ -91,6 +91,8 @@ def run(estimators: str | Sequence[str] | None = None, datasets: str | Sequence[
     from hmbench.cli import benchmark
 
     given = dict(options)
+    if isinstance(given.get("seeds"), (list, tuple)):  # --seeds S1,S2,... as Python gives it
+        given["seeds"] = ",".join(str(s) for s in given["seeds"])
     for name, value in (("estimators", estimators), ("datasets", datasets)):
         if value is not None:
             given[name] = value if isinstance(value, str) else ",".join(value)

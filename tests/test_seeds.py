@@ -343,3 +343,35 @@ def test_a_training_task_that_fails_fails_its_job_only(tmp_path):
     failed = by_label["fails-seed-once (seed 1)"]
     assert failed.status == "failed" and failed.error.startswith("training task: RuntimeError: seed 1 fails")
     assert by_label["fails-seed-once (seed 0)"].status == "ok" and by_label["zero"].status == "ok"
+
+
+# -- the paper's networks ----------------------------------------------------------------------------
+
+@pytest.mark.usefixtures("one_torch_thread")
+def test_a_vgg_network_at_the_tiny_profile_trains_once_per_seed_with_its_ensemble(tmp_path):
+    out = tmp_path / "cnn"
+    result = CliRunner().invoke(main, ["run", "-e", "vgg-flow,zero", "-d", "synthetic:lab:train_pairs=64:test_pairs=32",
+                                       "--profile", "tiny", "--seeds", "0,1", "--ensemble", "--out", str(out),
+                                       "--threads", "1", "--format", "json"])
+    assert result.exit_code == 0, result.output
+    jobs = _jobs(results.read_meta(out))
+    seeds_ = [jobs[f"vgg-flow (seed {s})"] for s in (0, 1)]
+    assert [j["estimator_info"]["config"]["seed"] for j in seeds_] == [0, 1]
+    assert [j["timing"]["fit_cache"] for j in seeds_] == ["miss", "miss"]
+    assert seeds_[0]["timing"]["fit_key"] != seeds_[1]["timing"]["fit_key"]
+    assert jobs["vgg-flow (median of 2 seeds)"]["status"] == "ok" and "seed" not in jobs["zero"]
+    (record,) = json.loads(result.stdout)
+    assert {r["kind"] for r in record["rows"]} == {"seed group", "ensemble", "run once"}
+
+
+def test_hmbench_run_takes_seeds_as_a_list(tmp_path):
+    import hmbench
+
+    run = hmbench.run("seeded-mean,zero", DATASET, seeds=[0, 1], ensemble=True, resolution="16x16",
+                      out=str(tmp_path / "api"), quiet=True)
+    assert run is not None and run.meta["seeds"] == [0, 1]
+    assert set(run.results["estimator"]) == {"seeded-mean (seed 0)", "seeded-mean (seed 1)",
+                                             "seeded-mean (median of 2 seeds)", "zero"}
+    assert run.results.set_index("estimator")["seed"].to_dict()["seeded-mean (seed 1)"] == 1
+    with pytest.raises(HmbenchError, match="give --seed or --seeds, not both"):
+        hmbench.run("seeded-mean", DATASET, seeds=[0, 1], seed=2, out=str(tmp_path / "both"), quiet=True)

@@ -38,16 +38,21 @@ def forecast_line(result: Forecast) -> str:
 
 
 def _seed_trainings(result: Forecast) -> str:
-    """``"27 trainings, about 81 min (9 estimators × seeds 0, 1, 2: ...)"``: every seed's training counted."""
+    """``"27 trainings, about 81 min (9 estimator(s) × seeds 0, 1, 2: ...)"``: every seed's training counted."""
     trains = result.trainings
-    names = sorted({j.estimator for j in trains})
+    seeded = sorted({j.estimator for j in trains if j.seed is not None})
+    once = sorted({j.estimator for j in trains if j.seed is None})
     fits = [j.fit_s for j in trains]
     known = [s for s in fits if s is not None]
-    when = (f"about {format_duration(sum(known))}" if len(known) == len(fits)
-            else f"{len(fits) - len(known)} never timed here" + (f", the others about {format_duration(sum(known))}"
-                                                                 if known else ""))
+    if len(known) == len(fits):
+        when = f"about {format_duration(sum(known))}"
+    else:
+        when = f"{len(fits) - len(known)} never timed here" + (
+            f", the others about {format_duration(sum(known))}" if known else "")
     listed = ", ".join(str(s) for s in result.seeds)
-    return f"{len(trains)} trainings, {when} ({len(names)} estimator(s) × seeds {listed}: {', '.join(names)})"
+    what = [f"{len(seeded)} estimator(s) × seeds {listed}: {', '.join(seeded)}"] if seeded else []
+    what += [f"once: {', '.join(once)}"] if once else []
+    return f"{len(trains)} trainings, {when} ({'; '.join(what)})"
 
 
 def forecast_table(result: Forecast) -> Table:

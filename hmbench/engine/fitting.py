@@ -78,8 +78,12 @@ def _unmet(estimator: Estimator, dataset: Dataset) -> str | None:
     return f"needs {', '.join(sorted(missing))}, which {dataset.label} does not provide" if missing else None
 
 
-def fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporter) -> dict[str, Any]:
-    """Fit on the train split, or restore the cached state; returns what to record."""
+def fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporter,
+        label: str | None = None) -> dict[str, Any]:
+    """Fit on the train split, or restore the cached state; returns what to record.
+
+    ``label``: the job's name in progress messages (``vgg-flow (seed 1)``; default the estimator's).
+    """
     key = fit_key(estimator, dataset, plan.protocol, plan.limit)
     directory = cache.fitted_dir(estimator.name, key)
     if directory.is_dir():
@@ -89,19 +93,19 @@ def fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporte
         except Exception as exc:  # an unreadable entry is refitted, not fatal
             reporter.message(f"cached state of {estimator.name} in {directory} unreadable ({exc}); refitting")
             shutil.rmtree(directory, ignore_errors=True)
-    fit_s = train_fresh(estimator, dataset, plan.protocol, plan.limit, reporter)
+    fit_s = train_fresh(estimator, dataset, plan.protocol, plan.limit, reporter, label)
     cache.write_dir_atomically(directory, estimator.save_fitted)
     rates.record_fit(estimator, fit_s, dataset.count(TRAIN_SPLIT, plan.protocol, plan.limit))
     return {"fit_s": fit_s, "fit_cache": "miss", "fit_key": key}
 
 
 def train_fresh(estimator: Estimator, dataset: Dataset, protocol: Protocol, limit: int | None,
-                reporter: Reporter) -> float:
+                reporter: Reporter, label: str | None = None) -> float:
     """``estimator.fit`` on ``dataset``'s train split, whatever the cache holds; returns the seconds it took.
 
     What ``fit`` does on a cache miss, and a training task on a worker (``train_tasks``) does.
     """
-    reporter.job_started(estimator.name, dataset.label, "fit", dataset.count(TRAIN_SPLIT, protocol, limit))
+    reporter.job_started(label or estimator.name, dataset.label, "fit", dataset.count(TRAIN_SPLIT, protocol, limit))
 
     def counted(pairs: Iterable[Pair]) -> Iterator[Pair]:
         for p in pairs:

@@ -85,9 +85,9 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
             result.trained_on = train.label
             on_worker = (trainings or train_tasks.Trainings()).fit_info(
                 estimator.name, fitting.fit_key(estimator, train, plan.protocol, plan.limit))
-            fit_info = {**fitting.fit(estimator, train, plan, reporter), **(on_worker or {})}
+            fit_info = {**fitting.fit(estimator, train, plan, reporter, result.label), **(on_worker or {})}
         total = dataset.count(TEST_SPLIT, plan.protocol, plan.limit)
-        reporter.job_started(entry.name, dataset.label, "estimate", total)
+        reporter.job_started(result.label, dataset.label, "estimate", total)
         clips = wants_clip(dataset, estimator.needs)
         if test_pairs is None or (clips and not getattr(test_pairs, "with_clip", False)):
             test_pairs = Stream(dataset, plan.protocol, plan.limit, clips)

@@ -4,7 +4,8 @@ On ``--executor local`` a job fits in the runner's process when its turn comes
 (``fitting.fit``), one after another, as always. On ``process`` and ``dask`` the runner first
 hands every training that a dataset's jobs need (each seed of each learned estimator whose
 fitted state is not in the cache) to the executor as tasks (``TrainTask``, run by
-``run_training``), so that a pool of two workers trains two seeds at once. A worker builds the
+``run_training``), so that a pool of two workers trains two seeds at once; a single training
+stays in process, where it has every thread. A worker builds the
 estimator from its factory and options as a shard task does, opens the train split, trains
 (``fitting.train_fresh``, one thread as every pool worker) and sends the fitted state's files
 back; the runner writes them into the cache in one rename (``cache.write_dir_atomically``), as
@@ -117,7 +118,8 @@ class Trainings:
 def train_all(specs: list[seeds.JobSpec], dataset: Dataset, dataset_factory: Callable[[str | None], Dataset],
               plan: RunPlan, executor: Executor, reporter: Reporter, train_dataset: Dataset | None = None
               ) -> Trainings:
-    """Every training the jobs ``specs`` on ``dataset`` need, as tasks on ``executor``; none in process.
+    """Every training the jobs ``specs`` on ``dataset`` need, as tasks on ``executor``; none in process,
+    and none when only one is needed.
 
     ``train_dataset``: ``--train-on``'s dataset (default: ``dataset``), opened on the workers
     from ``plan.train_on``. A job that cannot be set up, is skipped or finds its state cached
@@ -145,7 +147,7 @@ def train_all(specs: list[seeds.JobSpec], dataset: Dataset, dataset_factory: Cal
             recipe_factory, kwargs = setup.recipe
             tasks[(estimator.name, key)] = TrainTask(estimator.name, key, recipe_factory, kwargs, plan.device,
                                                      factory, arg, plan.protocol, plan.limit)
-    if not tasks:
+    if len(tasks) < 2:  # one training is faster here, on every thread, than on a one-thread worker
         return trainings
     reporter.job_started(f"{len(tasks)} training(s)", dataset.label, "fit", len(tasks))
     calls = [(key, run_training, (task,)) for key, task in tasks.items()]

@@ -284,8 +284,8 @@ def _ranked_rows(sources: Sequence[Source], dataset: str, jobs: list[tuple[str |
             if not members:
                 continue
             grouped |= {(tag, label) for label in group.jobs}
-            job = replace(members[0].job, timing=seeds.median_timing([m.job for m in members]))
-            row = Row(group.name + ("" if tag is None else f" ({tag})"), tag, job, group.scores, group.name,
+            first = replace(members[0].job, timing=seeds.median_timing([m.job for m in members]))
+            row = Row(group.name + ("" if tag is None else f" ({tag})"), tag, first, group.scores, group.name,
                       tuple(members))
             rows.append(replace(row, name=row.name + (" ‡" if row.raised else "")))
     rows += [Row(run_name(tag, job) + (" ‡" if job.raised_pairs else ""), tag, job, Scores.from_dict(job.metrics or {}),
