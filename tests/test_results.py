@@ -97,7 +97,7 @@ def test_run_json_is_rewritten_after_every_job(tmp_path):
     writer.finish("complete")
     doc = json.loads((out / "run.json").read_text())
     assert doc["status"] == "complete" and doc["finished"] >= doc["created"]
-    assert doc["schema_version"] == results.SCHEMA_VERSION and doc["hmbench_version"] == hmbench.__version__
+    assert doc["schema_version"] == 1 and doc["hmbench_version"] == hmbench.__version__  # no seeds: as before them
     assert writer.run_meta == doc
 
 

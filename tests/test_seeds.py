@@ -54,6 +54,7 @@ def test_each_seed_of_a_learned_estimator_is_its_own_job_and_training_and_the_ot
     assert status == "complete"
     meta = results.read_meta(tmp_path / "run")
     assert meta["seeds"] == [0, 1, 2] and meta["ensemble"] is True and meta["seed"] == 0
+    assert meta["schema_version"] == results.SCHEMA_VERSION == 2  # an hmbench that reads 1 refuses, not misreads
     jobs = _jobs(meta)
     assert list(jobs) == ["seeded-mean (seed 0)", "seeded-mean (seed 1)", "seeded-mean (seed 2)",
                           "seeded-mean (median of 3 seeds)", "zero"]
@@ -112,6 +113,7 @@ def test_a_one_seed_run_records_what_it_always_did_and_its_paired_comparisons(tm
     runner.run(plan)
     meta = results.read_meta(tmp_path / "run")
     assert "seeds" not in meta and "seed_groups" not in meta and "ensemble" not in meta
+    assert meta["schema_version"] == 1
     assert list(_jobs(meta)) == ["seeded-mean", "zero"]
     assert not any("seed" in j or "ensemble" in j for j in meta["results"])
     (comparison,) = meta["comparisons"]

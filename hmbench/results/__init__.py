@@ -3,8 +3,10 @@
 - ``store``: run.json and predictions.csv (``JobResult``, ``RunWriter``, ``load``, ``Run``);
   its public names are re-exported here, so ``hmbench.results.load(run_dir)`` reads a run;
   ``integrity``: a run folder checked against what its run.json records (``DamagedRun``).
-- ``metrics``: per-bin error, weighted mean error, MAE, bootstrap intervals.
-- ``leaderboard``: Markdown and terminal tables; ``figures``: PNG figures of runs;
+- ``metrics``: per-bin error, weighted mean error, MAE, bootstrap intervals; ``paired``:
+  paired comparisons of two estimators on the same pairs; ``seeds``: a run of several seeds.
+- ``board``: a leaderboard as data (``cells``: its cells' text), rendered by ``leaderboard``
+  (Markdown), ``terminal`` and ``exports``; ``figures``: PNG figures of runs;
   ``compare``: two runs side by side; ``predict_figure``: ``hmbench predict --plot``.
 
 Nothing here runs an estimator: this layer reads what the engine (``hmbench.engine``) wrote.

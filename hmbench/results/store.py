@@ -41,7 +41,11 @@ from hmbench.results.integrity import (DamagedRun, check_rows, owned_bytes, part
 from hmbench.results.metrics import Scores
 from hmbench.protocol import Protocol
 
-SCHEMA_VERSION = 1
+#: The newest run.json this hmbench reads and writes: 2 names a run of several seeds' jobs by their
+#: labels (``JobResult.label``), which an hmbench that reads only 1 would take for missing rows.
+SCHEMA_VERSION = 2
+#: What a run without ``seeds`` is written as: nothing in it needs more, so older hmbench read it.
+ONE_SEED_SCHEMA_VERSION = 1
 RUN_FILE = "run.json"
 PREDICTIONS_FILE = "predictions.csv"
 PREDICTION_COLUMNS = ("estimator", "dataset", "split", "pair_id", "dt_s", "truth_deg_s", "prediction_deg_s")
@@ -193,7 +197,7 @@ class RunWriter:
         header = pd.DataFrame(columns=list(CSV_COLUMNS)).to_csv(index=False).encode("utf-8")
         atomic_write_bytes(self.path / PREDICTIONS_FILE, header)
         self.meta: dict[str, Any] = {
-            "schema_version": SCHEMA_VERSION,
+            "schema_version": SCHEMA_VERSION if len(meta.get("seeds") or ()) > 1 else ONE_SEED_SCHEMA_VERSION,
             "hmbench_version": hmbench.__version__,
             "created": _now(),
             "finished": None,
