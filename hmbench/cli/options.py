@@ -40,8 +40,8 @@ SHARED = (
     Option("--limit", type=click.IntRange(min=1), default=None, metavar="N",
            help="at most N pairs per split: a quick run, whose WME leaves out the bins its pairs do not "
                 "reach (part of the trained state's cache key)"),
-    Option("--seed", type=int, default=None, show_default="0", metavar="N",
-           help="seed of the estimators' training (and of run's bootstrap intervals)"),
+    Option("--seed", type=int, default=None, metavar="N",  # None: not given, so --seeds may be
+           help="seed of the estimators' training (and of run's bootstrap intervals)  [default: 0]"),
     Option("--seeds", default=None, metavar="S1,S2,...",
            help="train and score each learned estimator once per seed (the leaderboard: their mean and spread, "
                 "and each seed); estimators that do not train run once; not with --seed"),

@@ -30,7 +30,7 @@ _TRAINING_FLAGS = ("--profile",)
 #: ``run``'s options that predict takes, in its own words where they mean something else here.
 _REWORDED = {
     "--limit": "at most N pairs per source (with --train-on: also the --limit the training used)",
-    "--seed": "seed of a learned estimator (with --train-on: the --seed the training used)",
+    "--seed": "seed of a learned estimator (with --train-on: the --seed the training used)  [default: 0]",
     "--frame-step": "Δt: frames between a pair's two frames",
     "--train-on": "for a learned estimator without --weights: the state `hmbench train NAME --datasets DATASET` "
                   "cached (trained first when there is none); give the same training options as then "

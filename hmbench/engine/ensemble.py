@@ -83,7 +83,7 @@ def ensemble_job(spec: JobSpec, dataset: str, jobs: Sequence[results.JobResult],
     name = spec.entry.name
     result = results.JobResult(name, dataset, plugin=spec.entry.plugin, ensemble={
         "seeds": list(spec.ensemble), "speed": SPEED, "direction": DIRECTION})
-    members = []
+    members: list[tuple[results.JobResult, pd.DataFrame]] = []
     for seed in spec.ensemble:
         job = next((j for j in reversed(jobs) if j.estimator == name and j.seed == seed and j.dataset == dataset
                     and j.ensemble is None), None)

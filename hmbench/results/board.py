@@ -296,7 +296,7 @@ def _ranked_rows(sources: Sequence[Source], dataset: str, jobs: list[tuple[str |
 def _with_next_diffs(sources: Sequence[Source], dataset: str, rows: list[Row]) -> list[Row]:
     """``rows`` with each one's paired comparison with the next row of the same run, where recorded."""
     recorded = {tag: comparisons_of(meta, dataset) for tag, meta in sources}
-    out = []
+    out: list[Row] = []
     for row, below in zip(rows, [*rows[1:], None]):
         diff = None if below is None or below.run != row.run else recorded[row.run].get((row.key, below.key))
         out.append(replace(row, next_diff=diff))
@@ -402,7 +402,7 @@ def _notes(protocol: Protocol, dataset: str, rows: list[Row], parallel: bool) ->
 def _seed_notes(sources: Sequence[Source], jobs: list[tuple[str | None, JobResult]], rows: list[Row],
                 paired: bool) -> list[Note]:
     """The notes of a board with seeds (groups, ensembles, estimators run once) and paired marks."""
-    notes = []
+    notes: list[Note] = []
     if any(r.members for r in rows):
         notes.append(Note(*seeds.seeds_note(next(m.get("seeds") for _, m in sources if seeds.is_multi_seed(m)))))
     if any(r.job.ensemble for r in rows):

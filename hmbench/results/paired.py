@@ -97,7 +97,7 @@ def compare_all(dataset: str, names: Sequence[str], errors: np.ndarray, truth_de
     index = bin_index(truth_deg, bin_edges_deg)
     wmes = [_wme(row, index, n_bins) for row in errors]
     draws = bootstrap_wmes(errors, index, n_bins, seed, n_boot)
-    out = []
+    out: list[PairedDiff] = []
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
             ci = (math.nan, math.nan)
@@ -151,42 +151,35 @@ def run_statistics(run: Run, seed: int, n_boot: int = PAIRED_RESAMPLES) -> dict[
     comparisons: list[dict[str, Any]] = []
     for dataset in dict.fromkeys(job.dataset for job in jobs):
         finished = [j for j in jobs if j.dataset == dataset and j.status == "ok" and j.metrics]
-        reference: tuple[list[str], np.ndarray] | None = None
-
-        def errors_of(job: JobResult) -> np.ndarray | None:
-            nonlocal reference
-            frame = frames.get((job.label, dataset))
-            if frame is None:
-                return None
-            ids, truth, errors = pair_errors(frame)
-            if reference is None:
-                reference = (ids, truth)
-                return errors
-            return aligned(reference[0], ids, errors)
-
+        rows_of = [(job, pair_errors(frame)) for job in finished
+                   if (frame := frames.get((job.label, dataset))) is not None]
+        if not rows_of:
+            continue
+        reference, truth = rows_of[0][1][0], rows_of[0][1][1]
+        # Each job's errors in the first job's pair order; None for a job of other pairs.
+        errors = {job.label: aligned(reference, ids, err) for job, (ids, _, err) in rows_of}
         names: list[str] = []
         rows: list[np.ndarray] = []
         members = seeds.seed_members(finished) if multi else {}
         for estimator, group in members.items():
-            member_errors = [errors_of(job) for job in group]
-            if reference is None or any(e is None for e in member_errors):
+            member_errors = [e for job in group if (e := errors.get(job.label)) is not None]
+            if len(member_errors) < len(group):
                 continue
-            mean_errors = np.mean(np.stack([e for e in member_errors if e is not None]), axis=0)
+            mean_errors = np.mean(np.stack(member_errors), axis=0)
             record = seeds.SeedGroup(dataset, estimator, seeds.mean_name(estimator, len(group)),
                                      tuple(int(j.seed or 0) for j in group), tuple(j.label for j in group),
-                                     _group_scores(group, reference[1], mean_errors, edges, seed, n_boot))
+                                     _group_scores(group, truth, mean_errors, edges, seed, n_boot))
             groups.append(record.to_json())
             names.append(record.name)
             rows.append(mean_errors)
         grouped = {job.label for group in members.values() for job in group}
         for job in finished:
-            errors = None if job.label in grouped else errors_of(job)
-            if errors is not None:
+            job_errors = errors.get(job.label)
+            if job.label not in grouped and job_errors is not None:
                 names.append(job.label)
-                rows.append(errors)
-        if reference is not None and len(rows) > 1:
-            diffs = compare_all(dataset, names, np.stack(rows), reference[1], edges, seed, n_boot)
-            comparisons += [d.to_json() for d in diffs]
+                rows.append(job_errors)
+        if len(rows) > 1:
+            comparisons += [d.to_json() for d in compare_all(dataset, names, np.stack(rows), truth, edges, seed, n_boot)]
     return {"seed_groups": groups, "comparisons": comparisons} if multi else {"comparisons": comparisons}
 
 

@@ -91,7 +91,7 @@ def plain(board: Board) -> str:
 
 def per_seed_lines(board: Board) -> list[str]:
     """The per-seed table in compact form: one line per seed group, each seed's WME (and MAE)."""
-    lines = []
+    lines: list[str] = []
     for row in board.rows:
         if row.members:
             seeds = ", ".join(f"{m.job.seed}: {fmt_1dp(m.scores.wme_deg)} ({fmt_mae(m.scores.mae_deg)})"
