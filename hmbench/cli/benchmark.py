@@ -49,6 +49,7 @@ def run(**params: Any) -> None:
       hmbench run -e zero,linreg,homography                  # the paper's baselines, synthetic lab
       hmbench run -e kornia-rotation -d synthetic:textured --out results/textured
       hmbench run --dry-run                                  # what `run` would train and run, and how long
+      hmbench run --seeds 0,1,2 --ensemble                   # each learned estimator from three seeds
       hmbench run --resume results/textured                  # finish an interrupted run
     """
     ctx = click.get_current_context()
@@ -185,12 +186,14 @@ def train(names: str, **params: Any) -> None:
 
     hmbench run (and predict --train-on) with the same datasets, protocol, --profile,
     --seed, --limit and training options then use the cached state instead of training.
+    With --seeds, each learned estimator trains once per seed (as run --seeds will).
     An interrupted training resumes from its last finished epoch.
 
     \b
     Examples:
       hmbench train vgg-flow,flownet-only                      # on the synthetic lab's train split
       hmbench train vgg-flow --datasets synthetic:varied --speed-loss log
+      hmbench train vgg-flow,flownet-only --seeds 0,1,2          # three seeds each, for run --seeds 0,1,2
     """
     from hmbench import plugins
     from hmbench.engine import fitting, preflight
@@ -209,13 +212,15 @@ def train(names: str, **params: Any) -> None:
     with progress() as bars:
         rows = fitting.train(plan, RichReporter(bars), checked)
     table = Table(title="hmbench train")
-    for col in ("estimator", "dataset", "status", "cache", "fit s", "fitted state"):
+    with_seeds = len(plan.seeds) > 1
+    for col in ("estimator", *(("seed",) if with_seeds else ()), "dataset", "status", "cache", "fit s", "fitted state"):
         table.add_column(col)
     for r in rows:
         status = {"ok": "[green]ok[/]", "skipped": "[yellow]skipped[/]"}.get(r["status"], "[red]failed[/]")
         detail = r.get("fitted_dir") or r.get("error") or ""
         fit_s = f"{r['fit_s']:.1f}" if "fit_s" in r else ""
-        table.add_row(r["estimator"], r["dataset"], status, r.get("fit_cache", ""), fit_s, Text(detail))
+        seed = (("–" if r.get("seed") is None else str(r["seed"]),) if with_seeds else ())
+        table.add_row(r["estimator"], *seed, r["dataset"], status, r.get("fit_cache", ""), fit_s, Text(detail))
     out.print(table)
     failed = [r for r in rows if r["status"] == "failed"]
     for r in failed:

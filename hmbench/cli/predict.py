@@ -30,13 +30,13 @@ _TRAINING_FLAGS = ("--profile",)
 #: ``run``'s options that predict takes, in its own words where they mean something else here.
 _REWORDED = {
     "--limit": "at most N pairs per source (with --train-on: also the --limit the training used)",
-    "--seed": "seed of a learned estimator (with --train-on: the --seed the training used)",
+    "--seed": "seed of a learned estimator (with --train-on: the --seed the training used)  [default: 0]",
     "--frame-step": "Δt: frames between a pair's two frames",
     "--train-on": "for a learned estimator without --weights: the state `hmbench train NAME --datasets DATASET` "
                   "cached (trained first when there is none); give the same training options as then "
                   "(--seed, --limit, --profile, --speed-loss, --natural-share, ...: see `hmbench train --help`)",
 }
-_FROM_SHARED = tuple(o for o in SHARED if "--datasets" not in o.flags)
+_FROM_SHARED = tuple(o for o in SHARED if not {"--datasets", "--seeds"} & set(o.flags))  # one model, one seed
 _FROM_RUN = tuple(o for o in RUN_ONLY if o.flags[0] in
                   ("--weights", "--batch-size", "--executor", "--workers", "--scheduler", "--retries", "--shard-size"))
 #: Where run trains by default: the example a learned estimator's error gives for --train-on.

@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from hmbench.dataset import PREDICT_SPLIT, TEST_SPLIT, TRAIN_SPLIT, Dataset, dataset_label
-from hmbench.engine import options
+from hmbench.engine import options, seeds
 from hmbench.engine.plan import RunPlan
 from hmbench.errors import HmbenchError
 from hmbench.protocol import Protocol
@@ -45,12 +45,15 @@ class Checked:
         datasets: every dataset of ``plan.datasets``, opened and checked, by label.
         train_dataset: ``--train-on``'s dataset, opened and checked (None without it).
         warnings: what could not be checked (an estimator that declares no options).
+        notices: what the user should know before anything trains (``seeds.notices``: the
+            estimators ``--seeds`` does not reach, which run once).
     """
 
     estimator_options: options.Options
     datasets: dict[str, Dataset] = field(default_factory=dict)
     train_dataset: Dataset | None = None
     warnings: list[str] = field(default_factory=list)
+    notices: list[str] = field(default_factory=list)
 
     def applied(self, plan: RunPlan) -> RunPlan:
         """``plan`` (as it is now: its ``out_dir`` may have been chosen since) with the checked options."""
@@ -71,8 +74,9 @@ def check(plan: RunPlan, command: str = "run", reporter: Reporter | None = None,
     Raises:
         HmbenchError: the first problem, naming the spec, the field and the fix.
     """
+    seeds.check_plan(plan)
     checked_options, warnings = options.check(plan.estimators, plan.estimator_options)
-    result = Checked(checked_options, warnings=warnings)
+    result = Checked(checked_options, warnings=warnings, notices=seeds.notices(plan, seeds.job_specs(plan)))
     for text in warnings:
         if reporter is not None:
             reporter.message(f"warning: {text}")

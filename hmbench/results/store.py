@@ -36,11 +36,16 @@ import pandas as pd
 import hmbench
 from hmbench.errors import HmbenchError
 from hmbench.files import atomic_write_bytes, atomic_write_json, atomic_write_text, json_safe  # noqa: F401 (re-exported)
-from hmbench.results.integrity import DamagedRun, check_rows, owned_bytes, part  # noqa: F401 (re-exported)
+from hmbench.results.integrity import (DamagedRun, check_rows, owned_bytes, part,  # noqa: F401 (re-exported)
+                                       row_name)
 from hmbench.results.metrics import Scores
 from hmbench.protocol import Protocol
 
-SCHEMA_VERSION = 1
+#: The newest run.json this hmbench reads and writes: 2 names a run of several seeds' jobs by their
+#: labels (``JobResult.label``), which an hmbench that reads only 1 would take for missing rows.
+SCHEMA_VERSION = 2
+#: What a run without ``seeds`` is written as: nothing in it needs more, so older hmbench read it.
+ONE_SEED_SCHEMA_VERSION = 1
 RUN_FILE = "run.json"
 PREDICTIONS_FILE = "predictions.csv"
 PREDICTION_COLUMNS = ("estimator", "dataset", "split", "pair_id", "dt_s", "truth_deg_s", "prediction_deg_s")
@@ -91,6 +96,12 @@ class JobResult:
         retryable: for a failed or interrupted job, whether running it again may help
             (``run --resume``): True for an interrupt, a lost worker or memory that ran out,
             False for bad input or a bug; None for other jobs and older runs.
+        seed: the training seed of one of a learned estimator's several seeds' jobs
+            (``--seeds``); None in a one-seed run (its seed is the run's ``seed``) and for
+            estimators that do not train from a seed, which run once.
+        ensemble: set for a seed ensemble's job (``--ensemble``), which trained nothing: its
+            prediction of each pair is the median of its seeds' (``seeds``, ``speed``,
+            ``direction``: how); None for every other job.
     """
 
     estimator: str
@@ -111,10 +122,18 @@ class JobResult:
     traceback: str | None = None
     input_frames: int | None = None
     retryable: bool | None = None
+    seed: int | None = None
+    ensemble: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.status not in JOB_STATUSES:
             raise ValueError(f"job status must be one of {', '.join(JOB_STATUSES)}, got {self.status!r}")
+
+    @property
+    def label(self) -> str:
+        """The job's name, unique in its run: the estimator, ``(seed N)`` for one of several seeds,
+        ``(median of K seeds)`` for an ensemble; its rows' ``estimator`` in predictions.csv."""
+        return row_name({"estimator": self.estimator, "seed": self.seed, "ensemble": self.ensemble})
 
     @property
     def wme_deg(self) -> float | None:
@@ -182,7 +201,7 @@ class RunWriter:
         header = pd.DataFrame(columns=list(CSV_COLUMNS)).to_csv(index=False).encode("utf-8")
         atomic_write_bytes(self.path / PREDICTIONS_FILE, header)
         self.meta: dict[str, Any] = {
-            "schema_version": SCHEMA_VERSION,
+            "schema_version": SCHEMA_VERSION if len(meta.get("seeds") or ()) > 1 else ONE_SEED_SCHEMA_VERSION,
             "hmbench_version": hmbench.__version__,
             "created": _now(),
             "finished": None,
@@ -280,7 +299,7 @@ class RunWriter:
             os.fsync(f.fileno())
         self.meta["predictions_bytes"] += len(rows)
         if "predictions_parts" in self.meta:  # absent in a resumed run an older hmbench wrote
-            self.meta["predictions_parts"].append(part(offset, rows, len(predictions), result.estimator,
+            self.meta["predictions_parts"].append(part(offset, rows, len(predictions), result.label,
                                                        result.dataset))
 
 
@@ -291,11 +310,13 @@ class Run:
     Attributes:
         path: the run directory.
         meta: the run.json document.
-        results: one row per job: ``estimator, dataset, status, error``, the scores
+        results: one row per job: ``estimator`` (the job's ``JobResult.label``, as in
+            predictions.csv), ``dataset, status, error``, the scores
             (``n, coverage, wme_deg, wme_ci95_lo_deg, wme_ci95_hi_deg, nonempty_bins,
             mae_deg, rmse_deg, pearson_r``; NaN for jobs without metrics) and the timing
             (``setup_s, fit_s, ms_per_pair`` (wall, median over batches),
-            ``ms_per_pair_cpu, pairs_per_s``).
+            ``ms_per_pair_cpu, pairs_per_s``), then ``seed`` (NaN but for one of several
+            seeds) and ``ensemble`` (whether it is a seed ensemble).
         per_bin: one row per job with metrics and bin: ``estimator, dataset, lo_deg,
             hi_deg, count, mae_deg, std_deg, overflow``; the overflow bin has ``hi_deg`` inf.
         predictions: predictions.csv.
@@ -380,17 +401,18 @@ def _read_run_json(path: Path) -> dict[str, Any]:
 
 def _result_columns() -> list[str]:
     return ["estimator", "dataset", "status", "error", "n", "coverage", "wme_deg", "wme_ci95_lo_deg",
-            "wme_ci95_hi_deg", "nonempty_bins", "mae_deg", "rmse_deg", "pearson_r", *_TIMING_COLUMNS]
+            "wme_ci95_hi_deg", "nonempty_bins", "mae_deg", "rmse_deg", "pearson_r", *_TIMING_COLUMNS, "seed",
+            "ensemble"]
 
 
 def _job_row(raw: Any, i: int, path: Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """One row of ``Run.results`` and the job's rows of ``Run.per_bin``."""
     job = JobResult.from_json(raw, f"{path}: results[{i}]")
-    row: dict[str, Any] = {"estimator": job.estimator, "dataset": job.dataset, "status": job.status,
-                           "error": job.error}
+    row: dict[str, Any] = {"estimator": job.label, "dataset": job.dataset, "status": job.status, "error": job.error,
+                           "seed": _number(job.seed), "ensemble": job.ensemble is not None}
     timing = job.timing or {}
     row.update({col: _number(timing.get(key)) for col, key in _TIMING_COLUMNS.items()})
-    where = f"{path}: results[{i}] ({job.estimator} on {job.dataset})"
+    where = f"{path}: results[{i}] ({job.label} on {job.dataset})"
     if job.metrics is None:
         if job.status == "ok":
             raise HmbenchError(f"{where} is ok but has no metrics", hint="re-run `hmbench run` for this directory")
@@ -403,7 +425,7 @@ def _job_row(raw: Any, i: int, path: Path) -> tuple[dict[str, Any], list[dict[st
     row.update(n=scores.n, coverage=scores.coverage, wme_deg=scores.wme_deg, wme_ci95_lo_deg=scores.wme_ci95_deg[0],
                wme_ci95_hi_deg=scores.wme_ci95_deg[1], nonempty_bins=scores.nonempty_bins, mae_deg=scores.mae_deg,
                rmse_deg=scores.rmse_deg, pearson_r=scores.pearson_r)
-    bins = [{"estimator": job.estimator, "dataset": job.dataset, "lo_deg": b.lo_deg, "hi_deg": b.hi_deg,
+    bins = [{"estimator": job.label, "dataset": job.dataset, "lo_deg": b.lo_deg, "hi_deg": b.hi_deg,
              "count": b.count, "mae_deg": b.mae_deg, "std_deg": b.std_deg, "overflow": overflow}
             for b, overflow in [*((b, False) for b in scores.per_bin), (scores.overflow, True)]]
     return row, bins
