@@ -27,8 +27,14 @@ import numpy as np
 from hmbench.errors import HmbenchError
 from hmbench_datasets.gopro.lens import camera_for
 from hmbench_datasets.gopro.settings import camera_query, read_settings
-from hmbench_datasets.gopro.telemetry import (IMU_TO_CAMERA, Telemetry, axis_order, channels_to_imu, has_telemetry,
-                                              read_telemetry)
+from hmbench_datasets.gopro.telemetry import (
+    IMU_TO_CAMERA,
+    Telemetry,
+    axis_order,
+    channels_to_imu,
+    has_telemetry,
+    read_telemetry,
+)
 from hmbench_datasets.recording.dataset import RecordingDataset
 from hmbench_datasets.recording.frames import VideoFrames
 from hmbench_datasets.recording.problems import fail

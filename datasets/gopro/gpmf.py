@@ -47,7 +47,7 @@ class Entry:
     struct_size: int
     repeat: int
     raw: bytes = b""
-    children: list["Entry"] = field(default_factory=list)
+    children: list[Entry] = field(default_factory=list)
 
     @property
     def nested(self) -> bool:
@@ -87,7 +87,7 @@ class Entry:
             return arr.astype(np.float64) / float(2 ** scale_bits)
         return arr.astype(np.float64 if dtype.kind == "f" else np.int64)
 
-    def find(self, key: str) -> "Entry | None":
+    def find(self, key: str) -> Entry | None:
         """The first direct child with this key."""
         return next((c for c in self.children if c.key == key), None)
 

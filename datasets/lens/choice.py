@@ -29,7 +29,7 @@ from hmbench.errors import HmbenchError
 from hmbench.pair import Camera
 from hmbench_datasets.lens import database
 from hmbench_datasets.lens.profile import LensProfile, read_profile
-from hmbench_datasets.lens.undistort import Undistorter, UndistortedFrames
+from hmbench_datasets.lens.undistort import UndistortedFrames, Undistorter
 from hmbench_datasets.recording.frames import FrameSource
 from hmbench_datasets.recording.intrinsics import camera_file, camera_json_beside
 from hmbench_datasets.recording.manifest import camera_kind, read_camera

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from hmbench_datasets.lens.profile import STANDARD
-from hmbench_datasets.lens.undistort import Undistorter, UndistortedFrames
+from hmbench_datasets.lens.undistort import UndistortedFrames, Undistorter
 from hmbench_datasets.neon.files import NeonFolder, read_times, scan
 from hmbench_datasets.neon.library import neon
 from hmbench_datasets.recording.frames import VideoFrames

@@ -47,7 +47,6 @@ def sync(path: Path, write: bool, force: bool, max_offset_s: float, start_s: flo
     from rich.console import Console
     from rich.table import Table
 
-    from hmbench.errors import HmbenchError
     from hmbench_datasets.recording.manifest import update_manifest
     from hmbench_datasets.recording.sync import estimate_offset
 

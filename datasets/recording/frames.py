@@ -183,7 +183,7 @@ class ImageFrames(FrameSource):
         self._open(t, files, line)
 
     @classmethod
-    def at_rate(cls, folder: str | Path, fps: float) -> "ImageFrames":
+    def at_rate(cls, folder: str | Path, fps: float) -> ImageFrames:
         """Every image file in ``folder`` (``IMAGE_SUFFIXES``), in name order, ``1 / fps`` s apart."""
         self = cls.__new__(cls)
         self.path = self.folder = Path(folder)

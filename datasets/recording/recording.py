@@ -78,7 +78,7 @@ class PairPlan:
     omega_rad_s: np.ndarray
     skipped: dict[str, int]
 
-    def select(self, keep: np.ndarray) -> "PairPlan":
+    def select(self, keep: np.ndarray) -> PairPlan:
         return PairPlan(self.i0[keep], self.i1[keep], self.t0_s[keep], self.t1_s[keep], self.truth_deg_s[keep],
                         self.omega_rad_s[keep], dict(self.skipped))
 

@@ -28,8 +28,7 @@ import numpy as np
 
 from hmbench_datasets.gopro.telemetry import IMU_TO_CAMERA, axis_order, channels_to_imu
 from hmbench_datasets.recording.problems import fail
-from hmbench_datasets.recording.rotations import (OrientationTrack, parse_axes, track_from_gyro,
-                                                  track_from_quaternions)
+from hmbench_datasets.recording.rotations import OrientationTrack, parse_axes, track_from_gyro, track_from_quaternions
 from hmbench_datasets.telemetry.library import Parsed
 
 #: ``v_camera = GYROFLOW_TO_CAMERA @ v_gyroflow`` (x right, y up, z back -> x right, y down, z forward).

@@ -21,9 +21,9 @@ from pathlib import Path
 from hmbench.dataset import PREDICT_SPLIT
 from hmbench.errors import HmbenchError
 from hmbench.protocol import Protocol
+from hmbench_datasets.lens.choice import choose
 from hmbench_datasets.recording.dataset import RecordingDataset
 from hmbench_datasets.recording.frames import IMAGE_SUFFIXES, FrameSource, ImageFrames, VideoFrames
-from hmbench_datasets.lens.choice import choose
 from hmbench_datasets.recording.recording import Recording
 
 FRAMES_CSV = "frames.csv"

@@ -98,7 +98,6 @@ def flow_difference_cmd(dataset_spec: str, profile: str, seed: int, limit: int |
     from hmbench.engine import fitting, runner
     from hmbench.errors import HmbenchError
     from hmbench.protocol import from_command_line
-
     from hmbench_estimators.cnn import flow_difference as fd
     from hmbench_estimators.cnn.flownet_estimators import FlowNetLast, FlowNetOnly
 

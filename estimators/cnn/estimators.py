@@ -40,7 +40,6 @@ from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.option_schema import EstimatorOption
 from hmbench.pair import Pair
-
 from hmbench_estimators.cnn import canonical, checkpoint, inputs, store, training
 from hmbench_estimators.cnn.models import VggSpeedNet, fused_for_inference
 from hmbench_estimators.cnn.profiles import DEFAULT_PROFILE, PROFILES, get_profile

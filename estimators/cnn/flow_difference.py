@@ -20,7 +20,6 @@ import numpy as np
 import torch
 
 from hmbench.pair import Pair
-
 from hmbench_estimators.cnn import inputs
 from hmbench_estimators.cnn.flownet import upsampled_flow_px
 from hmbench_estimators.cnn.models import fused_for_inference

@@ -56,7 +56,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from hmbench.errors import HmbenchError
-
 from hmbench_estimators.cnn.models import HIDDEN_UNITS, scaled_channels
 
 DIV_FLOW = 20.0

@@ -36,7 +36,6 @@ import torch
 from hmbench import cache
 from hmbench.errors import HmbenchError
 from hmbench.option_schema import EstimatorOption
-
 from hmbench_estimators.cnn import checkpoint, inputs, pretrain, store
 from hmbench_estimators.cnn.estimators import OPTIONS, VggEstimator
 from hmbench_estimators.cnn.flownet import FlowNetPlus, load_flownets_state
@@ -139,7 +138,7 @@ class FlowNetEstimator(VggEstimator):
                          f"(untrained {epe['untrained']:.3f}, DIS {epe['dis']:.3f})")
         return state
 
-    def _first_stage(self) -> "FlowNetLast":
+    def _first_stage(self) -> FlowNetLast:
         """The ``flownet-last`` that ``flownet-only`` starts from: this estimator's profile, seed,
         FlowNetS weights and every training option (``training_options``)."""
         return FlowNetLast(self.profile.name, seed=self.seed, flownet_weights=self.flownet_weights,

@@ -30,7 +30,6 @@ import torch
 
 from hmbench import flow
 from hmbench.pair import Pair
-
 from hmbench_estimators.cnn import canonical
 
 #: Flow is fed as pixels / FLOW_SCALE_PX (about +-3 for the speeds DIS can follow at 128x128).

@@ -39,7 +39,6 @@ from torch import nn
 
 from hmbench import cache, flow
 from hmbench.protocol import from_command_line
-
 from hmbench_estimators.cnn import checkpoint
 from hmbench_estimators.cnn.flownet import MULTISCALE_WEIGHTS, FlowNetS, endpoint_error_px, multiscale_epe
 from hmbench_estimators.cnn.inputs import IMAGE_MEAN

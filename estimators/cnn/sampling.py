@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import numpy as np
 
-
 #: Pairs at or above this speed (degrees per Δt; the benchmark's last bin edge) share one bin.
 TOP_DEG = 50.0
 

@@ -38,7 +38,6 @@ import numpy as np
 from hmbench import cache
 from hmbench.errors import HmbenchError
 from hmbench.pair import Pair
-
 from hmbench_estimators.cnn import canonical, inputs
 from hmbench_estimators.cnn.profiles import Profile
 from hmbench_estimators.cnn.sampling import speed_bins
@@ -127,7 +126,7 @@ class PairStore:
     # -- reading ---------------------------------------------------------------------------
 
     @classmethod
-    def open(cls, directory: Path) -> "PairStore":
+    def open(cls, directory: Path) -> PairStore:
         """Open a finished store read-only.
 
         Raises:
@@ -177,7 +176,7 @@ class PairStore:
         if self._temporary:
             shutil.rmtree(self.directory, ignore_errors=True)
 
-    def __enter__(self) -> "PairStore":
+    def __enter__(self) -> PairStore:
         return self
 
     def __exit__(self, *exc: object) -> None:

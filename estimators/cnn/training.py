@@ -33,7 +33,6 @@ import torch
 from torch import nn
 
 from hmbench.errors import HmbenchError
-
 from hmbench_estimators.cnn.profiles import Profile
 from hmbench_estimators.cnn.progress import TrainingProgress
 from hmbench_estimators.cnn.sampling import mixed_epoch, speed_bins, stream_weights
