@@ -19,7 +19,8 @@ def register_datasets(register):
     register("hmbench_datasets.gopro.dataset:GoProDataset", name="gopro",
              summary="GoPro MP4 files, truth from their embedded GPMF gyro (gopro:FILE_OR_DIR)")
     register("hmbench_datasets.aria.dataset:AriaDataset", name="aria",
-             summary="Project Aria VRS files (AEA, ADT, Ego-Exo4D, HOT3D, Nymeria); truth from MPS or the gyro (aria:FILE_OR_DIR)")
+             summary="Project Aria VRS files (AEA, ADT, Ego-Exo4D, HOT3D, Nymeria); "
+                     "truth from MPS or the gyro (aria:FILE_OR_DIR)")
     register("hmbench_datasets.neon.dataset:NeonDataset", name="neon",
              summary="Pupil Labs Neon eye-tracker recordings; truth from their IMU's gyro (neon:FOLDER)")
     register("hmbench_datasets.telemetry.dataset:TelemetryDataset", name="telemetry",

@@ -39,7 +39,8 @@ def register_estimators(register):
              summary="Paper baseline: ORB + RANSAC homography, rotation K^-1 H K projected onto SO(3)")
     register("hmbench_estimators.kornia_rotation:KorniaRotationEstimator", name="kornia-rotation",
              needs={"camera"},
-             summary="Robust rotation fit to DIS flow (RANSAC + Tukey IRLS on SO(3), torch/kornia); gives direction too")
+             summary="Robust rotation fit to DIS flow (RANSAC + Tukey IRLS on SO(3), torch/kornia); "
+                     "gives direction too")
     register("hmbench_estimators.kornia_rotation_clip:KorniaRotationClipEstimator", name="kornia-rotation-clip",
              needs={"camera", "clip"},
              summary="Clip track: kornia-rotation between consecutive frames, rotations composed over the clip")

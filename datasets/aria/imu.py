@@ -31,7 +31,8 @@ def rectified_gyro(imu_calibration: Any, raw_rad_s: np.ndarray) -> np.ndarray:
     return np.linalg.solve(M, (np.asarray(raw_rad_s, dtype=np.float64) - bias).T).T
 
 
-def gyro_track(path: Path, provider: Any, device_calibration: Any, R_device_camera: np.ndarray) -> tuple[OrientationTrack, dict]:
+def gyro_track(path: Path, provider: Any, device_calibration: Any,
+               R_device_camera: np.ndarray) -> tuple[OrientationTrack, dict]:
     """The right IMU's gyro as an orientation track, and what it was made of (for the config).
 
     Args:

@@ -5,8 +5,8 @@ Options as for ``recording`` (``train=``, ``test=``, ``train_fraction=``) plus
 ``lens=wide|medium|narrow|linear|superview`` (these default intrinsics and nothing else),
 ``lens_profile=FILE_OR_NAME|none`` (a Gyroflow lens profile; by default one is looked up from
 the file's model, lens mode and stabilisation, see docs/lens-profiles.md), ``truth=gyro`` (use
-GYRO even when the file has CORI/IORI image orientations), and ``intrinsics=FILE`` or ``hfov=DEG`` (intrinsics over all of
-these, as for ``recording``). ``hmbench predict FILE`` opens a GoPro file with telemetry as
+GYRO even when the file has CORI/IORI image orientations), and ``intrinsics=FILE`` or ``hfov=DEG``
+(intrinsics over all of these, as for ``recording``). ``hmbench predict FILE`` opens a GoPro file with telemetry as
 this dataset.
 
 Truth: from ``GYRO`` (integrated on SO(3)) for unstabilized clips. When the file carries

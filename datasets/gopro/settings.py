@@ -37,7 +37,7 @@ def read_settings(path: Path, payloads: int = 2) -> dict[str, str | float]:
         tracks = mp4.read_tracks(path)
         meta = next((t for t in tracks if t.sample_format == "gpmd"), None)
         if meta is not None:
-            for i, payload in mp4.read_samples(path, meta, range(min(payloads, meta.n))):
+            for _, payload in mp4.read_samples(path, meta, range(min(payloads, meta.n))):
                 try:
                     _walk(gpmf.parse(payload), found)
                 except gpmf.GPMFError:

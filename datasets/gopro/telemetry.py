@@ -104,10 +104,13 @@ class Telemetry:
 
     @property
     def duration_s(self) -> float:
-        return float(self.video_times_s[-1] + (self.video_times_s[1] - self.video_times_s[0])) if self.video_times_s.size > 1 else 0.0
+        if self.video_times_s.size <= 1:
+            return 0.0
+        return float(self.video_times_s[-1] + (self.video_times_s[1] - self.video_times_s[0]))
 
 
-def fit_sample_times(counts: np.ndarray, payload_start_s: np.ndarray, payload_end_s: np.ndarray) -> tuple[np.ndarray, float, float]:
+def fit_sample_times(counts: np.ndarray, payload_start_s: np.ndarray,
+                     payload_end_s: np.ndarray) -> tuple[np.ndarray, float, float]:
     """Sample times from per-payload sample counts and payload start times.
 
     Args:

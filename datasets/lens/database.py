@@ -67,7 +67,8 @@ class CameraQuery:
 
     def describe(self) -> str:
         return (f"{self.brand} {self.model}, lens mode {self.mode or 'unknown'}, stabilisation "
-                f"{self.stabilisation or 'unknown'}, {self.width}x{self.height}" + (f" at {self.fps:g} fps" if self.fps else ""))
+                f"{self.stabilisation or 'unknown'}, {self.width}x{self.height}"
+                + (f" at {self.fps:g} fps" if self.fps else ""))
 
 
 def normalise(text: str | None) -> str:
@@ -155,8 +156,10 @@ def candidates(query: CameraQuery) -> list[dict[str, Any]]:
             continue
         size = 0.0 if (row["width"], row["height"]) == (query.width, query.height) else \
             round(abs(math.log(row["width"] / query.width)), 3)
-        fps = round(abs(math.log(row["fps"] / query.fps)), 3) if query.fps > 0 and row["fps"] and row["fps"] > 0 else 9.0
-        ranked.append(((size > 0, mode_rank, stab_rank, size, fps, not row["official"], row["rms"] or 9.0, row["path"]), row))
+        fps_known = query.fps > 0 and row["fps"] and row["fps"] > 0
+        fps = round(abs(math.log(row["fps"] / query.fps)), 3) if fps_known else 9.0
+        rank = (size > 0, mode_rank, stab_rank, size, fps, not row["official"], row["rms"] or 9.0, row["path"])
+        ranked.append((rank, row))
     return [row for _, row in sorted(ranked, key=lambda item: item[0])]
 
 

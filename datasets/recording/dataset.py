@@ -108,7 +108,8 @@ class RecordingDataset(Dataset):
         if root.is_file() and root.name == MANIFEST:
             return [load_recording(root)]
         if not root.exists():
-            raise HmbenchError(f"{self.name}: {root} does not exist", hint="give a recording directory (with recording.json)")
+            raise HmbenchError(f"{self.name}: {root} does not exist",
+                               hint="give a recording directory (with recording.json)")
         if root.is_file():
             raise HmbenchError(f"{self.name}: {root} is a file, not a recording directory",
                                hint="a recording is a directory with recording.json; for a GoPro MP4 use gopro:FILE")

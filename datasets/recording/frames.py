@@ -196,7 +196,8 @@ class ImageFrames(FrameSource):
     def _open(self, t: np.ndarray, files: Sequence[str], line: np.ndarray | None) -> None:
         """Times (N,) s, file names relative to ``folder`` and their CSV lines (None: no CSV)."""
         if t.size < 2:
-            raise fail(self.path, f"lists {t.size} frame(s); a pair needs at least two", "list every frame, one per row")
+            raise fail(self.path, f"lists {t.size} frame(s); a pair needs at least two",
+                       "list every frame, one per row")
         self.times_s = t
         self.files = [self.folder / f for f in files]
         self.lines = line

@@ -116,7 +116,8 @@ def _read_json(path: Path, named_by: str) -> Any:
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise fail(path, f"is not valid JSON ({exc.msg}, column {exc.colno})", "fix the JSON syntax", line=exc.lineno) from None
+        raise fail(path, f"is not valid JSON ({exc.msg}, column {exc.colno})", "fix the JSON syntax",
+                   line=exc.lineno) from None
 
 
 def _file(root: Path, value: Any, key: str, where: Path) -> Path:
@@ -182,7 +183,8 @@ def load_manifest(path: str | Path, name: str | None = None) -> Manifest:
         m.camera_kind = camera_kind(camera_value, root)
     offset = raw.get("time_offset_s", 0.0)
     if not isinstance(offset, (int, float)) or isinstance(offset, bool) or not np.isfinite(offset):
-        raise fail(path, '"time_offset_s" must be a number of seconds', "t_video = t_sensor - time_offset_s; use 0 if in sync")
+        raise fail(path, '"time_offset_s" must be a number of seconds',
+                   "t_video = t_sensor - time_offset_s; use 0 if in sync")
     m.time_offset_s = float(offset)
     split = raw.get("split")
     if split is not None and split not in SPLITS:
@@ -190,7 +192,8 @@ def load_manifest(path: str | Path, name: str | None = None) -> Manifest:
     m.split = split
     source = raw.get("truth_source")
     if source is not None and (source not in ("gyro", "orientation") or source not in raw):
-        raise fail(path, f'"truth_source" is {source!r}', 'use "gyro" or "orientation", naming a sensor the manifest has')
+        raise fail(path, f'"truth_source" is {source!r}',
+                   'use "gyro" or "orientation", naming a sensor the manifest has')
     m.truth_source = source
     return m
 

@@ -245,7 +245,8 @@ def _timescale(fields: Fields) -> int:
 
 
 def _edit_start(fields: Fields, movie_timescale: int) -> tuple[int, float]:
-    """``elst``: media time (ticks) where the first non-empty edit starts, and the delay (s) of empty edits before it."""
+    """``elst``: media time (ticks) where the first non-empty edit starts, and the delay (s) of the
+    empty edits before it."""
     (n,) = fields.unpack(">I", 4, "entry count")
     # Entry: segment duration, media time, then a 4-byte media rate.
     fmt, step = (">Qq", 20) if fields.version() == 1 else (">Ii", 12)
@@ -259,7 +260,8 @@ def _edit_start(fields: Fields, movie_timescale: int) -> tuple[int, float]:
     return 0, delay_s
 
 
-def _chunk_of_sample(stsc: np.ndarray, n_chunks: int, count: int, where: str, stbl: str) -> tuple[np.ndarray, np.ndarray]:
+def _chunk_of_sample(stsc: np.ndarray, n_chunks: int, count: int, where: str,
+                     stbl: str) -> tuple[np.ndarray, np.ndarray]:
     """Map samples to chunks from ``stsc`` rows ``(first chunk, samples per chunk, description)``.
 
     Returns (count,) int64 chunk of each sample and (n_chunks,) int64 index of each chunk's
@@ -342,7 +344,10 @@ def _parse_track(buf: bytes, start: int, end: int, movie_timescale: int, where: 
     # Checked before the per-sample arrays exist, so a damaged uniform stsz count cannot allocate them.
     chunk_of_sample, first_in_chunk = _chunk_of_sample(stsc, chunk_offsets.size, count, where,
                                                        stsz.box.rsplit("/", 1)[0])
-    sizes = np.full(count, uniform, dtype=np.int64) if uniform else stsz.array(">u4", count, 12, f"{count} sample sizes")
+    if uniform:
+        sizes = np.full(count, uniform, dtype=np.int64)
+    else:
+        sizes = stsz.array(">u4", count, 12, f"{count} sample sizes")
     csum = np.concatenate([[0], np.cumsum(sizes)])
     offsets = chunk_offsets[chunk_of_sample] + csum[:count] - csum[first_in_chunk[chunk_of_sample]]
 

@@ -29,7 +29,8 @@ def _open_csv(path: Path, named_by: str) -> pd.DataFrame:
     except pd.errors.EmptyDataError:
         raise fail(path, "is empty", "write a header line and one row per sample") from None
     except pd.errors.ParserError as exc:
-        raise fail(path, f"is not valid CSV ({exc})", "every row needs the header's number of comma-separated fields") from None
+        raise fail(path, f"is not valid CSV ({exc})",
+                   "every row needs the header's number of comma-separated fields") from None
     except UnicodeDecodeError:
         raise fail(path, "is not a text file", "export the data as UTF-8 CSV") from None
     except OSError as exc:
@@ -38,7 +39,8 @@ def _open_csv(path: Path, named_by: str) -> pd.DataFrame:
     return frame
 
 
-def read_table(path: str | Path, columns: tuple[str, ...], *, named_by: str, text: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+def read_table(path: str | Path, columns: tuple[str, ...], *, named_by: str,
+               text: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     """Read a CSV with (at least) ``columns``, the first being the time ``t_s``.
 
     Args:
@@ -73,7 +75,8 @@ def read_table(path: str | Path, columns: tuple[str, ...], *, named_by: str, tex
             bad |= ~np.isfinite(values)
         data[c] = values
     if bad.all():
-        raise fail(path, f"no row has valid values in {', '.join(columns)}", "check the number format (a dot as the decimal mark)")
+        raise fail(path, f"no row has valid values in {', '.join(columns)}",
+                   "check the number format (a dot as the decimal mark)")
     if bad.any():
         warn(path, f"{int(bad.sum())} row(s) with missing, NaN or non-numeric values dropped ({lines(line[bad])})",
              "fill or delete those rows to silence this")

@@ -100,4 +100,5 @@ def parse(path: Path) -> Parsed:
                    "use a recording straight from a camera that logs its gyro (see docs/telemetry.md), or "
                    "hmbench predict, which needs no gyro")
     table = np.asarray(rows, dtype=np.float64)
-    return Parsed(path, brand, model, table[:, 0] * 1e-3, table[:, 1:], telemetry if isinstance(telemetry, list) else [])
+    groups = telemetry if isinstance(telemetry, list) else []
+    return Parsed(path, brand, model, table[:, 0] * 1e-3, table[:, 1:], groups)

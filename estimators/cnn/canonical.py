@@ -46,7 +46,8 @@ def check_camera_mode(mode: str) -> str:
     """
     if mode not in CAMERA_MODES:
         raise HmbenchError(f"unknown input_camera {mode!r}",
-                           hint=f"use one of {', '.join(CAMERA_MODES)} (--input-camera canonical, or --option NAME.input_camera=canonical)")
+                           hint=f"use one of {', '.join(CAMERA_MODES)} "
+                                "(--input-camera canonical, or --option NAME.input_camera=canonical)")
     return mode
 
 

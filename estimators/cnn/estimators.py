@@ -197,7 +197,8 @@ class VggEstimator(Estimator):
         if self._train_key is not None:
             kept = store.shared_store(train_pairs, self._train_key, self.profile, self.seed, camera=self.input_camera)
         else:
-            kept = store.temporary_store(train_pairs, self.layout.parts, self.profile, self.seed, camera=self.input_camera)
+            kept = store.temporary_store(train_pairs, self.layout.parts, self.profile, self.seed,
+                                         camera=self.input_camera)
         with kept:
             bin_deg = self.profile.bin_deg
             self.scale_deg_per_dt = max(bin_deg, math.ceil(kept.info["p999_deg_per_dt"] / bin_deg) * bin_deg)

@@ -267,7 +267,8 @@ def train(model: nn.Module, data: TrainingData, profile: Profile, scale_deg_per_
         for epoch in range(start, profile.epochs):
             t0 = time.perf_counter()
             epoch_rng = np.random.default_rng([seed, epoch])
-            order = train_idx[mixed_epoch(train_bins, profile.samples_per_bin, epoch_rng, natural_share, natural_counts)]
+            epoch_idx = mixed_epoch(train_bins, profile.samples_per_bin, epoch_rng, natural_share, natural_counts)
+            order = train_idx[epoch_idx]
             train_mode(model)
             loss_sum, seen = 0.0, 0
             for step in range(steps):
