@@ -7,11 +7,20 @@ telemetry-parser reads (1.5: below ``gopro``, above ``video``), ``video`` reads 
 footage (answers 1).
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import hmbench
+
+if TYPE_CHECKING:
+    import click
+
+    from hmbench.hookspecs import Register
 
 
 @hmbench.hookimpl
-def register_datasets(register):
+def register_datasets(register: Register) -> None:
     register("hmbench_datasets.synthetic.dataset:SyntheticDataset", name="synthetic",
              summary="Rendered head camera rotating in a lab with moving hands; exact truth and flow (default)")
     register("hmbench_datasets.recording.dataset:RecordingDataset", name="recording",
@@ -31,7 +40,7 @@ def register_datasets(register):
 
 
 @hmbench.hookimpl
-def register_commands(cli):
+def register_commands(cli: click.Group) -> None:
     from hmbench_datasets.recording.cli import sync
     from hmbench_datasets.synthetic.cli import export, inspect
 

@@ -86,5 +86,5 @@ class AriaDataset(RecordingDataset):
         out["options"] = dict(sorted({**out["options"],
                                       **({"camera": self.camera_choice} if self.camera_choice else {})}.items()))
         out["camera"] = camera_label(self.camera_choice)
-        out["truth_sources"] = sorted({r.track.source for r in self.recordings})
+        out["truth_sources"] = sorted({r.track.source for r in self.recordings if r.track is not None})
         return out

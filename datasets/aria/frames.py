@@ -6,7 +6,7 @@ before it: a shard of a distributed run reads only its own frames.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -69,7 +69,7 @@ class AriaFrames(FrameSource):
         pixels = image.to_numpy_array()
         return pixels if pixels.size else None
 
-    def iter_frames(self, indices: Sequence[int], width: int, height: int) -> Iterator[tuple[int, np.ndarray]]:
+    def iter_frames(self, indices: Iterable[int], width: int, height: int) -> Iterator[tuple[int, np.ndarray]]:
         """Yield ``(index, (height, width, 3) uint8 RGB)``, rectified, for the sorted ``indices``.
 
         Grey SLAM frames are repeated into three channels. A frame that cannot be decoded

@@ -32,7 +32,7 @@ def rectified_gyro(imu_calibration: Any, raw_rad_s: np.ndarray) -> np.ndarray:
 
 
 def gyro_track(path: Path, provider: Any, device_calibration: Any,
-               R_device_camera: np.ndarray) -> tuple[OrientationTrack, dict]:
+               R_device_camera: np.ndarray) -> tuple[OrientationTrack, dict[str, Any]]:
     """The right IMU's gyro as an orientation track, and what it was made of (for the config).
 
     Args:

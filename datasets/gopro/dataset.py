@@ -36,7 +36,7 @@ from hmbench_datasets.gopro.telemetry import (
     read_telemetry,
 )
 from hmbench_datasets.recording.dataset import RecordingDataset
-from hmbench_datasets.recording.frames import VideoFrames
+from hmbench_datasets.recording.frames import FrameSource, VideoFrames
 from hmbench_datasets.recording.problems import fail
 from hmbench_datasets.recording.recording import Recording
 from hmbench_datasets.recording.rotations import quat_multiply, track_from_gyro, track_from_quaternions
@@ -58,7 +58,7 @@ def load_gopro(path: Path, name: str, lens: str | None = None, truth: str | None
             without gyro, or orientation streams of the wrong shape.
     """
     telemetry: Telemetry = read_telemetry(path)
-    frames = VideoFrames(path)
+    frames: FrameSource = VideoFrames(path)
     streams = telemetry.streams
     gyro = streams.get("GYRO")
     if gyro is None or gyro.t_s.size < 2:
@@ -135,13 +135,14 @@ class GoProDataset(RecordingDataset):
     def _discover(self, root: Path) -> list[Recording]:
         lens, truth = self.opts.get("lens"), self.opts.get("truth")
         # A camera the user names describes the frames as stored: no profile then.
-        kw = {"lens_profile": self.opts.get("lens_profile"),
-              "profiles": not ({"intrinsics", "hfov"} & set(self.opts))}
+        lens_profile = self.opts.get("lens_profile")
+        profiles = not ({"intrinsics", "hfov"} & set(self.opts))
         if root.is_file():
-            return [load_gopro(root, root.stem, lens, truth, **kw)]
+            return [load_gopro(root, root.stem, lens, truth, lens_profile, profiles)]
         if not root.exists():
             raise HmbenchError(f"gopro: {root} does not exist", hint="give a GoPro MP4 file or a folder of them")
         files = sorted(p for p in root.rglob("*") if p.suffix in VIDEO_SUFFIXES and p.is_file())
         if not files:
             raise HmbenchError(f"gopro: no .MP4 files in {root}", hint="give a GoPro MP4 file or a folder of them")
-        return [load_gopro(p, p.relative_to(root).with_suffix("").as_posix(), lens, truth, **kw) for p in files]
+        return [load_gopro(p, p.relative_to(root).with_suffix("").as_posix(), lens, truth, lens_profile, profiles)
+                for p in files]

@@ -20,6 +20,7 @@ import subprocess
 import sys
 from collections import Counter
 from pathlib import Path
+from typing import Any
 
 from hmbench.errors import HmbenchError
 from hmbench_datasets.lens.database import COLUMNS, INDEX, profile_mode, stabilisation
@@ -33,9 +34,10 @@ def _round(value: float) -> float:
     return float(f"{value:.7g}")
 
 
-def build(checkout: Path) -> dict:
+def build(checkout: Path) -> dict[str, Any]:
     """The index of every usable profile below ``checkout`` (see the module docstring)."""
-    rows, skipped = [], Counter()
+    rows: list[list[Any]] = []
+    skipped: Counter[str] = Counter()
     files = sorted(p for p in checkout.rglob("*.json") if ".git" not in p.parts)
     for path in files:
         rel = path.relative_to(checkout).as_posix()
@@ -71,7 +73,7 @@ def _git(checkout: Path, *args: str) -> str | None:
         return None
 
 
-def write(index: dict, target: Path = INDEX) -> None:
+def write(index: dict[str, Any], target: Path = INDEX) -> None:
     """Write ``index`` gzipped (no name, mtime 0: the same database gives the same bytes)."""
     data = json.dumps(index, ensure_ascii=False, separators=(",", ":")).encode("utf-8")
     tmp = target.with_suffix(".tmp")

@@ -118,9 +118,10 @@ def _from_camera_json(path: Path, size: tuple[int, int]) -> LensChoice:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise fail(path, f"cannot be read as JSON ({exc})", "fix or remove the camera.json") from None
     if not (isinstance(value, dict) and value.get("lens_profile")):
-        camera, provenance = camera_file(path)
-        return LensChoice(None, camera, {**provenance, "lens_profile": None,
-                                         "lens_profile_why": f"{path.name} gives the camera of the stored frames"})
+        stored_camera, provenance = camera_file(path)
+        return LensChoice(None, stored_camera, {**provenance, "lens_profile": None,
+                                                "lens_profile_why": f"{path.name} gives the camera of the stored "
+                                                                    "frames"})
     name = value["lens_profile"]
     if not isinstance(name, str):
         raise fail(path, '"lens_profile" must be a profile\'s file or database name (a string)',

@@ -14,7 +14,7 @@ resizes to what the protocol asks, so estimators see a pinhole picture whose int
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 import cv2
@@ -105,7 +105,7 @@ class UndistortedFrames(FrameSource):
         self.times_s = source.times_s
         self.size = source.size
 
-    def iter_frames(self, indices: Sequence[int], width: int, height: int) -> Iterator[tuple[int, np.ndarray]]:
+    def iter_frames(self, indices: Iterable[int], width: int, height: int) -> Iterator[tuple[int, np.ndarray]]:
         w0, h0 = self.size
         for k, rgb in self.source.iter_frames(indices, w0, h0):
             flat = self.undistort(rgb)

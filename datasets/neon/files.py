@@ -43,12 +43,21 @@ class Part:
 
 
 @dataclass
+class ScenePart:
+    """A part with its scene video and the video's frame times: what ``scan`` keeps."""
+
+    number: int
+    video: Path
+    video_time: Path
+
+
+@dataclass
 class NeonFolder:
     """What ``scan`` found: the folder, its calibration and parts, IMU timestamps per part (int64 ns)."""
 
     path: Path
     calibration: Path
-    parts: dict[int, Part] = field(default_factory=dict)
+    parts: dict[int, ScenePart] = field(default_factory=dict)
     imu_times_ns: dict[int, np.ndarray] = field(default_factory=dict)
     imu_files: list[Path] = field(default_factory=list)
 
@@ -132,18 +141,17 @@ def scan(folder: Path) -> NeonFolder:
     out = NeonFolder(folder, calibration)
     for n, part in sorted(parts.items()):
         _check_imu(part, out)
-        if part.video is not None and part.video_time is None:
-            raise fail(part.video.with_suffix(".time"), "not found: the frame times of "
-                       f"{part.video.name} are in it", _FIX_COPY)
-        if part.video_time is not None and part.video is None:
-            if part.imu_raw is None:
-                warn(part.video_time, "has no scene video beside it", "that part is skipped")
-            continue
         if part.video is None:
-            if part.imu_raw is not None:
+            if part.video_time is not None:
+                if part.imu_raw is None:
+                    warn(part.video_time, "has no scene video beside it", "that part is skipped")
+            elif part.imu_raw is not None:
                 warn(folder, f"part {n} has IMU data ({part.imu_raw.name}) but no scene video", "that part is skipped")
             continue
-        out.parts[n] = part
+        if part.video_time is None:
+            raise fail(part.video.with_suffix(".time"), "not found: the frame times of "
+                       f"{part.video.name} are in it", _FIX_COPY)
+        out.parts[n] = ScenePart(n, part.video, part.video_time)
     if not out.imu_times_ns:
         raise fail(folder, "has no IMU files (extimu psN.raw and .time), so no truth",
                    "export the recording with its IMU data (native format)")
@@ -155,11 +163,12 @@ def scan(folder: Path) -> NeonFolder:
 
 def _check_imu(part: Part, out: NeonFolder) -> None:
     raw, time = part.imu_raw, part.imu_time
-    if raw is None and time is None:
+    if time is None:
+        if raw is not None:
+            raise fail(raw.with_suffix(".time"), f"not found: {raw.name} needs it", _FIX_COPY)
         return
-    if raw is None or time is None:
-        have, missing = (raw, "time") if time is None else (time, "raw")
-        raise fail(have.with_suffix(f".{missing}"), f"not found: {have.name} needs it", _FIX_COPY)
+    if raw is None:
+        raise fail(time.with_suffix(".raw"), f"not found: {time.name} needs it", _FIX_COPY)
     t = read_times(time)
     # The older extimu format is length-prefixed protobuf; the newer imu format is checked by
     # the library's reader (``recording.read_gyro`` compares its count with the timestamps).

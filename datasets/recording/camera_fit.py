@@ -14,7 +14,9 @@ says when the recording turns too little, or almost only about the optical axis.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -66,7 +68,7 @@ class FocalFit:
     curve_hfov_deg: np.ndarray
     curve_cost: np.ndarray
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         cam = self.camera
         return {"recording": self.name, "verdict": self.verdict,
                 "hfov_deg": None if cam is None else round(self.hfov_deg, 3),
@@ -168,7 +170,8 @@ def _pairs(rec: Recording, width: int, height: int, step: int, start_s: float, d
     return flows, rotations, considered
 
 
-def _golden_minimum(cost, grid: np.ndarray, values: np.ndarray, iterations: int = 30) -> float:
+def _golden_minimum(cost: Callable[[float], float], grid: np.ndarray, values: np.ndarray,
+                    iterations: int = 30) -> float:
     """The minimum of ``cost`` near the best grid point, by golden-section search between its neighbours."""
     k = int(np.nanargmin(values))
     lo, hi = float(grid[max(k - 1, 0)]), float(grid[min(k + 1, grid.size - 1)])
@@ -187,7 +190,7 @@ def _golden_minimum(cost, grid: np.ndarray, values: np.ndarray, iterations: int 
     return 0.5 * (lo + hi)
 
 
-def camera_json(fit: FocalFit) -> dict:
+def camera_json(fit: FocalFit) -> dict[str, Any]:
     """What ``--write`` stores: the intrinsics (pixels, at the frame size) and how they were made."""
     cam = fit.camera
     if cam is None:

@@ -4,8 +4,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
+
+if TYPE_CHECKING:  # imported where used, so that `hmbench --help` stays fast
+    from rich.console import Console
+
+    from hmbench_datasets.recording.camera_fit import FocalFit
+    from hmbench_datasets.recording.recording import Recording
+    from hmbench_datasets.recording.sync import SyncResult
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v")
 
@@ -100,7 +108,7 @@ def sync(path: Path, write: bool, force: bool, max_offset_s: float, start_s: flo
         Console().print(cams)
 
 
-def _open(path: Path, write: bool, fit_camera: bool) -> tuple[list, bool, str]:
+def _open(path: Path, write: bool, fit_camera: bool) -> tuple[list[Recording], bool, str]:
     """The recordings at ``path``, whether it is one video file, and its kind (``recording``,
     ``gopro``, ``telemetry``, ``neon``), refusing a ``--write`` with nothing to write to."""
     from hmbench.errors import HmbenchError
@@ -134,7 +142,8 @@ def _open(path: Path, write: bool, fit_camera: bool) -> tuple[list, bool, str]:
     return RecordingDataset(str(path)).recordings, False, "recording"
 
 
-def _fit_camera(rec, offset, pivot: str, start_s: float, duration_s: float, err):
+def _fit_camera(rec: Recording, offset: SyncResult, pivot: str, start_s: float, duration_s: float,
+                err: Console) -> FocalFit:
     """The focal length of ``rec`` at the clock offset just estimated (the current one if unreliable)."""
     from hmbench_datasets.recording.camera_fit import fit_focal_length
 
@@ -151,7 +160,7 @@ def _fit_camera(rec, offset, pivot: str, start_s: float, duration_s: float, err)
     return fit
 
 
-def _write_camera(rec, fit, video_file: Path | None, err) -> Path | None:
+def _write_camera(rec: Recording, fit: FocalFit, video_file: Path | None, err: Console) -> Path | None:
     """Store a fitted camera: NAME.camera.json beside a video file, camera.json in a recording."""
     from hmbench.results import atomic_write_json
     from hmbench_datasets.recording.camera_fit import camera_json

@@ -34,7 +34,7 @@ import numpy as np
 from hmbench.clip import Clip
 from hmbench.dataset import PREDICT_SPLIT, Dataset
 from hmbench.errors import HmbenchError
-from hmbench.pair import Pair
+from hmbench.pair import Camera, Pair
 from hmbench.protocol import Protocol
 from hmbench_datasets.recording.frames import ImageFrames
 from hmbench_datasets.recording.intrinsics import camera_at_frames, named_camera
@@ -91,8 +91,12 @@ class RecordingDataset(Dataset):
         self.skipped: dict[str, dict[str, int]] = {}
         self._warned: set[tuple[str, Protocol]] = set()
         have_camera = all(r.camera is not None for r in self.recordings)
-        self.provides = frozenset({"angular_velocity", "clip"} | ({"camera"} if have_camera else set()))
-        self.splits = tuple(s for s in SPLITS if self._in_split(s))
+        # hmbench.dataset.Dataset declares splits and provides ClassVar, but what a recording
+        # holds (its camera, its split names) decides them per instance: the ignores go when
+        # the base declares them as instance attributes with class defaults.
+        self.provides = frozenset(  # type: ignore[misc]
+            {"angular_velocity", "clip"} | ({"camera"} if have_camera else set()))
+        self.splits = tuple(s for s in SPLITS if self._in_split(s))  # type: ignore[misc]
         # A shard of image frames reads only its own files; a video is grabbed from its start.
         self.seekable = all(isinstance(r.frames, ImageFrames) for r in self.recordings)
 
@@ -199,7 +203,9 @@ class RecordingDataset(Dataset):
         """
         return self._stream(self._checked_plans(split, protocol), split, protocol, limit, with_clip)
 
-    def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int,
+    # The base takes ``**options`` (whatever its ``pairs`` takes); this one names its only option,
+    # so an unknown one is still a TypeError. The ignore goes when the base names ``with_clip``.
+    def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int,  # type: ignore[override]
                     with_clip: bool = False) -> Iterator[Pair]:
         """Pairs ``start`` to ``stop - 1`` of the split's planned pairs, reading only their frames.
 
@@ -270,7 +276,7 @@ class RecordingDataset(Dataset):
                 self.skipped[split]["truncated"] = self.skipped[split].get("truncated", 0) + (n - k)
 
     def _pair(self, rec: Recording, plan: PairPlan, k: int, first: np.ndarray, second: np.ndarray,
-              camera) -> Pair:
+              camera: Camera | None) -> Pair:
         i0, i1 = int(plan.i0[k]), int(plan.i1[k])
         t0, t1 = float(plan.t0_s[k]), float(plan.t1_s[k])
         known = bool(np.isfinite(plan.truth_deg_s[k]))  # False only in PREDICT_SPLIT

@@ -8,7 +8,8 @@ more memory than a second of it.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+import os
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +50,7 @@ class FrameSource:
     size: tuple[int, int]
     decoded_until: int | None = None
 
-    def iter_frames(self, indices: Sequence[int], width: int, height: int) -> Iterator[tuple[int, np.ndarray]]:
+    def iter_frames(self, indices: Iterable[int], width: int, height: int) -> Iterator[tuple[int, np.ndarray]]:
         """Yield ``(index, (height, width, 3) uint8 RGB)`` for the sorted ``indices``."""
         raise NotImplementedError
 
@@ -115,12 +116,13 @@ class VideoFrames(FrameSource):
         if times.size < 2:
             raise fail(self.path, f"has {times.size} frame(s); a pair needs at least two", "use a longer video")
         self.times_s = np.asarray(times, dtype=np.float64)
+        self._stat: os.stat_result | None
         try:
             self._stat = self.path.stat()
         except OSError:
             self._stat = None
 
-    def iter_frames(self, indices: Sequence[int], width: int, height: int) -> Iterator[tuple[int, np.ndarray]]:
+    def iter_frames(self, indices: Iterable[int], width: int, height: int) -> Iterator[tuple[int, np.ndarray]]:
         wanted = iter(sorted(set(int(i) for i in indices)))
         nxt = next(wanted, None)
         self.decoded_until = None
@@ -193,7 +195,7 @@ class ImageFrames(FrameSource):
         self._open(np.arange(len(files)) / float(fps), files, None)
         return self
 
-    def _open(self, t: np.ndarray, files: Sequence[str], line: np.ndarray | None) -> None:
+    def _open(self, t: np.ndarray, files: Iterable[str], line: np.ndarray | None) -> None:
         """Times (N,) s, file names relative to ``folder`` and their CSV lines (None: no CSV)."""
         if t.size < 2:
             raise fail(self.path, f"lists {t.size} frame(s); a pair needs at least two",
@@ -220,7 +222,7 @@ class ImageFrames(FrameSource):
                        "replace it, or delete its row (its pairs are then skipped)", line=self._line(k))
         return bgr
 
-    def iter_frames(self, indices: Sequence[int], width: int, height: int) -> Iterator[tuple[int, np.ndarray]]:
+    def iter_frames(self, indices: Iterable[int], width: int, height: int) -> Iterator[tuple[int, np.ndarray]]:
         self.decoded_until = None
         for k in sorted(set(int(i) for i in indices)):
             bgr = self._read(k)

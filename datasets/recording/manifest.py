@@ -94,7 +94,8 @@ def read_camera(value: Any, where: Path, root: Path) -> Camera:
     try:
         width, height = int(value["width"]), int(value["height"])
         if "fx" in value:
-            cam = Camera(fx=float(value["fx"]), fy=float(value.get("fy", value["fx"])), cx=float(value["cx"]),
+            fy = value["fy"] if "fy" in value else value["fx"]
+            cam = Camera(fx=float(value["fx"]), fy=float(fy), cx=float(value["cx"]),
                          cy=float(value["cy"]), width=width, height=height)
         else:
             cam = Camera.from_fov(width, height, float(value["hfov_deg"]))

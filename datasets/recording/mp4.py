@@ -18,9 +18,10 @@ counts are checked before arrays are sized by them. A file cut inside its media 
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -123,7 +124,8 @@ def _box_header(head: bytes, off: int, end: int) -> tuple[bytes, int, int] | Non
     return typ, 8, size
 
 
-def _iter_boxes(buf: bytes, start: int, end: int, where: str, parent: str, base: int = 0):
+def _iter_boxes(buf: bytes, start: int, end: int, where: str, parent: str,
+                base: int = 0) -> Iterator[tuple[bytes, int, int]]:
     """Yield ``(type, payload start, payload size)`` for the boxes in ``buf[start:end]``.
 
     ``parent`` names the enclosing box and ``base`` is the file offset of ``buf[0]``, both for
@@ -165,7 +167,7 @@ class Fields:
             raise HmbenchError(f"{self.where}: box '{self.box}' is {len(self.data)} bytes, too short for its "
                                f"{what} ({offset + nbytes} bytes needed)", hint=DAMAGED_HINT)
 
-    def unpack(self, fmt: str, offset: int, what: str) -> tuple:
+    def unpack(self, fmt: str, offset: int, what: str) -> tuple[Any, ...]:
         """``struct.unpack_from(fmt)`` at byte ``offset`` of the payload."""
         self.need(offset, struct.calcsize(fmt), what)
         return struct.unpack_from(fmt, self.data, offset)
@@ -392,7 +394,8 @@ def _read_moov(path: Path) -> tuple[bytes, int, int]:
         f.seek(moov.start)
         # A box whose size is unknown (its header is cut) may have reached anywhere.
         ends = [b.end for b in boxes]
-        return f.read(moov.size), moov.start, (2**63 - 1 if None in ends else max(ends))
+        known_ends = [end for end in ends if end is not None]
+        return f.read(moov.size), moov.start, (2**63 - 1 if len(known_ends) < len(ends) else max(known_ends))
 
 
 def _why_no_moov(boxes: list[Box], file_size: int) -> str:
@@ -448,7 +451,7 @@ def read_udta(path: str | Path) -> dict[str, bytes]:
     return out
 
 
-def read_samples(path: str | Path, track: Track, indices=None):
+def read_samples(path: str | Path, track: Track, indices: Iterable[int] | None = None) -> Iterator[tuple[int, bytes]]:
     """Yield ``(index, bytes)`` for the samples of ``track`` (all, or ``indices``), reading lazily.
 
     A sample that lies beyond the end of the file (truncated recording) ends the iteration.

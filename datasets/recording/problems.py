@@ -8,6 +8,7 @@ logger, which prints them on stderr as one line each even when logging is not co
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
 from pathlib import Path
 
 from hmbench.errors import HmbenchError
@@ -34,7 +35,7 @@ def note(message: str) -> None:
     log.warning("warning: %s", message)
 
 
-def lines(rows, limit: int = 5) -> str:
+def lines(rows: Iterable[int], limit: int = 5) -> str:
     """``"lines 3, 8, 9 and 4 more"`` for a sequence of line numbers."""
     rows = [int(r) for r in rows]
     head = ", ".join(str(r) for r in rows[:limit])

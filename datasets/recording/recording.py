@@ -107,7 +107,7 @@ def plan_pairs(rec: Recording, frame_step: int, stride: int, every: bool = False
     keep = np.ones(i0.size, dtype=bool) if every else known
     i0, i1, t0, t1, known = i0[keep], i1[keep], t0[keep], t1[keep], known[keep]
     rotvec = np.full((i0.size, 3), np.nan)
-    if known.any():
+    if rec.track is not None and known.any():  # without a track nothing is known
         rotvec[known] = rec.track.relative_rotvec(t0[known], t1[known])
     dt = t1 - t0
     omega = rotvec / dt[:, None]
@@ -137,9 +137,13 @@ def load_recording(manifest_path: str | Path, name: str | None = None) -> Record
     if m.video is not None:
         frames: FrameSource = VideoFrames(m.video, f'"video" {named}')
     else:
+        # load_manifest sets both when there is no video
+        assert m.frames_times is not None and m.frames_dir is not None
         frames = ImageFrames(m.frames_times, m.frames_dir, f'"frames" {named}')
     source = m.truth_source or ("gyro" if m.gyro is not None else "orientation")
     spec = m.gyro if source == "gyro" else m.orientation
+    if spec is None:  # load_manifest refuses a manifest without the sensor truth_source names
+        raise fail(m.path, f'names no "{source}" sensor', f'add "{source}": {{"file": "{source}.csv"}}')
     if source == "gyro":
         t, w, _ = read_gyro(spec.file, f'"gyro" {named}')
         if t.size < 2:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -109,7 +110,7 @@ class SyncResult:
     offsets_s: np.ndarray
     curve: np.ndarray
 
-    def to_dict(self) -> dict:
+    def to_dict(self) -> dict[str, Any]:
         return {"recording": self.name, "offset_s": round(float(self.offset_s), 4),
                 "current_offset_s": float(self.current_offset_s), "correlation": round(float(self.correlation), 3),
                 "margin": round(float(self.margin), 3), "verdict": self.verdict, "pairs": int(self.pairs)}
@@ -125,16 +126,19 @@ def _pearson(a: np.ndarray, b: np.ndarray) -> float:
 def correlation_curve(rec: Recording, t0_s: np.ndarray, t1_s: np.ndarray, speed_rad_s: np.ndarray,
                       offsets_s: np.ndarray) -> np.ndarray:
     """Pearson r between image and sensor speeds for each candidate total offset (NaN where too few pairs)."""
+    track = rec.track
+    if track is None:
+        raise ValueError(f"{rec.name} has no sensor track to align the video with")
     dt = t1_s - t0_s
     out = np.full(offsets_s.size, np.nan)
     for k, off in enumerate(offsets_s):
         shift = off - rec.time_offset_s  # the track is on the clock of the current offset
         a, b = t0_s + shift, t1_s + shift
-        seg0, seg1 = rec.track.segment(a), rec.track.segment(b)
+        seg0, seg1 = track.segment(a), track.segment(b)
         ok = (seg0 >= 0) & (seg0 == seg1)
         if ok.sum() < max(10, 0.5 * ok.size):
             continue
-        sensor = np.linalg.norm(rec.track.relative_rotvec(a[ok], b[ok]), axis=1) / dt[ok]
+        sensor = np.linalg.norm(track.relative_rotvec(a[ok], b[ok]), axis=1) / dt[ok]
         out[k] = _pearson(speed_rad_s[ok], sensor)
     return out
 

@@ -30,7 +30,7 @@ from hmbench_datasets.gopro.telemetry import has_telemetry
 from hmbench_datasets.lens import database
 from hmbench_datasets.lens.choice import LensChoice, choose, resolve, with_profile
 from hmbench_datasets.recording.dataset import RecordingDataset
-from hmbench_datasets.recording.frames import VideoFrames
+from hmbench_datasets.recording.frames import FrameSource, VideoFrames
 from hmbench_datasets.recording.recording import Recording
 from hmbench_datasets.telemetry.library import Parsed, library, parse
 from hmbench_datasets.telemetry.motion import camera_axes, gopro_settings, truth_track
@@ -46,7 +46,7 @@ def load_telemetry(path: Path, name: str, opts: dict[str, str]) -> Recording:
             footage without an image orientation, a bad option.
     """
     parsed = parse(path)
-    frames = VideoFrames(path, "the dataset path")
+    frames: FrameSource = VideoFrames(path, "the dataset path")
     axes, axes_from = camera_axes(parsed, opts.get("axes"))
     offset = _offset(opts.get("time_offset_s"))
     truth = opts.get("truth")
@@ -66,7 +66,7 @@ def load_telemetry(path: Path, name: str, opts: dict[str, str]) -> Recording:
     return Recording(name=name, frames=frames, track=track, camera=camera, time_offset_s=offset, info=info)
 
 
-def lens_choice(parsed: Parsed, path: Path, frames: VideoFrames, named: str | None) -> LensChoice:
+def lens_choice(parsed: Parsed, path: Path, frames: FrameSource, named: str | None) -> LensChoice:
     """The lens of a parsed video: a named profile, a camera.json, the profile the file names (a
     ``.gcsv``'s ``lensprofile``), the database by its model and settings; for a GoPro the lens
     default of its mode last."""

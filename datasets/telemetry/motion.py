@@ -92,7 +92,8 @@ def image_quaternions(parsed: Parsed) -> tuple[np.ndarray, np.ndarray] | None:
     return t_s[order][keep], quats[order][keep]
 
 
-def truth_track(parsed: Parsed, axes: np.ndarray, offset_s: float, use_gyro: bool) -> tuple[OrientationTrack, dict]:
+def truth_track(parsed: Parsed, axes: np.ndarray, offset_s: float,
+                use_gyro: bool) -> tuple[OrientationTrack, dict[str, Any]]:
     """The orientation track on the video clock (``t_video = t_parser - offset_s``) and its description.
 
     Raises:

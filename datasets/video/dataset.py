@@ -24,7 +24,7 @@ from hmbench.protocol import Protocol
 from hmbench_datasets.lens.choice import choose
 from hmbench_datasets.recording.dataset import RecordingDataset
 from hmbench_datasets.recording.frames import IMAGE_SUFFIXES, FrameSource, ImageFrames, VideoFrames
-from hmbench_datasets.recording.recording import Recording
+from hmbench_datasets.recording.recording import PairPlan, Recording
 
 FRAMES_CSV = "frames.csv"
 #: Files the generic video reader leaves alone: they are not pictures (a misnamed argument
@@ -54,8 +54,12 @@ class VideoDataset(RecordingDataset):
 
     def __init__(self, arg: str | None = None) -> None:
         super().__init__(arg)
-        self.splits = ()  # nothing to score or train on
-        self.provides = frozenset({"clip"} | ({"camera"} if self.recordings[0].camera is not None else set()))
+        # hmbench.dataset.Dataset declares splits and provides ClassVar, but what a recording
+        # holds (its camera, its split names) decides them per instance: the ignores go when
+        # the base declares them as instance attributes with class defaults.
+        self.splits = ()  # type: ignore[misc]  # nothing to score or train on
+        self.provides = frozenset(  # type: ignore[misc]
+            {"clip"} | ({"camera"} if self.recordings[0].camera is not None else set()))
 
     def _discover(self, root: Path) -> list[Recording]:
         frames = self._frames(root)
@@ -90,7 +94,7 @@ class VideoDataset(RecordingDataset):
             raise HmbenchError(f"video: {root} does not exist", hint="give a video file or a folder of frames")
         return VideoFrames(root, "the path given")
 
-    def _plans(self, split: str, protocol: Protocol):
+    def _plans(self, split: str, protocol: Protocol) -> list[tuple[Recording, PairPlan]]:
         if split != PREDICT_SPLIT:
             raise HmbenchError(f"{self.label} has no ground truth, so no {split} split to score or train on",
                                hint=f"predict its head speed: hmbench predict {self.root}")
