@@ -124,8 +124,8 @@ class HomographyEstimator(Estimator):
         matches = matcher.match(d1, d2)
         if len(matches) < self.min_matches:
             return None
-        p1 = np.float32([k1[m.queryIdx].pt for m in matches])
-        p2 = np.float32([k2[m.trainIdx].pt for m in matches])
+        p1 = np.array([k1[m.queryIdx].pt for m in matches], dtype=np.float32)
+        p2 = np.array([k2[m.trainIdx].pt for m in matches], dtype=np.float32)
         H, inliers = cv2.findHomography(p1, p2, cv2.RANSAC, self.ransac_reproj_px)
         if H is None or inliers is None or int(inliers.sum()) < self.min_inliers:
             return None

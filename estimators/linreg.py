@@ -111,13 +111,14 @@ class LinearRegressionEstimator(Estimator):
         Raises:
             HmbenchError: the estimator has not been fitted.
         """
-        if not self.fitted:
+        slope, intercept = self.slope_deg_per_px, self.intercept_deg  # set together (fit, set_state)
+        if slope is None or intercept is None:
             raise HmbenchError("linreg has not been fitted",
                                hint="call fit() on a train split or set_state() with a saved state first "
                                     "(hmbench run does this for you)")
         if len(pairs) == 0:
             return np.zeros(0, dtype=np.float64)
-        deg_per_dt = self.slope_deg_per_px * self.modes_px(pairs).astype(np.float64) + self.intercept_deg
+        deg_per_dt = slope * self.modes_px(pairs).astype(np.float64) + intercept
         dt_s = np.array([p.dt for p in pairs], dtype=np.float64)
         return np.maximum(deg_per_dt, 0.0) / dt_s
 

@@ -3,7 +3,16 @@
 Targets are lazy ``"module:attr"`` strings so that ``hmbench list`` imports nothing heavy.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import hmbench
+
+if TYPE_CHECKING:
+    import click
+
+    from hmbench.hookspecs import Register, RegisterRunOption
 
 #: The paper's learned estimators: (target, name, summary); they need nothing of a dataset.
 LEARNED = (
@@ -29,7 +38,7 @@ LEARNED = (
 
 
 @hmbench.hookimpl
-def register_estimators(register):
+def register_estimators(register: Register) -> None:
     register("hmbench_estimators.zero:ZeroEstimator", name="zero",
              needs=set(), summary="Always 0 deg/s: the trivial estimator the paper's metric exposes")
     register("hmbench_estimators.linreg:LinearRegressionEstimator", name="linreg", aliases=("linear-regression",),
@@ -49,7 +58,7 @@ def register_estimators(register):
 
 
 @hmbench.hookimpl
-def register_run_options(register):
+def register_run_options(register: RegisterRunOption) -> None:
     register("--flownet-weights", "flownet_weights", metavar="PATH", path=True, training=True,
              help="FlowNetS weights (a state dict, see hmbench_estimators.cnn.flownet) for the flownet-* "
                   "estimators instead of hmbench's own pretraining")
@@ -66,7 +75,7 @@ def register_run_options(register):
 
 
 @hmbench.hookimpl
-def register_commands(cli):
+def register_commands(cli: click.Group) -> None:
     from hmbench_estimators.cnn.cli import figure, pretrain
 
     cli.add_command(pretrain)

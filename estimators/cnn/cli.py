@@ -95,16 +95,16 @@ def flow_difference_cmd(dataset_spec: str, profile: str, seed: int, limit: int |
       hmbench figure flow-difference --limit 2000 --out figures/flow-difference.png
     """
     from hmbench import cache, plugins
-    from hmbench.engine import fitting, runner
+    from hmbench.engine import fitting, plan
     from hmbench.errors import HmbenchError
     from hmbench.protocol import from_command_line
     from hmbench_estimators.cnn import flow_difference as fd
-    from hmbench_estimators.cnn.flownet_estimators import FlowNetLast, FlowNetOnly
+    from hmbench_estimators.cnn.flownet_estimators import FlowNetEstimator, FlowNetLast, FlowNetOnly
 
     protocol = from_command_line(frame_step, resolution)
-    (name, arg), = runner.parse_dataset_specs(dataset_spec)
+    (name, arg), = plan.parse_dataset_specs(dataset_spec)
     dataset = plugins.dataset_registry().get(name).load()(arg)
-    models = []
+    trained: list[FlowNetEstimator] = []
     for cls in (FlowNetOnly, FlowNetLast):
         est = cls(profile=profile, seed=seed)
         directory = cache.fitted_dir(est.name, fitting.fit_key(est, dataset, protocol, train_limit))
@@ -113,9 +113,10 @@ def flow_difference_cmd(dataset_spec: str, profile: str, seed: int, limit: int |
                                hint=f"run: hmbench train flownet-last,flownet-only --datasets {dataset_spec} "
                                     f"--profile {profile} --seed {seed}")
         est.load_fitted(directory)
-        models.append(est)
-    result = fd.flow_difference(models[0].model, models[1].model, dataset.pairs("test", protocol, limit),
-                                models[0].profile.input_px)
+        trained.append(est)
+    only, last = trained[0].model, trained[1].model
+    assert only is not None and last is not None  # load_fitted set them, or raised
+    result = fd.flow_difference(only, last, dataset.pairs("test", protocol, limit), trained[0].profile.input_px)
     share, hands = result["suppressed_on_hands"], result["hand_area_share"]
     caption = (f"{dataset.label}, {result['pairs']} test pairs" +
                (f"; suppressed on hands {share:.0%} (hand area {hands:.0%})" if share is not None else ""))

@@ -40,6 +40,7 @@ from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.option_schema import EstimatorOption
 from hmbench.pair import Pair
+from hmbench.reporter import Reporter
 from hmbench_estimators.cnn import canonical, checkpoint, inputs, store, training
 from hmbench_estimators.cnn.models import VggSpeedNet, fused_for_inference
 from hmbench_estimators.cnn.profiles import DEFAULT_PROFILE, PROFILES, get_profile
@@ -48,7 +49,7 @@ from hmbench_estimators.paper_table1 import TABLE1
 
 CHECKPOINT_FILE = "model.pt"
 #: The options of the five (and, with ``flownet_weights``, of the FlowNet+ four): the constructor's keywords.
-OPTIONS = (
+OPTIONS: tuple[EstimatorOption, ...] = (
     EstimatorOption("profile", DEFAULT_PROFILE, "training profile (--profile): network width, epochs, pairs "
                     "per bin", type="str", choices=tuple(PROFILES)),
     EstimatorOption("weights", None, "a checkpoint to use instead of training (--weights)", type="path",
@@ -110,7 +111,7 @@ class VggEstimator(Estimator):
             self.config["natural_share"] = self.natural_share
         self.seed = int(seed)
         self.weights_path = None if weights is None else Path(weights)
-        self.model: VggSpeedNet | None = None
+        self.model: torch.nn.Module | None = None
         self.scale_deg_per_dt: float | None = None
         self.training_summary: dict[str, Any] = {}
         self._progress: TrainingProgress | None = None
@@ -148,7 +149,7 @@ class VggEstimator(Estimator):
             info["weights_sha256"] = self._weights_sha256
         return info
 
-    def prepare_fit(self, reporter: Any, dataset_label: str, train_key: str | None = None) -> None:
+    def prepare_fit(self, reporter: Reporter, dataset_label: str, train_key: str | None = None) -> None:
         """Called by ``hmbench.engine.fitting`` before ``fit``: show progress through the run's reporter,
         and ``train_key`` names the train split, so its kept pairs can be shared (see ``store``)."""
         self._progress = ReporterProgress(reporter, self.name, dataset_label)
@@ -156,8 +157,9 @@ class VggEstimator(Estimator):
 
     # -- the network ---------------------------------------------------------------------
 
-    def build_model(self) -> VggSpeedNet:
-        """A freshly initialised network for this estimator's layout and profile."""
+    def build_model(self) -> torch.nn.Module:
+        """A freshly initialised network for this estimator's layout and profile (a ``VggSpeedNet``;
+        FlowNet⁺ for the FlowNet estimators)."""
         streams = self.layout.part_channels if self.late_fusion else (self.layout.channels,)
         return VggSpeedNet(streams, width=self.profile.width, input_px=self.profile.input_px)
 
@@ -169,7 +171,7 @@ class VggEstimator(Estimator):
 
     def _meta(self) -> dict[str, Any]:
         model = self.model
-        assert model is not None
+        assert isinstance(model, VggSpeedNet)  # trained or loaded: build_model's network
         return {"architecture": self.name, "layout": self.layout.name, "profile": self.profile.to_dict(),
                 "network": {"base": "vgg-a-bn", "streams": list(model.streams), "width": self.profile.width,
                             "input_px": model.input_px},
@@ -224,13 +226,15 @@ class VggEstimator(Estimator):
         """``training.train`` on the kept pairs, resumable under a key of this estimator and the
         data; ``train_options`` go to ``training.train`` (``trainable``, ``learning_rate_factor``).
         Trains ``model`` in place."""
+        scale = self.scale_deg_per_dt
+        assert scale is not None  # fit sets it from the kept pairs before any training
         data = training.TrainingData(deg_per_dt=kept.deg_per_dt, is_val=kept.is_val,
                                      inputs=lambda idx: inputs.to_tensor(kept.raw(idx, self.layout.parts),
                                                                          self.layout))
         key = cache.cache_key({"estimator": self.describe(), "data": kept.digest(),
                                "scale": self.scale_deg_per_dt})
         resume = cache.cache_dir() / "cnn-training" / self.name / key / "resume.pt"
-        result = training.train(model, data, self.profile, self.scale_deg_per_dt, device=str(device),
+        result = training.train(model, data, self.profile, scale, device=str(device),
                                 seed=self.seed, progress=progress, resume_path=resume, loss=self.speed_loss,
                                 natural_share=self.natural_share, stream_bin_counts=kept.info["bin_counts"],
                                 **train_options)

@@ -21,13 +21,13 @@ import torch
 
 from hmbench.pair import Pair
 from hmbench_estimators.cnn import inputs
-from hmbench_estimators.cnn.flownet import upsampled_flow_px
+from hmbench_estimators.cnn.flownet import FlowNetPlus, upsampled_flow_px
 from hmbench_estimators.cnn.models import fused_for_inference
 
 SUPPRESS_PX = 0.5
 
 
-def flow_magnitudes_px(model: torch.nn.Module, pairs: list[Pair], size_px: int) -> np.ndarray:
+def flow_magnitudes_px(model: FlowNetPlus, pairs: list[Pair], size_px: int) -> np.ndarray:
     """(B, S, S) float32 magnitude of a FlowNet⁺'s FlowNetS flow at S = its net_px."""
     raw = inputs.raw_parts(pairs, inputs.DOUBLE_VISUAL, size_px)
     with torch.inference_mode():
@@ -35,7 +35,7 @@ def flow_magnitudes_px(model: torch.nn.Module, pairs: list[Pair], size_px: int) 
         return torch.linalg.vector_norm(upsampled_flow_px(flow2, model.net_px), dim=1).numpy()
 
 
-def flow_difference(only: torch.nn.Module, last: torch.nn.Module, pairs: Iterable[Pair], size_px: int,
+def flow_difference(only: FlowNetPlus, last: FlowNetPlus, pairs: Iterable[Pair], size_px: int,
                     batch: int = 32) -> dict[str, Any]:
     """Mean magnitude difference heatmap ((S, S) float64 px) and the hand statistics."""
     only, last = fused_for_inference(only), fused_for_inference(last)

@@ -97,6 +97,23 @@ class FlowNetS(nn.Module):
     trains in the few thousand steps a CPU affords; the published one does not.
     """
 
+    # Set in __init__ by name (``CONTRACTING``; the flow up-samplings), so that the state dict
+    # keeps the published keys; declared here for the type checker.
+    conv1: nn.Sequential
+    conv2: nn.Sequential
+    conv3: nn.Sequential
+    conv3_1: nn.Sequential
+    conv4: nn.Sequential
+    conv4_1: nn.Sequential
+    conv5: nn.Sequential
+    conv5_1: nn.Sequential
+    conv6: nn.Sequential
+    conv6_1: nn.Sequential
+    upsampled_flow6_to_5: nn.ConvTranspose2d
+    upsampled_flow5_to_4: nn.ConvTranspose2d
+    upsampled_flow4_to_3: nn.ConvTranspose2d
+    upsampled_flow3_to_2: nn.ConvTranspose2d
+
     def __init__(self, width: float = 1.0, batch_norm: bool = False) -> None:
         super().__init__()
         self.width = float(width)
@@ -116,8 +133,8 @@ class FlowNetS(nn.Module):
         self.predict_flow4 = nn.Conv2d(c["conv4_1"] + d4 + 2, 2, 3, 1, 1)
         self.predict_flow3 = nn.Conv2d(c["conv3_1"] + d3 + 2, 2, 3, 1, 1)
         self.predict_flow2 = nn.Conv2d(c["conv2"] + d2 + 2, 2, 3, 1, 1)
-        for k in ("6_to_5", "5_to_4", "4_to_3", "3_to_2"):
-            setattr(self, f"upsampled_flow{k}", nn.ConvTranspose2d(2, 2, 4, 2, 1, bias=False))
+        for scales in ("6_to_5", "5_to_4", "4_to_3", "3_to_2"):
+            setattr(self, f"upsampled_flow{scales}", nn.ConvTranspose2d(2, 2, 4, 2, 1, bias=False))
         for m in self.modules():
             if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
                 nn.init.kaiming_normal_(m.weight, 0.1)
@@ -161,8 +178,9 @@ def multiscale_epe(predictions: Sequence[torch.Tensor], target_px: torch.Tensor,
     target = torch.where(mask > 0, target_px, torch.zeros_like(target_px)) / DIV_FLOW
     loss = target.new_zeros(())
     for w, pred in zip(weights, predictions):
-        m = F.adaptive_avg_pool2d(mask, pred.shape[-2:])
-        t = F.adaptive_avg_pool2d(target, pred.shape[-2:]) / m.clamp_min(1e-6)
+        rows, cols = pred.shape[-2:]
+        m = F.adaptive_avg_pool2d(mask, (rows, cols))
+        t = F.adaptive_avg_pool2d(target, (rows, cols)) / m.clamp_min(1e-6)
         epe = torch.linalg.vector_norm(pred - t, dim=1, keepdim=True)
         loss = loss + w * (epe * (m > 0)).sum() / (m > 0).sum().clamp_min(1)
     return loss

@@ -74,6 +74,7 @@ class FlowNetEstimator(VggEstimator):
     start: ClassVar[str] = "random"  # random | pretrained | last
     trains: ClassVar[str] = "all"  # a key of TRAINABLE
     learning_rate_factor: ClassVar[float] = 1.0
+    model: FlowNetPlus | None  # what build_model makes
 
     def __init__(self, profile: str = DEFAULT_PROFILE, weights: str | Path | None = None, seed: int = 0,
                  flownet_weights: str | Path | None = None, speed_loss: str = "linear", input_camera: str = "native",
@@ -112,7 +113,7 @@ class FlowNetEstimator(VggEstimator):
                                                              "generator": pretrain.generator_version()}})
         return info
 
-    def build_model(self) -> FlowNetPlus:  # type: ignore[override]
+    def build_model(self) -> FlowNetPlus:
         return FlowNetPlus(self.settings.width, self.settings.net_px, self.settings.batch_norm)
 
     def _meta(self) -> dict[str, Any]:

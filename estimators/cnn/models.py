@@ -71,12 +71,15 @@ class VggSpeedNet(nn.Module):
             raise ValueError(f"streams must be positive channel counts, got {streams}")
         self.streams = tuple(int(c) for c in streams)
         self.input_px = int(input_px)
-        self.features = nn.ModuleList(VggFeatures(c, width) for c in self.streams)
+        features = [VggFeatures(c, width) for c in self.streams]
+        self.features = nn.ModuleList(features)
         cells = (input_px // 2 ** _POOLS) ** 2
-        n_features = sum(f.out_channels for f in self.features) * cells
+        n_features = sum(f.out_channels for f in features) * cells
         self.regressor = nn.Sequential(nn.Flatten(), nn.Linear(n_features, HIDDEN_UNITS), nn.ReLU(inplace=True),
                                        nn.Linear(HIDDEN_UNITS, 1), nn.Sigmoid())
-        self.to(memory_format=torch.channels_last)  # 1.5x (training) to 2x (inference) faster on CPU
+        # 1.5x (training) to 2x (inference) faster on CPU. torch's overloads of Module.to omit the
+        # memory_format keyword that its parser (torch._C._nn._parse_to) takes.
+        self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
     @property
     def in_channels(self) -> int:
@@ -106,4 +109,4 @@ def fused_for_inference(model: M) -> M:
             if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
                 seq[i] = fuse_conv_bn_eval(conv, bn)
                 seq[i + 1] = nn.Identity()
-    return fused.to(memory_format=torch.channels_last)
+    return fused.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # as in VggSpeedNet

@@ -297,7 +297,7 @@ def downsampled_pairs(data: dict[str, np.ndarray], factor: int) -> dict[str, np.
     def pool(a: np.ndarray) -> np.ndarray:
         return a.reshape(n, s, factor, s, factor, *a.shape[3:]).mean((2, 4))
 
-    valid = data["valid"].reshape(n, s, factor, s, factor).all((2, 4))
+    valid = np.asarray(data["valid"].reshape(n, s, factor, s, factor).all((2, 4)))
     flow_px = np.where(valid[..., None], pool(data["flow"]) / factor, 0.0).astype(np.float32)
     return {**data, "first": pool(data["first"].astype(np.float32)).round().astype(np.uint8),
             "second": pool(data["second"].astype(np.float32)).round().astype(np.uint8),

@@ -12,6 +12,8 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+from hmbench.reporter import Reporter
+
 
 class TrainingProgress:
     """What the trainer reports; the default reports nothing."""
@@ -40,7 +42,7 @@ def _epoch_line(name: str, epoch: int, epochs: int, train_loss: float, val_wme_d
 class ReporterProgress(TrainingProgress):
     """Progress through an ``hmbench.reporter.Reporter``: a "train" bar and a line per epoch."""
 
-    def __init__(self, reporter: Any, estimator: str, dataset: str) -> None:
+    def __init__(self, reporter: Reporter, estimator: str, dataset: str) -> None:
         self.reporter = reporter
         self.estimator = estimator
         self.dataset = dataset

@@ -14,6 +14,8 @@ which is most of what real head-camera footage is.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 #: Pairs at or above this speed (degrees per Δt; the benchmark's last bin edge) share one bin.
@@ -55,7 +57,7 @@ def balanced_epoch(bins: np.ndarray, per_bin: int, rng: np.random.Generator) -> 
     return rng.permutation(np.concatenate(chosen)).astype(np.int64)
 
 
-def stream_weights(present_bins: np.ndarray, stream_bin_counts: dict[int, int]) -> np.ndarray:
+def stream_weights(present_bins: np.ndarray, stream_bin_counts: Mapping[int, int]) -> np.ndarray:
     """(K,) float64 stream count of each of K bins (0 for a bin the stream did not have)."""
     return np.array([float(stream_bin_counts.get(int(b), 0)) for b in present_bins])
 

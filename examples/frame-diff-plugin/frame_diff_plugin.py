@@ -4,9 +4,16 @@ Install it next to hmbench with ``pip install -e examples/frame-diff-plugin`` an
 in ``hmbench list`` and ``hmbench run --estimators all``.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 import hmbench
+
+if TYPE_CHECKING:
+    from hmbench.hookspecs import Register
 
 
 class FrameDiff(hmbench.Estimator):
@@ -21,5 +28,5 @@ class FrameDiff(hmbench.Estimator):
 
 
 @hmbench.hookimpl
-def register_estimators(register):
+def register_estimators(register: Register) -> None:
     register(FrameDiff)
