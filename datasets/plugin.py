@@ -7,11 +7,20 @@ telemetry-parser reads (1.5: below ``gopro``, above ``video``), ``video`` reads 
 footage (answers 1).
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import hmbench
+
+if TYPE_CHECKING:
+    import click
+
+    from hmbench.hookspecs import Register
 
 
 @hmbench.hookimpl
-def register_datasets(register):
+def register_datasets(register: Register) -> None:
     register("hmbench_datasets.synthetic.dataset:SyntheticDataset", name="synthetic",
              summary="Rendered head camera rotating in a lab with moving hands; exact truth and flow (default)")
     register("hmbench_datasets.recording.dataset:RecordingDataset", name="recording",
@@ -19,7 +28,8 @@ def register_datasets(register):
     register("hmbench_datasets.gopro.dataset:GoProDataset", name="gopro",
              summary="GoPro MP4 files, truth from their embedded GPMF gyro (gopro:FILE_OR_DIR)")
     register("hmbench_datasets.aria.dataset:AriaDataset", name="aria",
-             summary="Project Aria VRS files (AEA, ADT, Ego-Exo4D, HOT3D, Nymeria); truth from MPS or the gyro (aria:FILE_OR_DIR)")
+             summary="Project Aria VRS files (AEA, ADT, Ego-Exo4D, HOT3D, Nymeria); "
+                     "truth from MPS or the gyro (aria:FILE_OR_DIR)")
     register("hmbench_datasets.neon.dataset:NeonDataset", name="neon",
              summary="Pupil Labs Neon eye-tracker recordings; truth from their IMU's gyro (neon:FOLDER)")
     register("hmbench_datasets.telemetry.dataset:TelemetryDataset", name="telemetry",
@@ -30,7 +40,7 @@ def register_datasets(register):
 
 
 @hmbench.hookimpl
-def register_commands(cli):
+def register_commands(cli: click.Group) -> None:
     from hmbench_datasets.recording.cli import sync
     from hmbench_datasets.synthetic.cli import export, inspect
 

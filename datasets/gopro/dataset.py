@@ -5,8 +5,8 @@ Options as for ``recording`` (``train=``, ``test=``, ``train_fraction=``) plus
 ``lens=wide|medium|narrow|linear|superview`` (these default intrinsics and nothing else),
 ``lens_profile=FILE_OR_NAME|none`` (a Gyroflow lens profile; by default one is looked up from
 the file's model, lens mode and stabilisation, see docs/lens-profiles.md), ``truth=gyro`` (use
-GYRO even when the file has CORI/IORI image orientations), and ``intrinsics=FILE`` or ``hfov=DEG`` (intrinsics over all of
-these, as for ``recording``). ``hmbench predict FILE`` opens a GoPro file with telemetry as
+GYRO even when the file has CORI/IORI image orientations), and ``intrinsics=FILE`` or ``hfov=DEG``
+(intrinsics over all of these, as for ``recording``). ``hmbench predict FILE`` opens a GoPro file with telemetry as
 this dataset.
 
 Truth: from ``GYRO`` (integrated on SO(3)) for unstabilized clips. When the file carries
@@ -27,10 +27,16 @@ import numpy as np
 from hmbench.errors import HmbenchError
 from hmbench_datasets.gopro.lens import camera_for
 from hmbench_datasets.gopro.settings import camera_query, read_settings
-from hmbench_datasets.gopro.telemetry import (IMU_TO_CAMERA, Telemetry, axis_order, channels_to_imu, has_telemetry,
-                                              read_telemetry)
+from hmbench_datasets.gopro.telemetry import (
+    IMU_TO_CAMERA,
+    Telemetry,
+    axis_order,
+    channels_to_imu,
+    has_telemetry,
+    read_telemetry,
+)
 from hmbench_datasets.recording.dataset import RecordingDataset
-from hmbench_datasets.recording.frames import VideoFrames
+from hmbench_datasets.recording.frames import FrameSource, VideoFrames
 from hmbench_datasets.recording.problems import fail
 from hmbench_datasets.recording.recording import Recording
 from hmbench_datasets.recording.rotations import quat_multiply, track_from_gyro, track_from_quaternions
@@ -52,7 +58,7 @@ def load_gopro(path: Path, name: str, lens: str | None = None, truth: str | None
             without gyro, or orientation streams of the wrong shape.
     """
     telemetry: Telemetry = read_telemetry(path)
-    frames = VideoFrames(path)
+    frames: FrameSource = VideoFrames(path)
     streams = telemetry.streams
     gyro = streams.get("GYRO")
     if gyro is None or gyro.t_s.size < 2:
@@ -129,13 +135,14 @@ class GoProDataset(RecordingDataset):
     def _discover(self, root: Path) -> list[Recording]:
         lens, truth = self.opts.get("lens"), self.opts.get("truth")
         # A camera the user names describes the frames as stored: no profile then.
-        kw = {"lens_profile": self.opts.get("lens_profile"),
-              "profiles": not ({"intrinsics", "hfov"} & set(self.opts))}
+        lens_profile = self.opts.get("lens_profile")
+        profiles = not ({"intrinsics", "hfov"} & set(self.opts))
         if root.is_file():
-            return [load_gopro(root, root.stem, lens, truth, **kw)]
+            return [load_gopro(root, root.stem, lens, truth, lens_profile, profiles)]
         if not root.exists():
             raise HmbenchError(f"gopro: {root} does not exist", hint="give a GoPro MP4 file or a folder of them")
         files = sorted(p for p in root.rglob("*") if p.suffix in VIDEO_SUFFIXES and p.is_file())
         if not files:
             raise HmbenchError(f"gopro: no .MP4 files in {root}", hint="give a GoPro MP4 file or a folder of them")
-        return [load_gopro(p, p.relative_to(root).with_suffix("").as_posix(), lens, truth, **kw) for p in files]
+        return [load_gopro(p, p.relative_to(root).with_suffix("").as_posix(), lens, truth, lens_profile, profiles)
+                for p in files]

@@ -29,7 +29,7 @@ from hmbench.errors import HmbenchError
 from hmbench.pair import Camera
 from hmbench_datasets.lens import database
 from hmbench_datasets.lens.profile import LensProfile, read_profile
-from hmbench_datasets.lens.undistort import Undistorter, UndistortedFrames
+from hmbench_datasets.lens.undistort import UndistortedFrames, Undistorter
 from hmbench_datasets.recording.frames import FrameSource
 from hmbench_datasets.recording.intrinsics import camera_file, camera_json_beside
 from hmbench_datasets.recording.manifest import camera_kind, read_camera
@@ -118,9 +118,10 @@ def _from_camera_json(path: Path, size: tuple[int, int]) -> LensChoice:
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise fail(path, f"cannot be read as JSON ({exc})", "fix or remove the camera.json") from None
     if not (isinstance(value, dict) and value.get("lens_profile")):
-        camera, provenance = camera_file(path)
-        return LensChoice(None, camera, {**provenance, "lens_profile": None,
-                                         "lens_profile_why": f"{path.name} gives the camera of the stored frames"})
+        stored_camera, provenance = camera_file(path)
+        return LensChoice(None, stored_camera, {**provenance, "lens_profile": None,
+                                                "lens_profile_why": f"{path.name} gives the camera of the stored "
+                                                                    "frames"})
     name = value["lens_profile"]
     if not isinstance(name, str):
         raise fail(path, '"lens_profile" must be a profile\'s file or database name (a string)',

@@ -94,7 +94,8 @@ def read_camera(value: Any, where: Path, root: Path) -> Camera:
     try:
         width, height = int(value["width"]), int(value["height"])
         if "fx" in value:
-            cam = Camera(fx=float(value["fx"]), fy=float(value.get("fy", value["fx"])), cx=float(value["cx"]),
+            fy = value["fy"] if "fy" in value else value["fx"]
+            cam = Camera(fx=float(value["fx"]), fy=float(fy), cx=float(value["cx"]),
                          cy=float(value["cy"]), width=width, height=height)
         else:
             cam = Camera.from_fov(width, height, float(value["hfov_deg"]))
@@ -116,7 +117,8 @@ def _read_json(path: Path, named_by: str) -> Any:
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise fail(path, f"is not valid JSON ({exc.msg}, column {exc.colno})", "fix the JSON syntax", line=exc.lineno) from None
+        raise fail(path, f"is not valid JSON ({exc.msg}, column {exc.colno})", "fix the JSON syntax",
+                   line=exc.lineno) from None
 
 
 def _file(root: Path, value: Any, key: str, where: Path) -> Path:
@@ -182,7 +184,8 @@ def load_manifest(path: str | Path, name: str | None = None) -> Manifest:
         m.camera_kind = camera_kind(camera_value, root)
     offset = raw.get("time_offset_s", 0.0)
     if not isinstance(offset, (int, float)) or isinstance(offset, bool) or not np.isfinite(offset):
-        raise fail(path, '"time_offset_s" must be a number of seconds', "t_video = t_sensor - time_offset_s; use 0 if in sync")
+        raise fail(path, '"time_offset_s" must be a number of seconds',
+                   "t_video = t_sensor - time_offset_s; use 0 if in sync")
     m.time_offset_s = float(offset)
     split = raw.get("split")
     if split is not None and split not in SPLITS:
@@ -190,7 +193,8 @@ def load_manifest(path: str | Path, name: str | None = None) -> Manifest:
     m.split = split
     source = raw.get("truth_source")
     if source is not None and (source not in ("gyro", "orientation") or source not in raw):
-        raise fail(path, f'"truth_source" is {source!r}', 'use "gyro" or "orientation", naming a sensor the manifest has')
+        raise fail(path, f'"truth_source" is {source!r}',
+                   'use "gyro" or "orientation", naming a sensor the manifest has')
     m.truth_source = source
     return m
 

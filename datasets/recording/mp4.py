@@ -18,9 +18,10 @@ counts are checked before arrays are sized by them. A file cut inside its media 
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -123,7 +124,8 @@ def _box_header(head: bytes, off: int, end: int) -> tuple[bytes, int, int] | Non
     return typ, 8, size
 
 
-def _iter_boxes(buf: bytes, start: int, end: int, where: str, parent: str, base: int = 0):
+def _iter_boxes(buf: bytes, start: int, end: int, where: str, parent: str,
+                base: int = 0) -> Iterator[tuple[bytes, int, int]]:
     """Yield ``(type, payload start, payload size)`` for the boxes in ``buf[start:end]``.
 
     ``parent`` names the enclosing box and ``base`` is the file offset of ``buf[0]``, both for
@@ -165,7 +167,7 @@ class Fields:
             raise HmbenchError(f"{self.where}: box '{self.box}' is {len(self.data)} bytes, too short for its "
                                f"{what} ({offset + nbytes} bytes needed)", hint=DAMAGED_HINT)
 
-    def unpack(self, fmt: str, offset: int, what: str) -> tuple:
+    def unpack(self, fmt: str, offset: int, what: str) -> tuple[Any, ...]:
         """``struct.unpack_from(fmt)`` at byte ``offset`` of the payload."""
         self.need(offset, struct.calcsize(fmt), what)
         return struct.unpack_from(fmt, self.data, offset)
@@ -245,7 +247,8 @@ def _timescale(fields: Fields) -> int:
 
 
 def _edit_start(fields: Fields, movie_timescale: int) -> tuple[int, float]:
-    """``elst``: media time (ticks) where the first non-empty edit starts, and the delay (s) of empty edits before it."""
+    """``elst``: media time (ticks) where the first non-empty edit starts, and the delay (s) of the
+    empty edits before it."""
     (n,) = fields.unpack(">I", 4, "entry count")
     # Entry: segment duration, media time, then a 4-byte media rate.
     fmt, step = (">Qq", 20) if fields.version() == 1 else (">Ii", 12)
@@ -259,7 +262,8 @@ def _edit_start(fields: Fields, movie_timescale: int) -> tuple[int, float]:
     return 0, delay_s
 
 
-def _chunk_of_sample(stsc: np.ndarray, n_chunks: int, count: int, where: str, stbl: str) -> tuple[np.ndarray, np.ndarray]:
+def _chunk_of_sample(stsc: np.ndarray, n_chunks: int, count: int, where: str,
+                     stbl: str) -> tuple[np.ndarray, np.ndarray]:
     """Map samples to chunks from ``stsc`` rows ``(first chunk, samples per chunk, description)``.
 
     Returns (count,) int64 chunk of each sample and (n_chunks,) int64 index of each chunk's
@@ -342,7 +346,10 @@ def _parse_track(buf: bytes, start: int, end: int, movie_timescale: int, where: 
     # Checked before the per-sample arrays exist, so a damaged uniform stsz count cannot allocate them.
     chunk_of_sample, first_in_chunk = _chunk_of_sample(stsc, chunk_offsets.size, count, where,
                                                        stsz.box.rsplit("/", 1)[0])
-    sizes = np.full(count, uniform, dtype=np.int64) if uniform else stsz.array(">u4", count, 12, f"{count} sample sizes")
+    if uniform:
+        sizes = np.full(count, uniform, dtype=np.int64)
+    else:
+        sizes = stsz.array(">u4", count, 12, f"{count} sample sizes")
     csum = np.concatenate([[0], np.cumsum(sizes)])
     offsets = chunk_offsets[chunk_of_sample] + csum[:count] - csum[first_in_chunk[chunk_of_sample]]
 
@@ -387,7 +394,8 @@ def _read_moov(path: Path) -> tuple[bytes, int, int]:
         f.seek(moov.start)
         # A box whose size is unknown (its header is cut) may have reached anywhere.
         ends = [b.end for b in boxes]
-        return f.read(moov.size), moov.start, (2**63 - 1 if None in ends else max(ends))
+        known_ends = [end for end in ends if end is not None]
+        return f.read(moov.size), moov.start, (2**63 - 1 if len(known_ends) < len(ends) else max(known_ends))
 
 
 def _why_no_moov(boxes: list[Box], file_size: int) -> str:
@@ -443,7 +451,7 @@ def read_udta(path: str | Path) -> dict[str, bytes]:
     return out
 
 
-def read_samples(path: str | Path, track: Track, indices=None):
+def read_samples(path: str | Path, track: Track, indices: Iterable[int] | None = None) -> Iterator[tuple[int, bytes]]:
     """Yield ``(index, bytes)`` for the samples of ``track`` (all, or ``indices``), reading lazily.
 
     A sample that lies beyond the end of the file (truncated recording) ends the iteration.

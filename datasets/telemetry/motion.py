@@ -28,8 +28,7 @@ import numpy as np
 
 from hmbench_datasets.gopro.telemetry import IMU_TO_CAMERA, axis_order, channels_to_imu
 from hmbench_datasets.recording.problems import fail
-from hmbench_datasets.recording.rotations import (OrientationTrack, parse_axes, track_from_gyro,
-                                                  track_from_quaternions)
+from hmbench_datasets.recording.rotations import OrientationTrack, parse_axes, track_from_gyro, track_from_quaternions
 from hmbench_datasets.telemetry.library import Parsed
 
 #: ``v_camera = GYROFLOW_TO_CAMERA @ v_gyroflow`` (x right, y up, z back -> x right, y down, z forward).
@@ -93,7 +92,8 @@ def image_quaternions(parsed: Parsed) -> tuple[np.ndarray, np.ndarray] | None:
     return t_s[order][keep], quats[order][keep]
 
 
-def truth_track(parsed: Parsed, axes: np.ndarray, offset_s: float, use_gyro: bool) -> tuple[OrientationTrack, dict]:
+def truth_track(parsed: Parsed, axes: np.ndarray, offset_s: float,
+                use_gyro: bool) -> tuple[OrientationTrack, dict[str, Any]]:
     """The orientation track on the video clock (``t_video = t_parser - offset_s``) and its description.
 
     Raises:

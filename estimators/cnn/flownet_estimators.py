@@ -36,7 +36,6 @@ import torch
 from hmbench import cache
 from hmbench.errors import HmbenchError
 from hmbench.option_schema import EstimatorOption
-
 from hmbench_estimators.cnn import checkpoint, inputs, pretrain, store
 from hmbench_estimators.cnn.estimators import OPTIONS, VggEstimator
 from hmbench_estimators.cnn.flownet import FlowNetPlus, load_flownets_state
@@ -75,6 +74,7 @@ class FlowNetEstimator(VggEstimator):
     start: ClassVar[str] = "random"  # random | pretrained | last
     trains: ClassVar[str] = "all"  # a key of TRAINABLE
     learning_rate_factor: ClassVar[float] = 1.0
+    model: FlowNetPlus | None  # what build_model makes
 
     def __init__(self, profile: str = DEFAULT_PROFILE, weights: str | Path | None = None, seed: int = 0,
                  flownet_weights: str | Path | None = None, speed_loss: str = "linear", input_camera: str = "native",
@@ -113,7 +113,7 @@ class FlowNetEstimator(VggEstimator):
                                                              "generator": pretrain.generator_version()}})
         return info
 
-    def build_model(self) -> FlowNetPlus:  # type: ignore[override]
+    def build_model(self) -> FlowNetPlus:
         return FlowNetPlus(self.settings.width, self.settings.net_px, self.settings.batch_norm)
 
     def _meta(self) -> dict[str, Any]:
@@ -139,7 +139,7 @@ class FlowNetEstimator(VggEstimator):
                          f"(untrained {epe['untrained']:.3f}, DIS {epe['dis']:.3f})")
         return state
 
-    def _first_stage(self) -> "FlowNetLast":
+    def _first_stage(self) -> FlowNetLast:
         """The ``flownet-last`` that ``flownet-only`` starts from: this estimator's profile, seed,
         FlowNetS weights and every training option (``training_options``)."""
         return FlowNetLast(self.profile.name, seed=self.seed, flownet_weights=self.flownet_weights,
