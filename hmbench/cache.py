@@ -28,8 +28,7 @@ import json
 import os
 import secrets
 import shutil
-import tempfile
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +36,7 @@ from typing import Any
 import platformdirs
 
 from hmbench.errors import HmbenchError
-from hmbench.files import write_dir_atomically  # noqa: F401 (re-exported: plugins write their entries with it)
+from hmbench.files import write_dir_atomically as write_dir_atomically  # re-exported: plugins write entries with it
 
 CACHE_ENV = "HMBENCH_CACHE_DIR"
 # A partial entry written to this recently may belong to a run that is still going.

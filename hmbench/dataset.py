@@ -41,7 +41,7 @@ class PairTruth:
     angular_velocity_rad_s: np.ndarray | None
 
     @classmethod
-    def of(cls, pair: Pair) -> "PairTruth":
+    def of(cls, pair: Pair) -> PairTruth:
         """The truth a pair carries."""
         return cls(pair.pair_id, pair.dt, pair.truth, pair.angular_velocity)
 

@@ -60,7 +60,7 @@ def grey(img: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY) if img.ndim == 3 else img
 
 
-def _dis(preset: int, shape: tuple[int, ...]) -> "cv2.DISOpticalFlow":
+def _dis(preset: int, shape: tuple[int, ...]) -> cv2.DISOpticalFlow:
     # One object per preset and frame size: a DIS object keeps internal buffers sized by
     # the last call, and reusing it across sizes changes the flow it returns.
     cache = getattr(_local, "dis", None)
@@ -108,7 +108,8 @@ def dense_flow_batch(firsts: Sequence[np.ndarray], seconds: Sequence[np.ndarray]
     return _flow_batch(dense_flow, firsts, seconds, method, workers)
 
 
-def _flow_batch(flow_of_pair: Callable[[np.ndarray, np.ndarray, str], np.ndarray], firsts: Sequence[np.ndarray], seconds: Sequence[np.ndarray], method: str,
+def _flow_batch(flow_of_pair: Callable[[np.ndarray, np.ndarray, str], np.ndarray], firsts: Sequence[np.ndarray],
+                seconds: Sequence[np.ndarray], method: str,
                 workers: int | None) -> np.ndarray:
     """(B, H, W, 2) ``flow_of_pair(first, second, method)`` of B pairs, over the thread pool."""
     check_method(method)

@@ -6,7 +6,9 @@ gain arguments at the end.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Protocol as TypingProtocol
+from collections.abc import Callable
+from typing import Any
+from typing import Protocol as TypingProtocol
 
 import pluggy
 

@@ -33,14 +33,14 @@ class Camera:
             raise ValueError(f"Camera size must be positive, got {self.width}x{self.height}")
 
     @classmethod
-    def from_fov(cls, width: int, height: int, hfov_deg: float) -> "Camera":
+    def from_fov(cls, width: int, height: int, hfov_deg: float) -> Camera:
         """A centred camera with square pixels and horizontal field of view ``hfov_deg``."""
         if not 0.0 < hfov_deg < 180.0:
             raise ValueError(f"horizontal field of view must be in (0, 180) degrees, got {hfov_deg}")
         fx = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
         return cls(fx=fx, fy=fx, cx=(width - 1) / 2.0, cy=(height - 1) / 2.0, width=width, height=height)
 
-    def scaled(self, width: int, height: int) -> "Camera":
+    def scaled(self, width: int, height: int) -> Camera:
         """These intrinsics for the same image resized to ``width x height``.
 
         Pixel centres map as ``u' = (u + 0.5) * sx - 0.5``, which is what ``cv2.resize`` does.
@@ -110,6 +110,6 @@ class Pair:
         """(H, W) of the frames."""
         return self.first.shape[:2]
 
-    def blind(self) -> "Pair":
+    def blind(self) -> Pair:
         """This pair without any ground truth: what the runner hands to estimators."""
         return dataclasses.replace(self, truth=None, angular_velocity=None, truth_extra={})

@@ -5,7 +5,7 @@ from __future__ import annotations
 import difflib
 import importlib.metadata
 import os
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 
 import pluggy
@@ -202,21 +202,24 @@ def run_options(reserved: Collection[str] = ()) -> list[RunOption]:
     for impl in pm.hook.register_run_options.get_hookimpls():
         info = _infos.get(impl.plugin_name)
         distribution = info.distribution if info else impl.plugin_name
-
-        def register(flag: str, keyword: str, help: str, *, metavar: str = "VALUE", path: bool = False,
-                     training: bool = False) -> None:
-            taken = set(reserved) | {o.flag for o in found}
-            if not (flag.startswith("--") and len(flag) > 2) or flag in taken or not keyword.isidentifier():
-                why = "is taken" if flag in taken else "is not --NAME with a keyword that is a Python name"
-                raise ValueError(f"run option {flag!r} ({keyword!r}) {why}")
-            found.append(RunOption(flag, keyword, help, metavar, path, distribution, training))
-
         try:
-            impl.function(register=register)
+            impl.function(register=_run_option_register(found, reserved, distribution))
         except Exception as exc:
             if info is not None:
                 info.error = f"register_run_options raised {type(exc).__name__}: {exc}"
     return found
+
+
+def _run_option_register(found: list[RunOption], reserved: Collection[str], distribution: str) -> Callable[..., None]:
+    """The ``register`` callback one plugin's ``register_run_options`` gets (``hookspecs.RegisterRunOption``)."""
+    def register(flag: str, keyword: str, help: str, *, metavar: str = "VALUE", path: bool = False,
+                 training: bool = False) -> None:
+        taken = set(reserved) | {o.flag for o in found}
+        if not (flag.startswith("--") and len(flag) > 2) or flag in taken or not keyword.isidentifier():
+            why = "is taken" if flag in taken else "is not --NAME with a keyword that is a Python name"
+            raise ValueError(f"run option {flag!r} ({keyword!r}) {why}")
+        found.append(RunOption(flag, keyword, help, metavar, path, distribution, training))
+    return register
 
 
 def estimator_registry() -> Registry:

@@ -88,7 +88,8 @@ def from_command_line(frame_step: int, resolution: str) -> Protocol:
     try:
         width, height = (int(v) for v in resolution.lower().split("x"))
     except ValueError:
-        raise HmbenchError(f"--resolution {resolution!r} is not WIDTHxHEIGHT", hint="e.g. --resolution 128x128") from None
+        raise HmbenchError(f"--resolution {resolution!r} is not WIDTHxHEIGHT",
+                           hint="e.g. --resolution 128x128") from None
     try:
         return Protocol(frame_step=frame_step, width=width, height=height)
     except ValueError as exc:

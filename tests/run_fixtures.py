@@ -17,8 +17,8 @@ import pandas as pd
 
 import hmbench
 from hmbench import plugins, results
-from hmbench.results.metrics import score
 from hmbench.protocol import Protocol
+from hmbench.results.metrics import score
 from tests.helpers_images import DT_S, random_pairs
 
 PROTOCOL = Protocol(bin_edges_deg=(0.0, 5.0, 10.0, 15.0))

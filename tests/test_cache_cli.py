@@ -9,8 +9,8 @@ from click.testing import CliRunner
 
 import hmbench
 from hmbench import cache, plugins
-from hmbench.engine import runner
 from hmbench.cli import main
+from hmbench.engine import runner
 from hmbench.protocol import Protocol
 from tests import fakes
 

@@ -2,7 +2,6 @@
 with a known camera, the refusals, and what --write stores."""
 
 import json
-import types
 
 import numpy as np
 import pytest

@@ -18,7 +18,7 @@ from hmbench.cli import main
 from hmbench.errors import HmbenchError
 from hmbench_datasets.recording.dataset import RecordingDataset
 from hmbench_datasets.recording.intrinsics import ASPECT_TOLERANCE, camera_at_frames
-from tests.test_recording import CAMERA, H, PROTOCOL, W, make_recording
+from tests.test_recording import CAMERA, PROTOCOL, H, W, make_recording
 
 
 def _camera(width: int, height: int, scale: float = 1.0) -> dict:

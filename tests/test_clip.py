@@ -8,15 +8,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hmbench.engine import executors, runner
 from hmbench import geometry, plugins
-from hmbench.results import leaderboard
 from hmbench.clip import Clip, FrameStore
-from hmbench.results.compare import track_warnings
 from hmbench.dataset import open_pairs
+from hmbench.engine import executors, runner
+from hmbench.engine.replay import TestPairs as Replay
 from hmbench.pair import Pair
 from hmbench.protocol import PAPER, Protocol
-from hmbench.engine.replay import TestPairs as Replay
+from hmbench.results import leaderboard
+from hmbench.results.compare import track_warnings
 from hmbench_datasets.recording.dataset import RecordingDataset
 from hmbench_datasets.synthetic.dataset import SyntheticDataset
 from hmbench_estimators.kornia_rotation_clip import KorniaRotationClipEstimator

@@ -8,8 +8,8 @@ from click.testing import CliRunner
 
 import hmbench
 from hmbench import cache, plugins
-from hmbench.engine import options, runner
 from hmbench.cli import main
+from hmbench.engine import options
 from hmbench.registry import Entry
 from tests import fakes
 

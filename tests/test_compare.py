@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from hmbench.results import compare
 from hmbench import results
-from hmbench.results.compare import Threshold, parse_fail
 from hmbench.errors import HmbenchError
 from hmbench.protocol import Protocol
+from hmbench.results import compare
+from hmbench.results.compare import Threshold, parse_fail
 from tests.run_fixtures import ENV, toy_truth_deg, write_run
 
 TRUTH = toy_truth_deg()

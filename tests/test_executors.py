@@ -13,13 +13,13 @@ import pytest
 from click.testing import CliRunner
 
 import hmbench
-from hmbench.engine import executors, runner
 from hmbench import plugins
 from hmbench.cli import main
-from hmbench.errors import HmbenchError
+from hmbench.engine import executors, runner
 from hmbench.engine.evaluation import Evaluation, RaisedPairs
-from hmbench.protocol import Protocol
 from hmbench.engine.shards import Shard, ShardStore, auto_shard_size, plan_shards
+from hmbench.errors import HmbenchError
+from hmbench.protocol import Protocol
 from tests import fakes
 
 SYNTHETIC = "lab:train_pairs=96:test_pairs=96"

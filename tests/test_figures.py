@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from hmbench.results import figures
 from hmbench import plugins, results
 from hmbench.cli import main
 from hmbench.protocol import Protocol
+from hmbench.results import figures
 from tests import fakes
 from tests.run_fixtures import RotatingDataset, register_rotating_dataset, toy_truth_deg, write_run
 

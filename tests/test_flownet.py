@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from hmbench.errors import HmbenchError
-from hmbench_estimators.cnn import flownet, flownet_estimators as fe, pretrain, training
+from hmbench_estimators.cnn import flownet, pretrain, training
+from hmbench_estimators.cnn import flownet_estimators as fe
 from hmbench_estimators.cnn.profiles import PROFILES
 from tests.test_cnn_training import shift_pairs
 

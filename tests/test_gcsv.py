@@ -14,9 +14,9 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from hmbench.results import gcsv
 from hmbench.cli import main
 from hmbench.errors import HmbenchError
+from hmbench.results import gcsv
 from tests.test_gopro import SAMPLE
 
 needs_parser = pytest.mark.skipif(importlib.util.find_spec("telemetry_parser") is None,

@@ -20,8 +20,13 @@ from hmbench.protocol import Protocol
 from hmbench_datasets.gopro import gpmf
 from hmbench_datasets.gopro.dataset import GoProDataset, load_gopro
 from hmbench_datasets.gopro.lens import default_camera
-from hmbench_datasets.gopro.telemetry import (IMU_TO_CAMERA, axis_order, channels_to_imu, fit_sample_times,
-                                              read_telemetry)
+from hmbench_datasets.gopro.telemetry import (
+    IMU_TO_CAMERA,
+    axis_order,
+    channels_to_imu,
+    fit_sample_times,
+    read_telemetry,
+)
 from hmbench_datasets.recording.rotations import quat_from_rotvec
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -216,13 +216,13 @@ def test_old_import_paths_still_work_for_plugins():
     assert hmbench.results.load.__module__ == "hmbench.results.store"
     assert cache.write_dir_atomically is files.write_dir_atomically
     for old, new in sorted(hmbench.MOVED.items()):
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
+        with warnings.catch_warnings():  # the first import of an old name warns (the next test checks it)
+            warnings.simplefilter("ignore", DeprecationWarning)
             module = importlib.import_module(old)
         assert module is importlib.import_module(new), old
         assert getattr(hmbench, old.split(".")[1]) is module
-    from hmbench.runner import Reporter, RunPlan  # the names plugins and tests used most
     from hmbench.leaderboard import markdown_report
+    from hmbench.runner import Reporter, RunPlan  # the names plugins and tests used most
 
     assert RunPlan.__module__ == "hmbench.engine.plan" and Reporter.__module__ == "hmbench.reporter"
     assert callable(markdown_report)

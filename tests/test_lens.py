@@ -16,7 +16,7 @@ from hmbench_datasets.lens import build_index, database
 from hmbench_datasets.lens.choice import choose
 from hmbench_datasets.lens.database import CameraQuery
 from hmbench_datasets.lens.profile import profile_from_json, read_profile
-from hmbench_datasets.lens.undistort import Undistorter, UndistortedFrames
+from hmbench_datasets.lens.undistort import UndistortedFrames, Undistorter
 from hmbench_datasets.recording.frames import FrameSource
 
 FISHEYE_K = [[700.0, 0.0, 955.0], [0.0, 702.0, 545.0], [0.0, 0.0, 1.0]]

@@ -25,8 +25,7 @@ from hmbench_datasets.gopro.dataset import GoProDataset
 from hmbench_datasets.gopro.telemetry import read_telemetry
 from hmbench_datasets.recording import mp4
 from hmbench_datasets.recording.frames import VideoFrames
-from tests.test_gopro import (SAMPLE, build_gopro_mp4, clip_frames, gyro_payloads, klv, nest, payload, shorts,
-                              text)
+from tests.test_gopro import SAMPLE, build_gopro_mp4, clip_frames, gyro_payloads, klv, nest, payload, shorts, text
 
 PROTOCOL = Protocol(frame_step=5, width=64, height=36)
 CONTAINERS = {b"moov", b"trak", b"mdia", b"minf", b"stbl", b"edts", b"dinf", b"udta"}

@@ -19,11 +19,11 @@ from click.testing import CliRunner
 
 import hmbench
 from hmbench import geometry, plugins
-from hmbench.engine import prediction, runner
 from hmbench.cli import main
 from hmbench.dataset import PREDICT_SPLIT
-from hmbench.results.predict_figure import nan_spans, pearson_r
+from hmbench.engine import prediction, runner
 from hmbench.protocol import Protocol
+from hmbench.results.predict_figure import nan_spans, pearson_r
 from tests import fakes
 from tests.helpers_images import HFOV_DEG, RotatingScene
 

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from hmbench.results import leaderboard
 from hmbench import results
-from hmbench.estimator import PaperResult
 from hmbench.cli import main
+from hmbench.estimator import PaperResult
 from hmbench.protocol import Protocol
+from hmbench.results import leaderboard
 from tests.run_fixtures import write_run
 
 # Degrees per Δt: 0-5 holds 1 and 3, 5-10 holds 7, 10-15 is empty, 20 is overflow (>= 15).

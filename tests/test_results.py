@@ -10,11 +10,11 @@ import pandas as pd
 import pytest
 
 import hmbench
-from hmbench.engine import environment
 from hmbench import results
+from hmbench.engine import environment
 from hmbench.errors import HmbenchError
-from hmbench.results.metrics import score
 from hmbench.protocol import Protocol
+from hmbench.results.metrics import score
 
 PROTOCOL = Protocol(bin_edges_deg=(0.0, 5.0, 10.0))
 ENV = {"versions": {"hmbench": hmbench.__version__}, "cpu_model": "test CPU"}

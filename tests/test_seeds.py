@@ -15,7 +15,7 @@ from rich.console import Console
 
 from hmbench import cache, plugins, results
 from hmbench.cli import main
-from hmbench.engine import preflight, costs, fitting, runner, seeds
+from hmbench.engine import costs, fitting, preflight, runner, seeds
 from hmbench.errors import HmbenchError
 from hmbench.protocol import Protocol
 from hmbench.results import board, exports, leaderboard, terminal

@@ -17,7 +17,6 @@ from hmbench_datasets.recording.sync import estimate_offset, flow_rotation
 from tests.test_recording import CAMERA, make_recording, orientation_at, render, write_csv
 
 
-
 def _cv_rgb(bgr):
     return bgr[..., ::-1].copy()
 

@@ -68,7 +68,7 @@ def _recorded_environment():
     cv2.setNumThreads(before)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _dataset(arg: str) -> SyntheticDataset:
     """One dataset per configuration for the whole module (its textures take a while to build)."""
     return SyntheticDataset(arg)

@@ -7,7 +7,6 @@ textures and head-motion statistics, reproducibly, with exact truth for its own 
 import hashlib
 
 import numpy as np
-import pytest
 
 from hmbench.pair import Camera
 from hmbench.protocol import PAPER

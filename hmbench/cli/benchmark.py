@@ -17,8 +17,16 @@ from rich.text import Text
 
 import hmbench
 from hmbench.cli import boards
-from hmbench.cli.options import (RUN_ONLY, RUN_OPTIONS, SHARED, given_arguments, given_options, make_plan, warn,
-                                 with_options)
+from hmbench.cli.options import (
+    RUN_ONLY,
+    RUN_OPTIONS,
+    SHARED,
+    given_arguments,
+    given_options,
+    make_plan,
+    warn,
+    with_options,
+)
 from hmbench.cli.output import RichReporter, err, out, progress
 from hmbench.cli.report import write_run_figures
 from hmbench.errors import HmbenchError, RunFailed

@@ -14,6 +14,7 @@ from rich.text import Text
 from hmbench.cli.output import err, out
 from hmbench.errors import HmbenchError
 
+
 @click.group("cache", invoke_without_command=True)
 @click.option("--json", "as_json", is_flag=True, help="machine-readable output")
 @click.pass_context

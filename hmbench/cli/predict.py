@@ -20,9 +20,9 @@ import click
 import pandas as pd
 
 from hmbench import files
-from hmbench.results import gcsv
 from hmbench.cli.options import RUN_ONLY, RUN_OPTIONS, SHARED, Option, given_names, make_plan, warn, with_options
 from hmbench.cli.output import RichReporter, err, progress
+from hmbench.results import gcsv
 
 #: Options that change only how an estimator trains: predict takes them to find a training
 #: that ``hmbench train`` cached (``--train-on``), but its help leaves them out.
@@ -115,9 +115,9 @@ def predict_rows(params: dict[str, Any], keep: bool, given: frozenset[str] = fro
     ``given``: the parameters the user gave (not defaults): a gcsv takes ``frame_step`` 1
     unless it was given.
     """
+    from hmbench import plugins
     from hmbench.engine import executors, prediction
     from hmbench.engine.plan import check_shard_size
-    from hmbench import plugins
 
     paths, name = params.pop("paths"), params.pop("estimator")
     out_path, plot = params.pop("out"), params.pop("plot")
@@ -189,7 +189,7 @@ class _CsvOut:
         self._tmp: str | None = None
         self._started = False
 
-    def __enter__(self) -> "_CsvOut":
+    def __enter__(self) -> _CsvOut:
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             fd, self._tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")

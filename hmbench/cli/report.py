@@ -26,8 +26,8 @@ def write_run_figures(out_dir: Path, flow_figure: bool = True) -> bool:
         True when leaderboard.md was written (with the figures that could be drawn).
     """
     try:
-        from hmbench.results import figures, leaderboard
         from hmbench import results
+        from hmbench.results import figures, leaderboard
 
         run_ = results.load(out_dir)
         refs = figures.write_figures([(None, run_)], out_dir / "figures", out_dir, flow_figure=flow_figure,
@@ -76,8 +76,8 @@ def report(run_dirs: tuple[Path, ...], out_path: Path | None, with_paper: bool, 
       hmbench report results/make-run --format csv > board.csv
       hmbench report results/make-run --paired                # which rows differ from the next
     """
-    from hmbench.results import leaderboard
     from hmbench import results
+    from hmbench.results import leaderboard
 
     if with_figures and out_path is None:
         raise HmbenchError("--figures needs --out: the figures are written next to the report",
@@ -145,8 +145,8 @@ def compare(base_run: Path, new_run: Path, fail_specs: tuple[str, ...], as_json:
       hmbench compare results/before results/after
       hmbench compare results/before results/after --fail wme:5%,speed:20%
     """
-    from hmbench.results import compare as compare_mod
     from hmbench import results
+    from hmbench.results import compare as compare_mod
 
     thresholds = compare_mod.parse_fail(fail_specs)
     comparison = compare_mod.compare_runs(results.load(base_run), results.load(new_run), thresholds)

@@ -60,9 +60,9 @@ def score(predictions_csv: Path, name: str | None, format: str, **params: Any) -
       hmbench score all-methods.csv -d synthetic --frame-step 10 --limit 500
     """
     from hmbench.engine import external
+    from hmbench.files import atomic_write_text
     from hmbench.protocol import from_command_line
     from hmbench.results import folders, leaderboard, read_meta
-    from hmbench.files import atomic_write_text
 
     ctx = click.get_current_context()
     out_dir = params["out_dir"] or folders.default_run_dir(prefix="score-")

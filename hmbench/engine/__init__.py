@@ -6,7 +6,8 @@ opened, before anything is written), ``readers`` (which dataset reads a NAME or 
 train``, ``--train-on``), ``seeds`` (``--seeds``: a job per seed), ``ensemble``
 (``--ensemble``: the median of a job's seeds), ``train_tasks`` (trainings as executor
 tasks), ``costs`` (the forecast), ``options`` (estimator options into keyword arguments,
-checked against what each estimator declares), ``replay`` (a test split read once), ``evaluation`` (an estimator over a stream
+checked against what each estimator declares), ``replay`` (a test split read once),
+``evaluation`` (an estimator over a stream
 of pairs), ``scoring`` (an evaluation as scores and rows), ``shards`` and ``executors``
 (where the estimate step's tasks run), ``resume`` (``run --resume``), ``prediction``
 (``hmbench predict``), ``environment`` (what a run's numbers depend on).

@@ -16,10 +16,9 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from hmbench import cache
-from hmbench.dataset import TEST_SPLIT, Dataset, dataset_label
+from hmbench.dataset import TEST_SPLIT, TRAIN_SPLIT, Dataset, dataset_label
 from hmbench.engine import fitting, preflight, rates, seeds
 from hmbench.engine.plan import RunPlan
-
 from hmbench.estimator import Estimator
 
 
@@ -115,6 +114,7 @@ def _job(estimator: Estimator, label: str, skip: str | None, train: Dataset, pla
         return JobForecast(estimator.name, label, "run", 0.0, estimate_s, "measured here" if estimate_s else "unknown")
     key = fitting.fit_key(estimator, train, plan.protocol, plan.limit)
     if cache.fitted_dir(estimator.name, key).is_dir():
-        return JobForecast(estimator.name, label, "cached", 0.0, estimate_s, "measured here" if estimate_s else "unknown")
-    fit_s, basis = rates.expected_fit_s(estimator, train.count(fitting.TRAIN_SPLIT, plan.protocol, plan.limit))
+        basis = "measured here" if estimate_s else "unknown"
+        return JobForecast(estimator.name, label, "cached", 0.0, estimate_s, basis)
+    fit_s, basis = rates.expected_fit_s(estimator, train.count(TRAIN_SPLIT, plan.protocol, plan.limit))
     return JobForecast(estimator.name, label, "train", fit_s, estimate_s, basis)

@@ -29,9 +29,9 @@ import numpy as np
 import pandas as pd
 
 from hmbench import results
+from hmbench.dataset import TEST_SPLIT
 from hmbench.engine.evaluation import Evaluation
 from hmbench.engine.plan import RunPlan
-from hmbench.engine.replay import TEST_SPLIT
 from hmbench.engine.scoring import predictions_frame, score_evaluation
 from hmbench.engine.seeds import JobSpec
 from hmbench.results.paired import aligned
@@ -150,6 +150,7 @@ def _timing(members: list[results.JobResult]) -> dict[str, Any]:
     rates = [(j.timing or {}).get("pairs_per_s") for j in members]
     wall = sum(w for w in walls if isinstance(w, (int, float))) if all(isinstance(w, (int, float)) for w in walls) \
         else None
-    rate = 1.0 / sum(1.0 / r for r in rates) if all(isinstance(r, (int, float)) and r > 0 for r in rates) else None
+    positive = [float(r) for r in rates if isinstance(r, (int, float)) and r > 0]
+    rate = 1.0 / sum(1.0 / r for r in positive) if len(positive) == len(rates) else None
     return {"setup_s": 0.0, "fit_s": 0.0, "ms_per_pair_wall": wall, "pairs_per_s": rate,
             "of_seeds": "ms/pair and pairs/s of running all its seeds"}

@@ -55,7 +55,7 @@ class RaisedPairs:
         self.count += 1
 
     @classmethod
-    def merge(cls, parts: Sequence["RaisedPairs"]) -> "RaisedPairs":
+    def merge(cls, parts: Sequence[RaisedPairs]) -> RaisedPairs:
         """The raised pairs of consecutive shards: counts added, the earliest first error kept."""
         first = next((p for p in parts if p.count), cls())
         return cls(sum(p.count for p in parts), first.first_error, first.first_pair_id, first.first_traceback)
@@ -90,7 +90,7 @@ class Evaluation:
         return len(self.pair_ids)
 
     @classmethod
-    def concat(cls, parts: Sequence["Evaluation"]) -> "Evaluation":
+    def concat(cls, parts: Sequence[Evaluation]) -> Evaluation:
         """One evaluation from consecutive shards' evaluations, in the order given."""
         parts = [p for p in parts if p.n] or list(parts[:1])  # a shard without scorable pairs adds nothing
         if len(parts) == 1:

@@ -121,14 +121,14 @@ class Executor:
     def close(self) -> None:
         """Stop the workers this executor started (an external cluster is only disconnected)."""
 
-    def __enter__(self) -> "Executor":
+    def __enter__(self) -> Executor:
         return self
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
 
 
-class _Deferred(concurrent.futures.Future):
+class _Deferred(concurrent.futures.Future[Any]):
     """A future that runs its call when first waited for (``LocalExecutor``)."""
 
     def __init__(self, fn: Callable[..., Any], args: tuple[Any, ...]):
@@ -190,7 +190,7 @@ class ProcessExecutor(Executor):
         return concurrent.futures.ProcessPoolExecutor(max_workers=self.workers, initializer=_limit_threads,
                                                       mp_context=multiprocessing.get_context("spawn"))
 
-    def submit(self, fn: Callable[..., Any], *args: Any) -> concurrent.futures.Future:
+    def submit(self, fn: Callable[..., Any], *args: Any) -> concurrent.futures.Future[Any]:
         try:
             return self._pool.submit(fn, *args)
         except BrokenProcessPool:
@@ -260,7 +260,8 @@ class DaskExecutor(Executor):
         except (OSError, TimeoutError) as exc:
             client.close()
             raise HmbenchError(f"--scheduler {scheduler}: the scheduler has no worker "
-                               f"({type(exc).__name__}: {exc})", hint="start one with `dask worker " + scheduler + "`") from None
+                               f"({type(exc).__name__}: {exc})",
+                               hint=f"start one with `dask worker {scheduler}`") from None
         return client
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Any:

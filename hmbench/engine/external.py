@@ -22,19 +22,17 @@ import numpy as np
 import pandas as pd
 
 from hmbench import results
-from hmbench.results import folders
 from hmbench.dataset import TEST_SPLIT, Dataset, PairTruth, dataset_label
 from hmbench.engine import environment
-
 from hmbench.engine.runner import dataset_meta
 from hmbench.engine.scoring import BOOTSTRAP_RESAMPLES, predictions_frame, score_evaluation
-from hmbench.engine.submission import (IdReport, Submission, check_resolution, direction_mismatch, match,
-                                       read_submission)
+from hmbench.engine.submission import IdReport, Submission, check_resolution, direction_mismatch, match, read_submission
 from hmbench.errors import HmbenchError
 from hmbench.files import write_dir_atomically
 from hmbench.protocol import Protocol
 from hmbench.registry import Entry
 from hmbench.reporter import Reporter
+from hmbench.results import folders
 
 
 @dataclass

@@ -16,15 +16,14 @@ from dataclasses import dataclass
 from typing import Any
 
 from hmbench import cache, threads
-from hmbench.engine import options, preflight, rates, seeds
 from hmbench.dataset import TRAIN_SPLIT, Dataset, dataset_label, open_pairs, wants_clip
-from hmbench.errors import HmbenchError
+from hmbench.engine import options, preflight, rates, seeds
+from hmbench.engine.plan import RunPlan
+from hmbench.engine.shards import failure_text
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 from hmbench.registry import Entry
-from hmbench.engine.plan import RunPlan
-from hmbench.engine.shards import failure_text
 from hmbench.reporter import Reporter
 
 
@@ -93,7 +92,9 @@ def fit(estimator: Estimator, dataset: Dataset, plan: RunPlan, reporter: Reporte
     fit_s = train_fresh(estimator, dataset, plan.protocol, plan.limit, reporter, label)
     cache.write_dir_atomically(directory, estimator.save_fitted)
     rates.record_fit(estimator, fit_s, dataset.count(TRAIN_SPLIT, plan.protocol, plan.limit))
-    return {"fit_s": fit_s, "fit_cache": "miss", "fit_key": key}
+    # Trainings in torch are reproducible for one thread count, not across them (parallel sums
+    # add in another order): run.json says which this one had.
+    return {"fit_s": fit_s, "fit_cache": "miss", "fit_key": key, "fit_threads": threads.counts()["torch_threads"]}
 
 
 def train_fresh(estimator: Estimator, dataset: Dataset, protocol: Protocol, limit: int | None,

@@ -23,18 +23,20 @@ import numpy as np
 import pandas as pd
 
 from hmbench import cache, threads
-from hmbench.engine import executors, fitting, preflight, readers
 from hmbench.dataset import PREDICT_SPLIT, Dataset, dataset_label, open_pairs, wants_clip
-from hmbench.errors import HmbenchError
+from hmbench.engine import executors, fitting, preflight, readers
 from hmbench.engine.evaluation import Evaluation, evaluate_batches
 from hmbench.engine.executors import Executor
+from hmbench.engine.plan import RunPlan, effective_retries
+from hmbench.engine.shards import FittedState, ShardTask, auto_shard_size, plan_shards, run_shard
+from hmbench.errors import HmbenchError
 from hmbench.protocol import Protocol
 from hmbench.registry import Entry, Registry
-from hmbench.engine.plan import RunPlan, effective_retries
 from hmbench.reporter import Reporter
-from hmbench.results.store import (PREDICT_BASE_COLUMNS as BASE_COLUMNS, PREDICT_DIRECTION_COLUMNS as DIRECTION_COLUMNS,
-                                   PREDICT_TAIL_COLUMNS as TAIL_COLUMNS, PREDICT_TRUTH_COLUMN as TRUTH_COLUMN)
-from hmbench.engine.shards import FittedState, ShardTask, auto_shard_size, plan_shards, run_shard
+from hmbench.results.store import PREDICT_BASE_COLUMNS as BASE_COLUMNS
+from hmbench.results.store import PREDICT_DIRECTION_COLUMNS as DIRECTION_COLUMNS
+from hmbench.results.store import PREDICT_TAIL_COLUMNS as TAIL_COLUMNS
+from hmbench.results.store import PREDICT_TRUTH_COLUMN as TRUTH_COLUMN
 
 
 @dataclass

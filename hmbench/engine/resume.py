@@ -17,10 +17,10 @@ from pathlib import Path
 from typing import Any
 
 import hmbench
-from hmbench.engine import options, seeds
-from hmbench.engine.plan import RunPlan
 from hmbench import results
 from hmbench.dataset import Dataset
+from hmbench.engine import options, seeds
+from hmbench.engine.plan import RunPlan
 from hmbench.errors import HmbenchError
 
 #: Job statuses a resumed run keeps; the others run again.

@@ -40,8 +40,17 @@ from hmbench.engine.executors import Executor, TaskInterrupted, TaskOutcome
 from hmbench.engine.plan import RunPlan, check_shard_size, effective_retries, parse_dataset_specs  # noqa: F401
 from hmbench.engine.replay import Stream, TestPairs
 from hmbench.engine.scoring import BOOTSTRAP_RESAMPLES, predictions_frame, score_evaluation
-from hmbench.engine.shards import (FittedState, Shard, ShardStore, ShardTask, auto_shard_size, evaluate_in_process,
-                                   failure_text, plan_shards, run_shard)
+from hmbench.engine.shards import (
+    FittedState,
+    Shard,
+    ShardStore,
+    ShardTask,
+    auto_shard_size,
+    evaluate_in_process,
+    failure_text,
+    plan_shards,
+    run_shard,
+)
 from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
@@ -175,8 +184,9 @@ class _Job:
             def pairs(shard: Shard) -> Callable[[], Iterable[Pair]]:
                 if len(shards) == 1:
                     return lambda: self.test_pairs
-                return lambda: open_range(dataset, TEST_SPLIT, plan.protocol, shard.start, shard.stop,
-                                          with_clip=clips)
+                stop = shard.stop
+                assert stop is not None  # several shards: the split's size is known
+                return lambda: open_range(dataset, TEST_SPLIT, plan.protocol, shard.start, stop, with_clip=clips)
             return [(s, evaluate_in_process, (self.estimator, pairs(s), plan.batch_size, reporter.advance))
                     for s in shards]
         fitted = None

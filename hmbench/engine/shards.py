@@ -33,10 +33,10 @@ from typing import Any
 import numpy as np
 
 from hmbench.dataset import Dataset, open_pairs, open_range
-from hmbench.errors import HmbenchError
-from hmbench.estimator import Estimator
 from hmbench.engine.evaluation import Evaluation, InvalidPredictions, RaisedPairs, evaluate
 from hmbench.engine.executors import TaskError, TaskInterrupted, passing
+from hmbench.errors import HmbenchError
+from hmbench.estimator import Estimator
 from hmbench.pair import Pair
 from hmbench.protocol import Protocol
 from hmbench.results import atomic_write_bytes, atomic_write_json, json_safe
@@ -81,7 +81,7 @@ class FittedState:
     files: dict[str, bytes]
 
     @classmethod
-    def read(cls, directory: Path) -> "FittedState":
+    def read(cls, directory: Path) -> FittedState:
         return cls({p.relative_to(directory).as_posix(): p.read_bytes()
                     for p in sorted(directory.rglob("*")) if p.is_file()})
 
@@ -166,7 +166,7 @@ class _WorkerCache(threading.local):
 _cache = _WorkerCache()
 
 
-def _kept(store: OrderedDict, key: Any, make: Callable[[], Any]) -> Any:
+def _kept(store: OrderedDict[Any, Any], key: Any, make: Callable[[], Any]) -> Any:
     if key in store:
         store.move_to_end(key)
     else:
@@ -224,7 +224,8 @@ class ShardStore:
         arrays: dict[str, np.ndarray] = {
             "pair_ids": np.asarray(ev.pair_ids, dtype=str), "dt_s": ev.dt_s, "truth_deg_s": ev.truth_deg_s,
             "prediction_deg_s": ev.prediction_deg_s, "batch_wall_s": np.asarray(ev.batch_wall_s, dtype=float),
-            "batch_cpu_s": np.asarray(ev.batch_cpu_s, dtype=float), "batch_sizes": np.asarray(ev.batch_sizes, dtype=int),
+            "batch_cpu_s": np.asarray(ev.batch_cpu_s, dtype=float),
+            "batch_sizes": np.asarray(ev.batch_sizes, dtype=int),
             "raised_count": np.asarray(ev.raised.count),
             "raised_first": np.asarray([ev.raised.first_pair_id or "", ev.raised.first_error or "",
                                         ev.raised.first_traceback or ""], dtype=str)}
@@ -232,7 +233,7 @@ class ShardStore:
             if getattr(ev, name) is not None:
                 arrays[name] = getattr(ev, name)
         buf = io.BytesIO()
-        np.savez(buf, **arrays)
+        np.savez(buf, **arrays)  # type: ignore[arg-type]  # numpy's stub reads **arrays as its keywords
         path = self._path(job_dir, shard)
         atomic_write_bytes(path, buf.getvalue())
         return path
@@ -267,9 +268,12 @@ class ShardStore:
     def read(path: Path) -> Evaluation:
         """A shard file back as an ``Evaluation``."""
         with np.load(path) as z:
-            get = lambda name: z[name] if name in z.files else None  # noqa: E731
+            def get(name: str) -> np.ndarray | None:
+                return z[name] if name in z.files else None
+
             first = [str(v) or None for v in z["raised_first"]] if "raised_first" in z.files else [None] * 3
-            raised = RaisedPairs(int(z["raised_count"]) if "raised_count" in z.files else 0, first[1], first[0], first[2])
+            count = int(z["raised_count"]) if "raised_count" in z.files else 0
+            raised = RaisedPairs(count, first[1], first[0], first[2])
             return Evaluation(pair_ids=[str(i) for i in z["pair_ids"]], dt_s=z["dt_s"], truth_deg_s=z["truth_deg_s"],
                               prediction_deg_s=z["prediction_deg_s"], truth_omega_rad_s=get("truth_omega_rad_s"),
                               prediction_omega_rad_s=get("prediction_omega_rad_s"),

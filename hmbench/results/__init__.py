@@ -14,9 +14,21 @@ Nothing here runs an estimator: this layer reads what the engine (``hmbench.engi
 
 from hmbench.files import atomic_write_bytes, atomic_write_json, atomic_write_text, json_safe
 from hmbench.results.integrity import DamagedRun
-from hmbench.results.store import (CSV_COLUMNS, FINAL_STATUSES, JOB_STATUSES, OMEGA_COLUMNS, PREDICTION_COLUMNS,
-                                   PREDICTIONS_FILE, RUN_FILE, SCHEMA_VERSION, JobResult, Run, RunWriter,
-                                   load, read_meta)
+from hmbench.results.store import (
+                                   CSV_COLUMNS,
+                                   FINAL_STATUSES,
+                                   JOB_STATUSES,
+                                   OMEGA_COLUMNS,
+                                   PREDICTION_COLUMNS,
+                                   PREDICTIONS_FILE,
+                                   RUN_FILE,
+                                   SCHEMA_VERSION,
+                                   JobResult,
+                                   Run,
+                                   RunWriter,
+                                   load,
+                                   read_meta,
+)
 
 __all__ = ["CSV_COLUMNS", "FINAL_STATUSES", "JOB_STATUSES", "OMEGA_COLUMNS", "PREDICTION_COLUMNS", "PREDICTIONS_FILE",
            "RUN_FILE", "SCHEMA_VERSION", "DamagedRun", "JobResult", "Run", "RunWriter", "atomic_write_bytes",

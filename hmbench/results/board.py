@@ -26,10 +26,17 @@ from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 from hmbench.protocol import Protocol
-from hmbench.results import JobResult
-from hmbench.results import seeds
-from hmbench.results.cells import (MISSING, first_line, fmt_1dp, fmt_bin, fmt_mae, fmt_quantity,  # noqa: F401
-                                   fmt_spread, fmt_wme)  # (re-exported: where they were before cells.py)
+from hmbench.results import JobResult, seeds
+from hmbench.results.cells import (  # noqa: F401
+    MISSING,
+    first_line,
+    fmt_1dp,
+    fmt_bin,
+    fmt_mae,
+    fmt_quantity,
+    fmt_spread,  # (re-exported: where they were before cells.py)
+    fmt_wme,
+)
 from hmbench.results.metrics import BinError, Scores
 from hmbench.results.paired import PairedDiff, comparisons_of, next_mark, paired_note
 
@@ -88,7 +95,7 @@ class Row:
     job: JobResult
     scores: Scores
     key: str = ""
-    members: tuple["Row", ...] = ()
+    members: tuple[Row, ...] = ()
     next_diff: PairedDiff | None = None
 
     @property
@@ -404,7 +411,8 @@ def _seed_notes(sources: Sequence[Source], jobs: list[tuple[str | None, JobResul
     """The notes of a board with seeds (groups, ensembles, estimators run once) and paired marks."""
     notes: list[Note] = []
     if any(r.members for r in rows):
-        notes.append(Note(*seeds.seeds_note(next(m.get("seeds") for _, m in sources if seeds.is_multi_seed(m)))))
+        listed = next(m["seeds"] for _, m in sources if seeds.is_multi_seed(m))
+        notes.append(Note(*seeds.seeds_note(listed)))
     if any(r.job.ensemble for r in rows):
         notes.append(Note(*seeds.ensemble_note()))
     once = list(dict.fromkeys(name for tag, meta in sources

@@ -175,7 +175,8 @@ def compare_runs(base: Run, new: Run, thresholds: Iterable[Threshold] = ()) -> C
     rows: list[Row] = []
     for key in [*base_jobs, *(k for k in new_jobs if k not in base_jobs)]:
         b, n = base_jobs.get(key), new_jobs.get(key)
-        row = Row(dataset=key[0], estimator=key[1], base_status=b and b["status"], new_status=n and n["status"])
+        row = Row(dataset=key[0], estimator=key[1], base_status=None if b is None else b["status"],
+                  new_status=None if n is None else n["status"])
         if b is not None:
             row.base_wme_deg, row.base_pairs_per_s = b["wme_deg"], b["pairs_per_s"]
         if n is not None:

@@ -42,8 +42,8 @@ from typing import Any
 
 from hmbench.files import json_safe
 from hmbench.results.board import Board, DatasetGroup, Row, Source, grouped
-from hmbench.results.store import JobResult
 from hmbench.results.metrics import BinError
+from hmbench.results.store import JobResult
 
 #: A row's fields, in order (``per_bin`` and ``overflow`` flattened in CSV).
 ROW_FIELDS = ("estimator", "run", "status", "reason", "rank", "wme_deg", "wme_ci95_lo_deg", "wme_ci95_hi_deg",

@@ -24,6 +24,7 @@ import json
 import math
 import os
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -32,11 +33,11 @@ import pandas as pd
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
+from hmbench import results
+from hmbench.protocol import Protocol
+from hmbench.results import Run
 from hmbench.results.board import DatasetGroup, dataset_groups
 from hmbench.results.leaderboard import FigureRef
-from hmbench.protocol import Protocol
-from hmbench import results
-from hmbench.results import Run
 
 #: Test pairs the flow-mode figure uses at most (the first ones, as ``--limit`` picks them).
 MAX_FLOW_PAIRS = 1000
@@ -78,18 +79,19 @@ def write_figures(runs: Sequence[tuple[str | None, Run]], out_dir: Path, report_
         per_bin = _per_bin(members, group.label)
         finished = not table.empty  # else the leaderboard says so, and only the flow figure can be drawn
         drawers: list[tuple[str, str, Callable[[], tuple[Figure, str | None]]]] = []
+        # Each drawer is bound to this group's data now (partial), not to the loop's variables.
         if finished:
             drawers.append(("gt-histogram", f"Ground-truth head speed of the {group.label} test pairs",
-                            lambda: _gt_histogram(table, protocol, group.label)))
+                            partial(_gt_histogram, table, protocol, group.label)))
         if flow_figure:
             drawers.append(("flow-mode", "Mode of the optical-flow magnitude against true head speed",
-                            lambda: _flow_mode(members[0][1], group, protocol, max_flow_pairs, log)))
+                            partial(_flow_mode, members[0][1], group, protocol, max_flow_pairs, log)))
         if finished:
             drawers += [
                 ("per-bin-mae", "Mean absolute error per ground-truth bin (bars: mean; whiskers: ± std)",
-                 lambda: _per_bin_bars(per_bin, protocol, group.label)),
+                 partial(_per_bin_bars, per_bin, protocol, group.label)),
                 ("scatter", "Prediction against truth, one panel per estimator",
-                 lambda: _scatter(table, per_bin, protocol)),
+                 partial(_scatter, table, per_bin, protocol)),
             ]
         refs[group.slug] = []
         for suffix, caption, draw in drawers:
@@ -159,7 +161,8 @@ def _gt_histogram(table: pd.DataFrame, protocol: Protocol, label: str) -> tuple[
     top = max(float(truth.max()), float(edges[-1])) + 1.0
     fig = Figure(figsize=(6.4, 3.6), layout="constrained")
     ax = fig.subplots()
-    ax.hist(truth, bins=list(np.arange(0.0, math.ceil(top) + 1.0, 1.0)), color="#4c72b0", edgecolor="white", linewidth=0.3)
+    ax.hist(truth, bins=list(np.arange(0.0, math.ceil(top) + 1.0, 1.0)), color="#4c72b0", edgecolor="white",
+            linewidth=0.3)
     ax.set_yscale("log")
     ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     for e in edges:

@@ -35,11 +35,11 @@ from typing import Any
 from hmbench.errors import HmbenchError
 from hmbench.protocol import PAPER, PAPER_BIN_COUNTS, PAPER_CITATION, PAPER_LABEL, Protocol
 from hmbench.results.board import Board, Source, build, grouped, jobs_of
-from hmbench.results.cells import fmt_1dp, fmt_mae, fmt_quantity, fmt_wme
-from hmbench.results.seeds import is_multi_seed
 from hmbench.results.board import DatasetGroup as DatasetGroup  # re-exported: where they were before board.py
 from hmbench.results.board import dataset_groups as dataset_groups
 from hmbench.results.board import dataset_labels as dataset_labels
+from hmbench.results.cells import fmt_1dp, fmt_mae, fmt_quantity, fmt_wme
+from hmbench.results.seeds import is_multi_seed
 
 
 @dataclass(frozen=True)
@@ -225,7 +225,8 @@ def _reproducibility(run_meta: dict[str, Any]) -> list[str]:
     if isinstance(command, list):
         command = shlex.join(command)
     commit = env.get("git_commit")
-    git = "not recorded" if not commit else f"`{commit}`" + (" (with uncommitted changes)" if env.get("git_dirty") else "")
+    dirty = " (with uncommitted changes)" if env.get("git_dirty") else ""
+    git = "not recorded" if not commit else f"`{commit}`{dirty}"
 
     items = [
         f"Date: {_known(run_meta.get('created'))} (finished {_known(run_meta.get('finished'))})",

@@ -41,7 +41,7 @@ class BinError:
                 "mae_deg": _to_json(self.mae_deg), "std_deg": _to_json(self.std_deg)}
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "BinError":
+    def from_dict(cls, d: dict[str, Any]) -> BinError:
         return cls(lo_deg=float(d["lo_deg"]), hi_deg=_from_json(d["hi_deg"], math.inf), count=int(d["count"]),
                    mae_deg=_from_json(d["mae_deg"]), std_deg=_from_json(d["std_deg"]))
 
@@ -90,7 +90,7 @@ class Scores:
         }
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Scores":
+    def from_dict(cls, d: dict[str, Any]) -> Scores:
         """Inverse of ``to_dict``; keys it does not know (such as ``axis``) are ignored."""
         lo, hi = d["wme_ci95_deg"]
         return cls(

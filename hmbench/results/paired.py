@@ -62,7 +62,7 @@ class PairedDiff:
         lo, hi = self.ci95_deg
         return bool(lo > 0 or hi < 0)
 
-    def swapped(self) -> "PairedDiff":
+    def swapped(self) -> PairedDiff:
         """The same comparison as ``a`` minus ``b``."""
         lo, hi = self.ci95_deg
         return PairedDiff(self.dataset, self.b, self.a, self.wme_b_deg, self.wme_a_deg, (-hi, -lo), self.pairs)
@@ -74,7 +74,7 @@ class PairedDiff:
                 "wme_diff_ci95_deg": [_json(lo), _json(hi)], "differs": self.differs, "pairs": self.pairs}
 
     @classmethod
-    def from_json(cls, record: dict[str, Any]) -> "PairedDiff":
+    def from_json(cls, record: dict[str, Any]) -> PairedDiff:
         lo, hi = record["wme_diff_ci95_deg"]
         return cls(str(record["dataset"]), str(record["a"]), str(record["b"]), _float(record["wme_a_deg"]),
                    _float(record["wme_b_deg"]), (_float(lo), _float(hi)), int(record["pairs"]))
@@ -179,7 +179,8 @@ def run_statistics(run: Run, seed: int, n_boot: int = PAIRED_RESAMPLES) -> dict[
                 names.append(job.label)
                 rows.append(job_errors)
         if len(rows) > 1:
-            comparisons += [d.to_json() for d in compare_all(dataset, names, np.stack(rows), truth, edges, seed, n_boot)]
+            differences = compare_all(dataset, names, np.stack(rows), truth, edges, seed, n_boot)
+            comparisons += [d.to_json() for d in differences]
     return {"seed_groups": groups, "comparisons": comparisons} if multi else {"comparisons": comparisons}
 
 

@@ -52,7 +52,7 @@ class SeedGroup:
                 "jobs": list(self.jobs), "metrics": self.scores.to_dict()}
 
     @classmethod
-    def from_json(cls, record: dict[str, Any]) -> "SeedGroup":
+    def from_json(cls, record: dict[str, Any]) -> SeedGroup:
         return cls(str(record["dataset"]), str(record["estimator"]), str(record["name"]),
                    tuple(int(s) for s in record["seeds"]), tuple(str(j) for j in record["jobs"]),
                    Scores.from_dict(record["metrics"]))
@@ -89,7 +89,8 @@ def median_timing(jobs: Sequence[JobResult]) -> dict[str, Any]:
     keys = dict.fromkeys(k for job in jobs for k, v in (job.timing or {}).items() if _is_number(v))
     out: dict[str, Any] = {}
     for key in keys:
-        values = sorted(float(v) for job in jobs if _is_number(v := (job.timing or {}).get(key)))
+        values = sorted(float(v) for job in jobs if isinstance(v := (job.timing or {}).get(key), (int, float))
+                        and not isinstance(v, bool))
         mid = len(values) // 2
         out[key] = values[mid] if len(values) % 2 else (values[mid - 1] + values[mid]) / 2
     return out

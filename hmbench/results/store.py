@@ -24,22 +24,19 @@ import io
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, fields
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
 import hmbench
 from hmbench.errors import HmbenchError
 from hmbench.files import atomic_write_bytes, atomic_write_json, atomic_write_text, json_safe  # noqa: F401 (re-exported)
-from hmbench.results.integrity import (DamagedRun, check_rows, owned_bytes, part,  # noqa: F401 (re-exported)
-                                       row_name)
-from hmbench.results.metrics import Scores
 from hmbench.protocol import Protocol
+from hmbench.results.integrity import DamagedRun, check_rows, owned_bytes, part, row_name  # noqa: F401 (re-exported)
+from hmbench.results.metrics import Scores
 
 #: The newest run.json this hmbench reads and writes: 2 names a run of several seeds' jobs by their
 #: labels (``JobResult.label``), which an hmbench that reads only 1 would take for missing rows.
@@ -153,7 +150,7 @@ class JobResult:
         return out
 
     @classmethod
-    def from_json(cls, job: Any, where: str = "a job") -> "JobResult":
+    def from_json(cls, job: Any, where: str = "a job") -> JobResult:
         """A job of run.json read back; keys this hmbench does not know are passed over.
 
         Raises:
@@ -219,7 +216,7 @@ class RunWriter:
 
     @classmethod
     def reopen(cls, run_dir: Path, keep_statuses: tuple[str, ...], environment: dict[str, Any] | None = None,
-               ) -> "RunWriter":
+               ) -> RunWriter:
         """Continue the run in ``run_dir``: its jobs with ``keep_statuses`` stay as they are,
         the others are dropped (to be run again), and the run is marked running again, with
         the time and ``environment`` of this resumption added to ``resumed``.

@@ -23,8 +23,8 @@ import numpy as np
 import pytest
 
 import hmbench
-from hmbench.engine import executors, runner
 from hmbench import plugins
+from hmbench.engine import executors, runner
 from hmbench.protocol import Protocol
 from tests.fakes import TinyDataset
 
