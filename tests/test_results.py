@@ -222,3 +222,13 @@ def test_a_job_result_round_trips_through_run_json_and_a_bad_one_names_its_place
         results.JobResult.from_json({"estimator": "x", "dataset": "d", "status": "done"}, "results[3]")
     with pytest.raises(HmbenchError, match=r"results\[4\] lacks"):
         results.JobResult.from_json({"estimator": "x"}, "results[4]")
+
+
+def test_a_jobs_status_changes_only_through_end():
+    job = results.JobResult("zero", "synthetic")
+    with pytest.raises(AttributeError, match="JobResult.end"):
+        job.status = "failed"  # type: ignore[misc]
+    assert job.end("failed", "broke", retryable=True) is job
+    assert (job.status, job.error, job.retryable) == ("failed", "broke", True)
+    with pytest.raises(ValueError, match="job status must be one of"):
+        job.end("exploded", "?")  # type: ignore[arg-type]

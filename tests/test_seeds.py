@@ -297,7 +297,7 @@ def test_train_trains_each_seed_and_run_then_finds_them_cached(tmp_path):
     assert result.exit_code == 0, result.output
     assert fakes.SeededMean.fits == 2 and "zero does not train from a seed" in " ".join(result.stderr.split())
     rows = fitting.train(_plan(tmp_path, estimators="seeded-mean", seed_list=(0, 1), ensemble=False))
-    assert [(r["seed"], r["fit_cache"]) for r in rows] == [(0, "hit"), (1, "hit")]
+    assert [(r.seed, r.fit_cache) for r in rows] == [(0, "hit"), (1, "hit")]
     runner.run(_plan(tmp_path, seed_list=(0, 1)))
     assert fakes.SeededMean.fits == 2  # run scored the states train cached
 

@@ -224,17 +224,17 @@ def train(names: str, **params: Any) -> None:
     for col in ("estimator", *(("seed",) if with_seeds else ()), "dataset", "status", "cache", "fit s", "fitted state"):
         table.add_column(col)
     for r in rows:
-        status = {"ok": "[green]ok[/]", "skipped": "[yellow]skipped[/]"}.get(r["status"], "[red]failed[/]")
-        detail = r.get("fitted_dir") or r.get("error") or ""
-        fit_s = f"{r['fit_s']:.1f}" if "fit_s" in r else ""
-        seed = (("–" if r.get("seed") is None else str(r["seed"]),) if with_seeds else ())
-        table.add_row(r["estimator"], *seed, r["dataset"], status, r.get("fit_cache", ""), fit_s, Text(detail))
+        status = {"ok": "[green]ok[/]", "skipped": "[yellow]skipped[/]"}.get(r.status, "[red]failed[/]")
+        detail = r.fitted_dir or r.error or ""
+        fit_s = "" if r.fit_s is None else f"{r.fit_s:.1f}"
+        seed = (("–" if r.seed is None else str(r.seed),) if with_seeds else ())
+        table.add_row(r.estimator, *seed, r.dataset, status, r.fit_cache or "", fit_s, Text(detail))
     out.print(table)
-    failed = [r for r in rows if r["status"] == "failed"]
+    failed = [r for r in rows if r.status == "failed"]
     for r in failed:
-        err.print(f"[red]failed[/] {r['estimator']} on {r['dataset']}: {r['error']}", highlight=False, soft_wrap=True)
-        if r.get("traceback"):
-            err.print(r["traceback"], highlight=False, soft_wrap=True)
+        err.print(f"[red]failed[/] {r.estimator} on {r.dataset}: {r.error}", highlight=False, soft_wrap=True)
+        if r.traceback:
+            err.print(r.traceback, highlight=False, soft_wrap=True)
     if failed:
-        hints = sorted({r["hint"] for r in failed if r.get("hint")})
+        hints = sorted({r.hint for r in failed if r.hint})
         raise RunFailed(f"{len(failed)} training job(s) failed", hint="; ".join(hints) or None)

@@ -90,13 +90,11 @@ def ensemble_job(spec: JobSpec, dataset: str, jobs: Sequence[results.JobResult],
         rows = rows_of(job.label) if job is not None and job.status == "ok" else None
         if job is None or rows is None:
             why = "did not run" if job is None else ("has no predictions" if job.status == "ok" else job.status)
-            result.status, result.error = "failed", f"needs every seed's predictions: {name} (seed {seed}) {why}"
-            return result, None
+            return result.end("failed", f"needs every seed's predictions: {name} (seed {seed}) {why}"), None
         members.append((job, rows))
     ev = _median_evaluation([rows for _, rows in members])
     if ev is None:
-        result.status, result.error = "failed", "its seeds' predictions are not of the same pairs"
-        return result, None
+        return result.end("failed", "its seeds' predictions are not of the same pairs"), None
     first = members[0][0]
     result.trained_on, result.input_frames, result.split, result.dt_s = (
         first.trained_on, first.input_frames, TEST_SPLIT, float(np.median(ev.dt_s)))

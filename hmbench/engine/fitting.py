@@ -13,7 +13,7 @@ import shutil
 import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from hmbench import cache, threads
 from hmbench.dataset import TRAIN_SPLIT, Dataset, dataset_label, open_pairs, wants_clip
@@ -30,6 +30,31 @@ from hmbench.reporter import Reporter
 def fit_key(estimator: Estimator, dataset: Dataset, protocol: Protocol, limit: int | None) -> str:
     return cache.cache_key({"estimator": estimator.describe(), "dataset": dataset.fingerprint(),
                             "protocol": protocol.to_dict(), "train_limit": limit})
+
+
+@dataclass
+class TrainRow:
+    """One estimator x dataset (x seed) of ``hmbench train``.
+
+    Attributes:
+        status: ``"ok"`` (trained, or found in the cache), ``"skipped"`` (nothing to train, or
+            an unmet need) or ``"failed"``; error, hint, traceback: why not ok.
+        seed: the job's seed in a run of several seeds (None otherwise).
+        fit_s, fit_cache, fit_key, fitted_dir: for an ok row, the fit's seconds, ``"hit"`` or
+            ``"miss"``, the cache key and where the fitted state is.
+    """
+
+    estimator: str
+    dataset: str
+    status: Literal["ok", "skipped", "failed"] = "ok"
+    error: str | None = None
+    hint: str | None = None
+    traceback: str | None = None
+    seed: int | None = None
+    fit_s: float | None = None
+    fit_cache: str | None = None
+    fit_key: str | None = None
+    fitted_dir: str | None = None
 
 
 @dataclass
@@ -119,14 +144,12 @@ def train_fresh(estimator: Estimator, dataset: Dataset, protocol: Protocol, limi
 
 
 def train(plan: RunPlan, reporter: Reporter | None = None,
-          checked: preflight.Checked | None = None) -> list[dict[str, Any]]:
+          checked: preflight.Checked | None = None) -> list[TrainRow]:
     """Fit every trainable estimator of the plan on each dataset's train split, into the cache.
 
     What ``hmbench train`` does: the same fit (and cache key) as ``run``'s, without the test
     split; with several seeds (``plan.seeds``), once per seed of each estimator that trains
-    from one. Returns one row per estimator x dataset (x seed): ``status`` (ok, skipped or
-    failed), ``error``, ``seed`` (with several seeds: the job's, None for one that runs once),
-    and for ok rows ``fit_s``, ``fit_cache`` (hit or miss), ``fit_key``, ``fitted_dir``.
+    from one. Returns one ``TrainRow`` per estimator x dataset (x seed).
     ``checked``: the plan's preflight, when the caller made it; else it is made here.
 
     Raises:
@@ -138,26 +161,25 @@ def train(plan: RunPlan, reporter: Reporter | None = None,
     reporter = reporter or Reporter()
     if plan.threads is not None:
         threads.configure(plan.threads)
-    rows: list[dict[str, Any]] = []
+    rows: list[TrainRow] = []
     specs = [spec for spec in seeds.job_specs(plan) if not spec.ensemble]
     for dataset_entry, arg in plan.datasets:
         dataset = checked.datasets[dataset_label(dataset_entry.name, arg)]
         for spec in specs:
             entry = spec.entry
-            row: dict[str, Any] = {"estimator": entry.name, "dataset": dataset.label, "status": "ok", "error": None}
-            if plan.seeds:
-                row["seed"] = spec.seed
+            row = TrainRow(entry.name, dataset.label, seed=spec.seed if plan.seeds else None)
             rows.append(row)
             try:
                 job = set_up_job(entry, dataset, seeds.plan_for(plan, spec.seed))
                 if not job.estimator.trainable:
-                    row.update(status="skipped", error="nothing to train (not a learned estimator, or given --weights)")
+                    row.status, row.error = "skipped", "nothing to train (not a learned estimator, or given --weights)"
                 elif job.skip:
-                    row.update(status="skipped", error=job.skip)
+                    row.status, row.error = "skipped", job.skip
                 else:
                     info = fit(job.estimator, dataset, seeds.plan_for(plan, spec.seed), reporter)
-                    row.update(info, fitted_dir=str(cache.fitted_dir(entry.name, info["fit_key"])))
+                    row.fit_s, row.fit_cache, row.fit_key = info["fit_s"], info["fit_cache"], info["fit_key"]
+                    row.fitted_dir = str(cache.fitted_dir(entry.name, info["fit_key"]))
             except Exception as exc:  # one broken estimator never takes down the others
-                error, trace = failure_text(exc)
-                row.update(status="failed", error=error, hint=getattr(exc, "hint", None), traceback=trace)
+                row.status, row.hint = "failed", getattr(exc, "hint", None)
+                row.error, row.traceback = failure_text(exc)
     return rows

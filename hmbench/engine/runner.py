@@ -86,8 +86,7 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         if estimator.paper is not None:  # the leaderboard's reference table is made of these
             result.paper = estimator.paper.to_dict()
         if setup.skip:
-            result.status, result.error = "skipped", setup.skip
-            return result, None
+            return result.end("skipped", setup.skip), None
         fit_info: dict[str, Any] = {"fit_s": 0.0}
         if estimator.trainable:
             train = train_dataset or dataset
@@ -108,10 +107,9 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
         if ev.raised.count:  # scored as unanswered; the leaderboard notes them
             result.raised_pairs = ev.raised.to_dict()
         if ev.raised.count == ev.n:  # not a hard pair: a broken estimator
-            result.status, result.error, result.traceback = "failed", ev.raised.first_error, ev.raised.first_traceback
             # memory that ran out may pass; a bug will not
-            result.retryable = (ev.raised.first_error or "").startswith("MemoryError")
-            return result, None
+            return result.end("failed", ev.raised.first_error, traceback=ev.raised.first_traceback,
+                              retryable=(ev.raised.first_error or "").startswith("MemoryError")), None
         if ev.raised.count:
             reporter.message(f"{entry.name} on {dataset.label}: {ev.raised.count} pair(s) raised and count as NaN; "
                              f"the first, {ev.raised.first_pair_id}: {ev.raised.first_error}")
@@ -122,20 +120,16 @@ def run_job(entry: Entry, dataset: Dataset, plan: RunPlan, reporter: Reporter,
             rates.record_estimate(entry.name, ev.n, result.tasks.get("estimate_wall_s") or 0.0)
         return result, predictions_frame(ev, result.label, dataset.label, TEST_SPLIT)
     except (KeyboardInterrupt, TaskInterrupted):
-        result.status, result.error, result.retryable = "interrupted", "interrupted by the user", True
-        raise _Interrupted(result) from None
+        raise _Interrupted(result.end("interrupted", "interrupted by the user", retryable=True)) from None
     except _ShardFailed as failed:
-        result.status, result.error, result.traceback = "failed", failed.outcome.error, failed.outcome.traceback
-        result.tasks, result.retryable = failed.tasks, failed.outcome.passing
-        return result, None
+        result.tasks = failed.tasks
+        return result.end("failed", failed.outcome.error, traceback=failed.outcome.traceback,
+                          retryable=failed.outcome.passing), None
     except train_tasks.TrainingFailed as failed:
-        result.status, result.traceback = "failed", failed.outcome.traceback
-        result.error = f"training task: {failed.outcome.error}"
-        return result, None
+        return result.end("failed", f"training task: {failed.outcome.error}", traceback=failed.outcome.traceback), None
     except Exception as exc:  # one broken estimator never takes down the others
-        result.status, result.retryable = "failed", executors.passing(exc)
-        result.error, result.traceback = failure_text(exc)
-        return result, None
+        error, trace = failure_text(exc)
+        return result.end("failed", error, traceback=trace, retryable=executors.passing(exc)), None
 
 
 def _distribution_version(distribution: str) -> str | None:

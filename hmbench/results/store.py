@@ -27,7 +27,7 @@ import os
 from dataclasses import dataclass, fields
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import pandas as pd
 
@@ -62,7 +62,15 @@ _REQUIRED_JOB_KEYS = ("estimator", "dataset", "status")
 _WRITER_KEYS = ("schema_version", "hmbench_version", "created", "finished", "status", "results", "predictions_bytes",
                 "predictions_parts", "resumed")
 
-JOB_STATUSES = ("ok", "skipped", "failed", "interrupted")
+#: How a job ended: it finished (ok), could not run on its dataset (skipped), failed, or was
+#: interrupted. Set at construction or through ``JobResult.end``, never by assignment.
+JobStatus = Literal["ok", "skipped", "failed", "interrupted"]
+JOB_STATUSES: tuple[JobStatus, ...] = get_args(JobStatus)
+
+
+def _check_status(status: str) -> None:
+    if status not in JOB_STATUSES:
+        raise ValueError(f"job status must be one of {', '.join(JOB_STATUSES)}, got {status!r}")
 
 
 @dataclass
@@ -103,7 +111,7 @@ class JobResult:
 
     estimator: str
     dataset: str
-    status: str = "ok"
+    status: JobStatus = "ok"
     error: str | None = None
     plugin: str | None = None
     plugin_version: str | None = None
@@ -123,8 +131,25 @@ class JobResult:
     ensemble: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
-        if self.status not in JOB_STATUSES:
-            raise ValueError(f"job status must be one of {', '.join(JOB_STATUSES)}, got {self.status!r}")
+        _check_status(self.status)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name == "status" and "status" in self.__dict__:
+            raise AttributeError("a job's status changes only through JobResult.end(status, error, ...)")
+        super().__setattr__(name, value)
+
+    def end(self, status: JobStatus, error: str | None, *, traceback: str | None = None,
+            retryable: bool | None = None) -> JobResult:
+        """Record how the job ended (not ok): its status, why, and for a failure the traceback
+        of a bug and whether a resume may help. The one place a status changes; returns the job."""
+        _check_status(status)
+        object.__setattr__(self, "status", status)
+        self.error = error
+        if traceback is not None:
+            self.traceback = traceback
+        if retryable is not None:
+            self.retryable = retryable
+        return self
 
     @property
     def label(self) -> str:
