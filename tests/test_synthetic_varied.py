@@ -40,7 +40,8 @@ def test_parse_arg_accepts_varied_and_options():
 
 def test_other_presets_keep_their_configuration_and_fingerprint_keys():
     old = {"preset", "seed", "train_pairs", "test_pairs", "fov_deg", "fps", "translation", "hands", "hand_count",
-           "hand_scale", "hand_speed", "partner", "toys", "noise", "blur", "exposure", "compression", "supersample"}
+           "hand_scale", "hand_speed", "hand_anchor", "partner", "toys", "noise", "blur", "exposure", "compression",
+           "supersample"}
     for preset in ("lab", "textured", "blank"):
         assert set(SyntheticDataset(preset).config()) == old
     varied = SyntheticDataset("varied").config()

@@ -29,7 +29,8 @@ PRESET_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 # With ``vary``, these fields are drawn per sequence unless the user gives them explicitly
 # (then they are pinned, the same for every sequence; see ``SyntheticConfig.pinned``).
-PINNABLE = ("fov_deg", "toys", "partner", "hand_count", "hand_scale", "hand_speed")
+PINNABLE = ("fov_deg", "toys", "partner", "hand_count", "hand_scale", "hand_speed", "hand_anchor")
+HAND_ANCHORS = ("body", "screen")
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,12 @@ class SyntheticConfig:
             sways: small head translation that gives parallax against the near table.
         hands: render hands; ``hand_count`` at most at once, sized by ``hand_scale`` and
             moving at ``hand_speed`` times their default speed.
+        hand_anchor: where hands live. ``body`` (the default): the wearer's hands are
+            anchored to a torso that turns slowly after the head, the partner's in the
+            world, and an object held up to the face moves with the head for short spells
+            (``body``); a head turn moves them as it moves the world. ``screen``: every
+            hand lives in screen space and so turns with the head, as if glued to the
+            camera (dataset version 2's world, kept as a stress case).
         partner: render the partner across the table (who moves on their own).
         toys: number of toys on the table.
         noise, blur, exposure, compression: imaging effects (sensor noise, motion blur from
@@ -60,11 +67,11 @@ class SyntheticConfig:
             ``Camera`` and exact flow), effect strengths (noise sigma 0.5-6 levels, JPEG base
             quality 25-95, exposure-gain amplitude 0-0.35, blur exposure fraction 0.1-0.9),
             toys 0-20, partner with probability 0.7, 0-3 hands of scale 0.6-1.6 and speed
-            0.5-2, surface styles (lab, textured, blank, tinted, mixed per surface, and
+            0.5-2 anchored to the body with probability 0.85 (else to the screen), surface styles (lab, textured, blank, tinted, mixed per surface, and
             posters cut from matplotlib's sample photos in about 40% of sequences) and
             head-motion statistics (gaze-shift peak speeds x0.4-1.5, fixations x0.5-2).
             The drawn values replace ``fov_deg``, ``toys``, ``partner``, ``hand_count``,
-            ``hand_scale`` and ``hand_speed`` unless these are in ``pinned``; the switches
+            ``hand_scale``, ``hand_speed`` and ``hand_anchor`` unless these are in ``pinned``; the switches
             ``hands``, ``partner=0``, ``translation`` and the four effects still turn things
             off, and ``seed``, the split sizes, ``fps`` and ``supersample`` apply as usual.
         pinned: with ``vary``, the fields of ``PINNABLE`` the user gave explicitly
@@ -88,6 +95,7 @@ class SyntheticConfig:
     hand_count: int = 2
     hand_scale: float = 1.0
     hand_speed: float = 1.0
+    hand_anchor: str = "body"
     partner: bool = True
     toys: int = 9
     noise: bool = True
@@ -127,6 +135,8 @@ _OPTIONS: dict[str, tuple[str, float, float, str]] = {
     "hand_count": ("int", 0, 4, "most hands in view at once"),
     "hand_scale": ("float", 0.25, 3.0, "hand size multiplier"),
     "hand_speed": ("float", 0.1, 5.0, "hand speed multiplier"),
+    "hand_anchor": ("choice", 0, 0, "body: the wearer's hands on a slowly turning torso, the partner's in the "
+                                    "world; screen: every hand glued to the camera (the stress case)"),
     "partner": ("bool", 0, 1, "render the partner across the table"),
     "toys": ("int", 0, 40, "toys on the table"),
     "effects": ("bool", 0, 1, "all imaging effects at once (noise, blur, exposure, compression)"),
@@ -137,21 +147,21 @@ _OPTIONS: dict[str, tuple[str, float, float, str]] = {
     "supersample": ("int", 1, 4, "draw textures at this multiple of the protocol resolution, then area-average"),
     "vary": ("bool", 0, 1, "every sequence draws its own camera, effects, scene, textures and head motion "
                            "(the varied preset); explicit fov_deg, toys, partner, hand_count, hand_scale, "
-                           "hand_speed pin those"),
+                           "hand_speed, hand_anchor pin those"),
     "sequence_pairs": ("int", 0, 10_000_000, "most pairs per sequence; 0: the paper's 3 train + 1 test "
                                              "sequences (varied: 600)"),
     "cache": ("bool", 0, 1, "on-disk memory-mapped frame cache"),
 }
 
-_GRAMMAR = ("synthetic[:PRESET][:key=value...], e.g. synthetic:textured:hands=0:effects=0 or "
-            "synthetic:varied:seed=3:train_pairs=5000")
+_GRAMMAR = ("synthetic[:PRESET][:key=value...], e.g. synthetic:textured:hands=0:effects=0, "
+            "synthetic:lab:hand_anchor=screen or synthetic:varied:seed=3:train_pairs=5000")
 
 
 def option_help() -> str:
     """One line per option: name, valid range, meaning (for ``--help`` texts and errors)."""
     lines = []
     for name, (kind, lo, hi, text) in _OPTIONS.items():
-        valid = "0 or 1" if kind == "bool" else f"{_fmt(lo)}..{_fmt(hi)}"
+        valid = _valid(kind, lo, hi, name, "|", "..")
         lines.append(f"{name}={valid}: {text}")
     return "\n".join(lines)
 
@@ -194,7 +204,12 @@ def parse_arg(arg: str | None) -> SyntheticConfig:
 
 def _parse_value(key: str, text: str) -> Any:
     kind, lo, hi, description = _OPTIONS[key]
-    valid = "0 or 1" if kind == "bool" else f"{_fmt(lo)} to {_fmt(hi)}"
+    valid = _valid(kind, lo, hi, key, " or ", " to ")
+    if kind == "choice":
+        if text not in _CHOICES[key]:
+            raise HmbenchError(f"synthetic option {key}={text!r} is not valid: {key} must be {valid}",
+                               hint=f"{key}: {description}")
+        return text
     try:
         if kind == "bool":
             if text not in ("0", "1"):
@@ -208,6 +223,17 @@ def _parse_value(key: str, text: str) -> Any:
         raise HmbenchError(f"synthetic option {key}={text} is out of range: {key} must be {valid}",
                            hint=f"{key}: {description}")
     return value
+
+
+_CHOICES = {"hand_anchor": HAND_ANCHORS}
+
+
+def _valid(kind: str, lo: float, hi: float, key: str, either: str, through: str) -> str:
+    if kind == "bool":
+        return f"0{either}1"
+    if kind == "choice":
+        return either.join(_CHOICES[key])
+    return f"{_fmt(lo)}{through}{_fmt(hi)}"
 
 
 def _fmt(v: float) -> str:

@@ -42,7 +42,8 @@ class SyntheticDataset(Dataset):
 
     name: ClassVar[str] = "synthetic"
     # 2: textures prefiltered instead of 2x supersampled frames, blended cut-out edges.
-    version: ClassVar[str] = "2"
+    # 3: hand_anchor, body by default (hands on a torso and in the world; screen is version 2's world).
+    version: ClassVar[str] = "3"
     splits: ClassVar[tuple[str, ...]] = ("train", "test")
     provides: ClassVar[frozenset[str]] = frozenset({"camera", "angular_velocity", "flow", "clip"})
     seekable = True  # any frame renders on its own

@@ -3,8 +3,11 @@
 The wearer's hands enter from the bottom edge (left hand from the left, right from the
 right), the partner's from the top; they move between a few places, hold still, carry
 toys, and leave again. Some come close to the camera and cover a large part of the frame.
-Hands live in screen space: their pose is a 2D similarity per frame, so their optical
-flow is their own motion, whatever the head does.
+The tracks are 2D: a pose is a similarity per frame. With ``hand_anchor=screen`` the hands
+live in screen space, so their optical flow is their own motion, whatever the head does
+(as if glued to the camera); with ``hand_anchor=body`` (``body``) the same poses place
+hands in a reference view of the wearer's torso or of the world, so a head turn moves
+them as it moves the world.
 
 Convention: poses use normalised image coordinates (``x / width``, ``y / height``, with
 (0, 0) the top-left corner of the image and (1, 1) the bottom-right), the angle in radians
@@ -101,7 +104,7 @@ def sprite_homographies(sprites: list[Sprite], variant: np.ndarray, pose: np.nda
 
 
 def simulate_tracks(n_frames: int, fps: float, rng: np.random.Generator, slots: int,
-                    scale: float = 1.0, speed: float = 1.0) -> HandTracks:
+                    scale: float = 1.0, speed: float = 1.0, exit_margin: float = 0.0) -> HandTracks:
     """Visits of up to ``slots`` hands over ``n_frames`` frames.
 
     Args:
@@ -109,6 +112,9 @@ def simulate_tracks(n_frames: int, fps: float, rng: np.random.Generator, slots: 
             shorter ones).
         slots: most hands in view at once (0 to 4).
         scale: size multiplier. speed: speed multiplier (> 0).
+        exit_margin: visits start and end this much (in image heights) further beyond the
+            image edge than the fingertips' just leaving it; the same draws whatever it is
+            (``body`` anchors hands outside the camera's view, which may look further).
     """
     visible = np.zeros((n_frames, slots), bool)
     pose = np.zeros((n_frames, slots, 4))
@@ -119,7 +125,7 @@ def simulate_tracks(n_frames: int, fps: float, rng: np.random.Generator, slots: 
         jitter = smooth_noise(slot_rng, n_frames, 3, 0.25 * fps) * np.array([0.004, 0.004, 0.02])
         time = slot_rng.exponential(_SLOT_MEAN_GAP_S[slot])
         while time < duration:
-            times, poses, kind = _visit(slot_rng, scale, speed)
+            times, poses, kind = _visit(slot_rng, scale, speed, exit_margin)
             i0 = int(np.ceil(time * fps))
             i1 = min(n_frames, int(np.floor((time + times[-1]) * fps)) + 1)
             if i1 > i0:
@@ -132,7 +138,8 @@ def simulate_tracks(n_frames: int, fps: float, rng: np.random.Generator, slots: 
     return HandTracks(visible=visible, pose=pose, variant=variant)
 
 
-def _visit(rng: np.random.Generator, scale: float, speed: float) -> tuple[np.ndarray, np.ndarray, int]:
+def _visit(rng: np.random.Generator, scale: float, speed: float,
+           exit_margin: float = 0.0) -> tuple[np.ndarray, np.ndarray, int]:
     """One visit: key times (s) and poses (K, 4) from off-screen, through the image, back out."""
     from_top = rng.random() < 0.15
     left = rng.random() < 0.5
@@ -156,6 +163,8 @@ def _visit(rng: np.random.Generator, scale: float, speed: float) -> tuple[np.nda
         stops.append([x, y, base_angle + rng.normal(0.0, 0.2), size * rng.uniform(0.92, 1.08)])
     first, last = stops[0], stops[-1]
     outside = -0.45 * size if from_top else 1.0 + 0.45 * size  # fingertips just out of view
+    if exit_margin:
+        outside += -exit_margin if from_top else exit_margin
     enter = [first[0] + side * rng.uniform(0.0, 0.15), outside, first[2], first[3]]
     leave = [last[0] + side * rng.uniform(0.0, 0.2), outside, last[2], last[3]]
     keys = [enter]

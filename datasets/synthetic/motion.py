@@ -66,11 +66,14 @@ class HeadMotion:
         orientations: (N, 3, 3) float64 camera-to-world rotation matrices.
         positions_m: (N, 3) float64 camera centres in world coordinates, metres.
         fps: frame rate; frame ``i`` is at ``i / fps`` seconds.
+        sway_m: (N, 3) float64 the body's sway, world metres (zeros without translation):
+            what the torso carries (``body``), the head's lean to the table left out.
     """
 
     orientations: np.ndarray
     positions_m: np.ndarray
     fps: float
+    sway_m: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -105,8 +108,9 @@ def simulate_head_motion(n_frames: int, fps: float, seed_seq: np.random.SeedSequ
         neck = sway + np.outer(lean, [0.0, 0.0, 1.0]) - _CAMERA_OFFSET_M
         positions = neck + orientations @ _CAMERA_OFFSET_M
     else:
+        sway = np.zeros((n_frames, 3))
         positions = np.zeros((n_frames, 3))
-    return HeadMotion(orientations=orientations, positions_m=positions, fps=float(fps))
+    return HeadMotion(orientations=orientations, positions_m=positions, fps=float(fps), sway_m=sway)
 
 
 def pair_speeds_deg_s(orientations: np.ndarray, frame0: np.ndarray, frame1: np.ndarray, dt_s: float) -> np.ndarray:

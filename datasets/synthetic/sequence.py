@@ -1,4 +1,4 @@
-"""One synthetic sequence (one "video"): its head motion, hands, partner and effects, and its frames.
+"""One synthetic sequence (one "video"): its head motion, body, hands, partner and effects, and its frames.
 
 A sequence is fixed by the configuration, the split and its index. What does not depend
 on resolution (motion, hand tracks, effect parameters) is computed once; textures and the
@@ -15,7 +15,7 @@ from functools import cached_property
 import numpy as np
 
 from hmbench.pair import Camera
-from hmbench_datasets.synthetic import effects, hands, scene, variation
+from hmbench_datasets.synthetic import body, effects, hands, scene, variation
 from hmbench_datasets.synthetic.config import SyntheticConfig
 from hmbench_datasets.synthetic.motion import HeadMotion, simulate_head_motion
 from hmbench_datasets.synthetic.render import Layer, LayerStack
@@ -23,7 +23,7 @@ from hmbench_datasets.synthetic.render import Layer, LayerStack
 SPLIT_CODES = {"train": 0, "test": 1}
 # Random streams of a sequence (the last entry of their spawn key). New ones go at the end,
 # so the existing streams (and the presets' frames) stay as they are.
-_MOTION, _SCENE, _HANDS, _PARTNER, _EFFECTS, _SPRITES, _NOISE, _VARY = range(8)
+_MOTION, _SCENE, _HANDS, _PARTNER, _EFFECTS, _SPRITES, _NOISE, _VARY, _BODY = range(9)
 _HAND_SPRITE_HEIGHT = 0.9  # sprite texture height / rendered image height
 
 
@@ -58,8 +58,8 @@ class SyntheticSequence:
         return variation.draw(self.cfg, stream(self.cfg, self.split, self.index, _VARY))
 
     def setting(self, name: str):
-        """``fov_deg``, ``toys``, ``partner``, ``hand_count``, ``hand_scale`` or ``hand_speed``
-        of this sequence: its drawn value with ``vary``, else the configuration's."""
+        """``fov_deg``, ``toys``, ``partner``, ``hand_count``, ``hand_scale``, ``hand_speed`` or
+        ``hand_anchor`` of this sequence: its drawn value with ``vary``, else the configuration's."""
         return getattr(self.variation if self.variation is not None else self.cfg, name)
 
     @property
@@ -75,11 +75,30 @@ class SyntheticSequence:
         return simulate_head_motion(self.n_frames, self.cfg.fps, stream(self.cfg, self.split, self.index, _MOTION),
                                     translation=self.cfg.translation, **scales)
 
+    @property
+    def body_anchored(self) -> bool:
+        """True when this sequence's hands are anchored to the body and the world (``hand_anchor=body``)."""
+        return self.setting("hand_anchor") == "body"
+
     @cached_property
     def hand_tracks(self) -> hands.HandTracks:
         slots = self.setting("hand_count") if self.cfg.hands else 0
         return hands.simulate_tracks(self.n_frames, self.cfg.fps, self.rng(_HANDS), slots,
-                                     scale=self.setting("hand_scale"), speed=self.setting("hand_speed"))
+                                     scale=self.setting("hand_scale"), speed=self.setting("hand_speed"),
+                                     exit_margin=body.EXIT_MARGIN if self.body_anchored else 0.0)
+
+    @cached_property
+    def torso(self) -> body.Torso:
+        """The wearer's torso, turning slowly after the head (``body.simulate_torso``)."""
+        return body.simulate_torso(self.motion, self.rng(_BODY, 0))
+
+    @cached_property
+    def hand_anchors(self) -> body.HandAnchors | None:
+        """Each hand slot's reference view per frame with ``hand_anchor=body``, else None."""
+        if not self.body_anchored:
+            return None
+        held_up = body.held_up_spells(self.hand_tracks, self.cfg.fps, self.rng(_BODY, 1))
+        return body.hand_anchors(self.motion, self.torso, self.hand_tracks, held_up)
 
     @cached_property
     def partner_motion(self) -> tuple[np.ndarray, np.ndarray]:
@@ -107,7 +126,8 @@ class FrameRenderer:
     """Renders the frames of one sequence at one output resolution.
 
     Layers, in painter's order: six room faces, the partner (if any), the table, then one
-    layer per hand slot and sprite variant.
+    layer per hand slot and sprite variant (screen-space sprites, or world planes with
+    ``hand_anchor=body``).
     """
 
     def __init__(self, sequence: SyntheticSequence, width: int, height: int) -> None:
@@ -133,7 +153,7 @@ class FrameRenderer:
         for slot in range(n_slots):
             for v, sprite in enumerate(self.sprites):
                 self.hand_layer_of[(slot, v)] = len(layers)
-                layers.append(Layer(sprite.texture, sprite.alpha, perspective=False))
+                layers.append(Layer(sprite.texture, sprite.alpha, perspective=sequence.body_anchored))
         self._hand_layer = np.zeros((n_slots, len(self.sprites)), np.int64)  # (slot, variant) -> layer
         for (slot, v), layer in self.hand_layer_of.items():
             self._hand_layer[slot, v] = layer
@@ -184,8 +204,14 @@ class FrameRenderer:
         if b.size:
             frame = idx[b]
             variant = tracks.variant[frame, slot]
-            out[b, self._hand_layer[slot, variant]] = hands.sprite_homographies(
-                self.sprites, variant, tracks.pose[frame, slot], self.width, self.height)
+            anchors = seq.hand_anchors
+            if anchors is None:
+                out[b, self._hand_layer[slot, variant]] = hands.sprite_homographies(
+                    self.sprites, variant, tracks.pose[frame, slot], self.width, self.height)
+            else:
+                out[b, self._hand_layer[slot, variant]] = body.hand_homographies(
+                    self.sprites, variant, tracks.pose[frame, slot], anchors.rotation[frame, slot],
+                    anchors.centre_m[frame, slot], self._K, R[b], c[b], self.width, self.height)
         return out
 
     def render(self, frame: int, with_labels: bool = False,

@@ -37,6 +37,7 @@ HAND_SCALE = (0.6, 1.6)             # log-uniform
 HAND_SPEED = (0.5, 2.0)             # log-uniform
 SPEED_SCALE = (0.4, 1.5)            # gaze-shift peak speeds, log-uniform
 FIXATION_SCALE = (0.5, 2.0)         # fixation durations, log-uniform
+BODY_ANCHOR_PROB = 0.85             # hands anchored to the body (else to the screen: the stress case)
 # Surface looks: one for all surfaces, or "mixed" (each surface its own of the first four).
 STYLES = ("lab", "textured", "blank", "tinted", "mixed")
 STYLE_PROBS = (0.2, 0.2, 0.15, 0.2, 0.25)
@@ -92,6 +93,7 @@ class Variation:
     hand_count: int
     hand_scale: float
     hand_speed: float
+    hand_anchor: str
     speed_scale: float
     fixation_scale: float
     look: Look
@@ -102,7 +104,8 @@ class Variation:
             "fov_deg": self.fov_deg, "noise_sigma": self.noise_sigma, "jpeg_quality": self.jpeg_quality,
             "gain_amplitude": self.gain_amplitude, "exposure_fraction": self.exposure_fraction,
             "toys": self.toys, "partner": self.partner, "hand_count": self.hand_count,
-            "hand_scale": self.hand_scale, "hand_speed": self.hand_speed, "speed_scale": self.speed_scale,
+            "hand_scale": self.hand_scale, "hand_speed": self.hand_speed, "hand_anchor": self.hand_anchor,
+            "speed_scale": self.speed_scale,
             "fixation_scale": self.fixation_scale, "styles": dict(self.look.styles),
             "photo_surfaces": sorted(self.look.photo_surfaces),
         }
@@ -136,10 +139,12 @@ def draw(cfg: SyntheticConfig, seed_seq: np.random.SeedSequence) -> Variation:
     with_photos = bool(rng.random() < PHOTO_PROB)
     on_surface = rng.random(len(SURFACES)) < PHOTO_SURFACE_PROB
     on_surface[int(rng.integers(0, len(SURFACES)))] = True
+    # Drawn after the others (a later addition), so the earlier draws are what they were.
+    hand_anchor = "body" if rng.random() < BODY_ANCHOR_PROB else "screen"
     photos = sample_photos()
     photo_surfaces = frozenset(s for s, on in zip(SURFACES, on_surface) if on) if with_photos and photos else frozenset()
     values = {"fov_deg": fov, "toys": toys, "partner": partner, "hand_count": hand_count,
-              "hand_scale": hand_scale, "hand_speed": hand_speed}
+              "hand_scale": hand_scale, "hand_speed": hand_speed, "hand_anchor": hand_anchor}
     for name in cfg.pinned:
         values[name] = getattr(cfg, name)
     if not cfg.partner:
