@@ -61,12 +61,27 @@ DEFAULTS: dict[str, Any] = {
     "neighbour_ratio": 0.5,
     "neighbour_min_deg": 1.0,
     "second_motion": True,
-    "second_min_coverage": 0.15,
-    "second_min_gain_deg": 2.0,
+    "second_min_coverage": 0.1,
+    "second_min_gain_deg": 1.0,
     "second_outlier_px": 3.0,
+    "border_share": 0.4,
+    "border_margin": 0.2,
+    "pair_fit": True,
+    "pair_below_deg": 20.0,
+    "pair_agree_deg": 2.0,
+    "pair_agree_ratio": 0.2,
+    "pair_slow_deg": 5.0,
+    "track_world": True,
+    "track_min_deg": 2.0,
+    "track_agree_ratio": 0.3,
 }
 _CLIP_OPTIONS = ("neighbour_retry", "neighbour_ratio", "neighbour_min_deg", "second_motion", "second_min_coverage",
-                 "second_min_gain_deg", "second_outlier_px")
+                 "second_min_gain_deg", "second_outlier_px", "border_share", "border_margin",
+                 "pair_fit", "pair_below_deg", "pair_agree_deg", "pair_agree_ratio", "pair_slow_deg", "track_world", "track_min_deg",
+                 "track_agree_ratio")
+#: The view's border ring that the world's motion is expected to own: grid rows at the top
+#: and grid columns at the left and right (the wearer's hands enter from the bottom).
+BORDER_RING_VECTORS = 3
 
 StepKey = tuple[str, int, int, int, int]  # sequence, frame index, next frame index, H, W
 
@@ -85,7 +100,9 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
     """
 
     name = "kornia-rotation-clip"
-    version = "4"
+    # 5: the border veto on the second motion, the world carried to neighbouring steps, the
+    # two-frame fit where it agrees with the composed rotation or both are slow.
+    version = "5"
     needs = frozenset({"camera", "clip"})
 
     def __init__(self, **config: Any) -> None:
@@ -97,7 +114,7 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         super().__init__(**config)
         self.config = {**config, **clip_opts}
         self.opts = {**self.opts, **{k: DEFAULTS[k] for k in _CLIP_OPTIONS}, **clip_opts}
-        for key in ("neighbour_retry", "second_motion"):
+        for key in ("neighbour_retry", "second_motion", "pair_fit", "track_world"):
             if not isinstance(self.opts[key], bool):
                 raise HmbenchError(f"{key} must be true or false for {self.name}, got {self.opts[key]!r}",
                                    hint=f"e.g. --option {self.name}.{key}=false")
@@ -121,6 +138,8 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
                 fallback.append(i)
             else:
                 out[i] = composed
+        if self.opts["pair_fit"]:
+            self._prefer_pair_fit(pairs, out, [i for i in clipped if i not in set(fallback)])
         if fallback:
             fallback.sort()
             out[fallback] = super().estimate_angular_velocity_batch([pairs[i] for i in fallback])
@@ -147,9 +166,11 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         self._prepared = {}
         omega = KorniaRotationEstimator.estimate_angular_velocity_batch(self, steps)
         rotvec = omega * np.array([s.dt for s in steps])[:, None]
+        first = rotvec.copy()
         with _torch_threads(torch.device(self.device)):
-            if self.opts["second_motion"]:
-                self._second_motion(steps, rotvec)
+            swapped = self._second_motion(steps, rotvec) if self.opts["second_motion"] else set()
+            if self.opts["track_world"] and swapped:
+                self._track_world(keys, steps, rotvec, first, swapped)
             if self.opts["neighbour_retry"]:
                 self._retry_against_neighbours(keys, steps, rotvec)
         self._steps.update(zip(keys, rotvec))
@@ -164,14 +185,16 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
             self._prepared[key] = got
         return got
 
-    def _second_motion(self, steps: list[Pair], rotvec: np.ndarray) -> None:
+    def _second_motion(self, steps: list[Pair], rotvec: np.ndarray) -> set[int]:
         """Fit a second rotation to the flow the first leaves unexplained; keep it when it
         covers enough of the view and turns more (a hand that moves with the head stays put
-        while the world streams by). In place."""
+        while the world streams by), unless the first owns the view's border and the second
+        does not. In place; returns the steps whose rotation was replaced."""
         o = self.opts
         idx = [j for j in range(len(steps)) if np.all(np.isfinite(rotvec[j]))]
+        swapped: set[int] = set()
         if not idx:
-            return
+            return swapped
         K = np.stack([self._camera(steps[j]).K for j in idx])
         dt = np.array([steps[j].dt for j in idx])
         prep = [self._prepare(steps[j].first, steps[j].second) for j in idx]
@@ -194,9 +217,102 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         gain = np.radians(float(o["second_min_gain_deg"]))
         for r, j in enumerate(idx):
             r2 = om2[r] * dt[r]
-            if (np.all(np.isfinite(r2)) and cov2[r] >= float(o["second_min_coverage"])
+            if not (np.all(np.isfinite(r2)) and cov2[r] >= float(o["second_min_coverage"])
                     and np.linalg.norm(r2) > np.linalg.norm(rotvec[j]) + gain):
-                rotvec[j] = r2
+                continue
+            if self._owns_border(steps[j], rotvec[j], r2):
+                continue  # the first motion owns the view's border and the second does not: the world's
+            rotvec[j] = r2
+            swapped.add(j)
+        return swapped
+
+    def _track_world(self, keys: list[StepKey], steps: list[Pair], rotvec: np.ndarray, first: np.ndarray,
+                     swapped: set[int]) -> None:
+        """Carry the world's motion from a step where a second motion was taken for it to the
+        neighbouring steps that disagree with it: each is fitted again on DIS computed after
+        pre-aligning its second frame by the neighbour's rotation, the view its own first
+        fit explains (the object moving with the head) left out, and the refit replaces the
+        step's rotation when it is nearer the neighbour's. Forward, then backward; a step
+        taken over passes the motion on. In place."""
+        o = self.opts
+        index = {k: j for j, k in enumerate(keys)}
+        order = sorted(range(len(keys)), key=lambda j: keys[j])
+        carried = set(swapped)
+        floor, ratio = np.radians(float(o["track_min_deg"])), float(o["track_agree_ratio"])
+        for shift, sweep in ((-1, order), (1, order[::-1])):
+            for j in sweep:
+                seq, i0, i1, h, w = keys[j]
+                n = index.get((seq, i0 + shift, i1 + shift, h, w))
+                if n is None or n not in carried or j in swapped:
+                    continue
+                guess = rotvec[n]
+                size = float(np.linalg.norm(guess))
+                if not np.all(np.isfinite(guess)) or size < floor:
+                    continue
+                own = rotvec[j]
+                if np.all(np.isfinite(own)) and np.linalg.norm(own - guess) <= ratio * size:
+                    carried.add(j)  # it already moves with the world
+                    continue
+                refit = self._refit_excluding(steps[j], guess, first[j])
+                if refit is None or (np.all(np.isfinite(own))
+                                     and np.linalg.norm(refit - guess) >= np.linalg.norm(own - guess)):
+                    continue
+                rotvec[j] = refit
+                carried.add(j)
+
+    def _owns_border(self, step: Pair, own: np.ndarray, other: np.ndarray) -> bool:
+        """True when the rotation ``own`` (3,) rad explains at least ``border_share`` of the
+        step's border ring (the function ``border_share``) and ``other`` explains
+        ``border_margin`` less:
+        ``own`` is then taken for the world's (the world reaches the view's top and sides,
+        an object in front of the camera seldom all of them)."""
+        o = self.opts
+        K = self._camera(step).K
+        _, flow, _ = self._prepare(step.first, step.second)
+        step_px, inlier_px = int(o["grid_step_px"]), float(o["tukey_c_px"])
+        mine = border_share(flow, self._homography(K, own), step_px, inlier_px)
+        if mine < float(o["border_share"]):
+            return False
+        return border_share(flow, self._homography(K, other), step_px, inlier_px) < mine - float(o["border_margin"])
+
+    def _refit_excluding(self, step: Pair, guess: np.ndarray, held: np.ndarray) -> np.ndarray | None:
+        """(3,) rad: the step fitted on DIS after pre-aligning by ``guess`` (3,) rad, without the
+        vectors that the rotation ``held`` (the step's own first fit) explains on its unaligned
+        flow; None when the fit has no answer."""
+        o = self.opts
+        K = self._camera(step).K
+        (a, b), flow, tex = self._prepare(step.first, step.second)
+        weight = tex
+        if np.all(np.isfinite(held)):
+            h, w = flow.shape[:2]
+            yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+            px, py = warp_points_px(self._homography(K, held), xx, yy)
+            resid = np.hypot(flow[..., 0] - (px - xx), flow[..., 1] - (py - yy))
+            weight = (tex * ~(resid <= float(o["second_outlier_px"]))).astype(tex.dtype)
+        aligned = prealigned_flow(a, b, self._homography(K, guess), o["flow_method"])
+        om, _, _ = self._fit(aligned[None], weight[None], K[None], np.array([step.dt]))
+        return om[0] * step.dt if np.all(np.isfinite(om[0])) else None
+
+    def _prefer_pair_fit(self, pairs: list[Pair], out: np.ndarray, rows: list[int]) -> None:
+        """Where the composed rotation is under ``pair_below_deg`` per ``dt``, the two-frame fit
+        of the pair's own first and second frames replaces it when the two agree (within
+        ``pair_agree_deg`` or ``pair_agree_ratio`` of the composed rotation): one fit over
+        ``dt`` carries one fit's error, not the sum of ``Δt`` steps' (the 0-5 degree bin).
+        ``out`` (B, 3) rad/s holds the composed rotations, updated in place at ``rows``."""
+        o = self.opts
+        below = np.radians(float(o["pair_below_deg"]))
+        rows = [i for i in rows if np.linalg.norm(out[i]) * pairs[i].dt < below]
+        if not rows:
+            return
+        fitted = KorniaRotationEstimator.estimate_angular_velocity_batch(self, [pairs[i] for i in rows])
+        for i, pair_fit in zip(rows, fitted):
+            if not np.all(np.isfinite(pair_fit)):
+                continue
+            gap = np.degrees(np.linalg.norm(pair_fit - out[i]) * pairs[i].dt)
+            size = np.degrees(np.linalg.norm(out[i]) * pairs[i].dt)
+            slow = max(size, np.degrees(np.linalg.norm(pair_fit) * pairs[i].dt)) < float(o["pair_slow_deg"])
+            if slow or gap <= max(float(o["pair_agree_deg"]), float(o["pair_agree_ratio"]) * size):
+                out[i] = pair_fit
 
     @staticmethod
     def _neighbour(keys: dict[StepKey, int], rotvec: np.ndarray, key: StepKey, shift: int) -> np.ndarray | None:
@@ -256,3 +372,30 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
                 return None
             R = R @ geometry.rotvec_to_matrix(r)
         return geometry.matrix_to_rotvec(R) / pair.dt
+
+
+def border_share(flow: np.ndarray, H: np.ndarray | None, step_px: int, inlier_px: float) -> float:
+    """Share of the view's border ring (``BORDER_RING_VECTORS`` grid rows at the top, columns
+    at the left and right) whose flow the motion ``H`` explains within ``inlier_px``.
+
+    Args:
+        flow: (H, W, 2) float32 pixels, first -> second; sampled every ``step_px`` as the fit does.
+        H: (3, 3) first-frame -> second-frame pixels; None scores 0.
+
+    Vectors that leave the frame are left out. 0 when none stays in view.
+    """
+    if H is None:
+        return 0.0
+    height, width = flow.shape[:2]
+    off = step_px // 2
+    vec = flow[off::step_px, off::step_px]
+    yy, xx = np.mgrid[off:height:step_px, off:width:step_px].astype(np.float32)
+    px, py = warp_points_px(H, xx, yy)
+    resid = np.hypot(vec[..., 0] - (px - xx), vec[..., 1] - (py - yy))
+    tx, ty = xx + vec[..., 0], yy + vec[..., 1]
+    inside = (tx >= 0) & (tx <= width - 1) & (ty >= 0) & (ty <= height - 1)
+    ring = np.zeros(inside.shape, bool)
+    n = BORDER_RING_VECTORS
+    ring[:n], ring[:, :n], ring[:, -n:] = True, True, True
+    seen = inside & ring
+    return float((seen & (resid < inlier_px)).sum() / seen.sum()) if seen.any() else 0.0
