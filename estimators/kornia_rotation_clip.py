@@ -14,29 +14,55 @@ frame, within what DIS follows, where the two-frame fit of the pair often is not
    only on its batch, which every executor cuts alike, so ``local``, ``process`` and
    ``dask`` agree.
 2. **A second motion** (``second_motion``): during a fast turn the fit often locks on to
-   a hand (or a toy in it) that moves with the head, so stays put, while a pale, blurred
+   an object that moves with the head (a hand or a toy held up to the face, or in the
+   ``hand_anchor=screen`` stress case every hand), so stays put, while a pale, blurred
    wall streams by: the step comes out near zero. So a second rotation is fitted to the
    flow the first leaves unexplained (vectors more than ``second_outlier_px`` = 3 px from
    it); it replaces the first when its inliers cover at least ``second_min_coverage`` =
-   15 % of the view (block coverage, as ``min_support``) and it turns more than the first
-   by ``second_min_gain_deg`` = 2 degrees per frame: of two motions that each explain a
+   10 % of the view (block coverage, as ``min_support``) and it turns more than the first
+   by ``second_min_gain_deg`` = 1 degree per frame: of two motions that each explain a
    part of the view, the larger is taken for the world's (``kornia-rotation``'s
-   ``prefer_motion_margin`` argument, made per step). It fails where a hand moves on its
-   own over a static view (the hand's motion is then taken). The README has the figures.
+   ``prefer_motion_margin`` argument, made per step), **unless the first owns the view's
+   border**: where the first rotation explains at least ``border_share`` = 40 % of the
+   border ring (``BORDER_RING_VECTORS`` grid rows at the top, columns at the left and
+   right; ``border_share``, the function) and the second ``border_margin`` = 0.2 less,
+   the first is kept. The world reaches the top and the sides of the view; a hand moving
+   on its own over a still view (the body-anchored lab's common case) seldom does, and
+   without this check its motion was taken for the world's (the 0-5 degree bin's excess).
+3. **The world carried over** (``track_world``): a step next to one whose second motion
+   was taken (the world moving at least ``track_min_deg`` = 2 degrees per frame) and that
+   disagrees with it by more than ``track_agree_ratio`` = 30 % is fitted again on DIS
+   computed after pre-aligning its second frame by the neighbour's rotation, the vectors
+   its own first fit explains (the held object) left out; the refit replaces its rotation
+   when it is nearer the neighbour's, and passes the motion on (forward, then backward).
+   At the peak of a turn the blurred world is often too weak for the second fit on the
+   step's own flow, but after the pre-alignment DIS follows it.
    Opt-in, ``neighbour_retry`` refits a step much smaller than a neighbouring step
    (below ``neighbour_ratio`` of it, the neighbour over ``neighbour_min_deg`` degrees per
    frame) from the neighbours' rotations and keeps the photometrically preferred
    candidate; it did not help on the dev seed (4.30 against 4.24) and costs ~40 % speed.
-3. **Composition.** ``R = R_1 R_2 ... R_Δt`` (each step's relative rotation, in the
+4. **Composition.** ``R = R_1 R_2 ... R_Δt`` (each step's relative rotation, in the
    earlier camera's frame, so the product is the pair's ``R_first^T R_second``). The
    angular velocity is ``rotvec(R) / dt`` (rad/s, first camera frame), the speed its norm.
-4. **NaN steps.** A step without an answer (too little trustworthy flow) is not bridged:
+5. **The pair's own fit** (``pair_fit``): where the composed rotation is under
+   ``pair_below_deg`` = 20 degrees per ``dt``, the unchanged two-frame fit of ``first`` and
+   ``second`` replaces it when the two agree (within ``pair_agree_deg`` = 2 degrees or
+   ``pair_agree_ratio`` = 20 % of the composed rotation), when both are under
+   ``pair_slow_deg`` = 5 degrees, or when the pair's fit owns the border of the pair's view
+   and the composed rotation does not (as in step 2): one fit over ``dt`` carries one
+   fit's error, where the
+   composition adds up ``Δt`` steps' (the 0-5 degree bin was 0.92 against the two-frame
+   estimator's 0.49 for this reason and for the hands' motions taken in step 2).
+6. **NaN steps.** A step without an answer (too little trustworthy flow) is not bridged:
    the pair falls back to the two-frame fit of ``first`` and ``second``, which is NaN in
    turn when that fails too. So is a pair without a clip (a dataset that gives none).
 
-Fails where ``kornia-rotation`` fails, step by step: motion blur (every step of a fast
-turn is blurred; composing does not sharpen them), a hand filling the view for the
-length of the clip, textureless walls (NaN steps, then the two-frame fallback).
+The settings of steps 2, 3 and 5 were chosen on the synthetic lab's seeds 1 and 2 (both
+hand anchorings), never on the reported test split or real footage; docs/clip-track.md
+(or docs/synthetic-clip-track-results.md) has the figures. Fails where ``kornia-rotation``
+fails, step by step: a hand or a held object filling the view for the length of the clip,
+textureless walls (NaN steps, then the two-frame fallback), and the fastest, most blurred
+steps of a turn, where no fit finds the world and none is near enough to carry it.
 """
 
 from __future__ import annotations
@@ -91,9 +117,12 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
 
     Config: every option of ``kornia-rotation`` (``kornia_rotation.DEFAULTS``), applied to
     each step, and ``second_motion`` (bool), ``second_min_coverage``,
-    ``second_min_gain_deg`` (degrees per frame), ``second_outlier_px``,
-    ``neighbour_retry`` (bool), ``neighbour_ratio``, ``neighbour_min_deg`` (degrees per
-    frame): see the module docstring, step 2.
+    ``second_min_gain_deg`` (degrees per frame), ``second_outlier_px``, ``border_share``,
+    ``border_margin`` (step 2), ``track_world`` (bool), ``track_min_deg`` (degrees per
+    frame), ``track_agree_ratio`` (step 3), ``pair_fit`` (bool), ``pair_below_deg``,
+    ``pair_agree_deg``, ``pair_slow_deg`` (degrees per ``dt``), ``pair_agree_ratio`` (step
+    5), ``neighbour_retry`` (bool), ``neighbour_ratio``, ``neighbour_min_deg`` (degrees per
+    frame): see the module docstring.
 
     Convention: as ``KorniaRotationEstimator``: ``rotvec(R_rel) / dt`` in the first camera's
     frame, x right, y down, z forward.
@@ -296,8 +325,11 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
     def _prefer_pair_fit(self, pairs: list[Pair], out: np.ndarray, rows: list[int]) -> None:
         """Where the composed rotation is under ``pair_below_deg`` per ``dt``, the two-frame fit
         of the pair's own first and second frames replaces it when the two agree (within
-        ``pair_agree_deg`` or ``pair_agree_ratio`` of the composed rotation): one fit over
-        ``dt`` carries one fit's error, not the sum of ``Δt`` steps' (the 0-5 degree bin).
+        ``pair_agree_deg`` or ``pair_agree_ratio`` of the composed rotation), when both are
+        under ``pair_slow_deg``, or when it owns the view's border and the composed rotation
+        does not (``_owns_border``): one fit over ``dt`` carries one fit's error, not the sum
+        of ``Δt`` steps' (the 0-5 degree bin), and a step that took a hand's motion for the
+        world's is overruled where the pair's own flow says otherwise.
         ``out`` (B, 3) rad/s holds the composed rotations, updated in place at ``rows``."""
         o = self.opts
         below = np.radians(float(o["pair_below_deg"]))
@@ -311,7 +343,8 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
             gap = np.degrees(np.linalg.norm(pair_fit - out[i]) * pairs[i].dt)
             size = np.degrees(np.linalg.norm(out[i]) * pairs[i].dt)
             slow = max(size, np.degrees(np.linalg.norm(pair_fit) * pairs[i].dt)) < float(o["pair_slow_deg"])
-            if slow or gap <= max(float(o["pair_agree_deg"]), float(o["pair_agree_ratio"]) * size):
+            if slow or gap <= max(float(o["pair_agree_deg"]), float(o["pair_agree_ratio"]) * size) \
+                    or self._owns_border(pairs[i], pair_fit * pairs[i].dt, out[i] * pairs[i].dt):
                 out[i] = pair_fit
 
     @staticmethod
