@@ -336,7 +336,13 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         rows = [i for i in rows if np.linalg.norm(out[i]) * pairs[i].dt < below]
         if not rows:
             return
-        fitted = KorniaRotationEstimator.estimate_angular_velocity_batch(self, [pairs[i] for i in rows])
+        # Without the large-motion retry: these pairs move little, and the retry's templates
+        # and pre-aligned flows would cost about as much as the steps themselves.
+        full, self.opts = self.opts, {**self.opts, "prealign": False}
+        try:
+            fitted = KorniaRotationEstimator.estimate_angular_velocity_batch(self, [pairs[i] for i in rows])
+        finally:
+            self.opts = full
         for i, pair_fit in zip(rows, fitted):
             if not np.all(np.isfinite(pair_fit)):
                 continue
