@@ -190,3 +190,63 @@ def test_kornia_rotation_clip_is_total_on_degenerate_clips():
     out = KorniaRotationClipEstimator().estimate_angular_velocity_batch(pairs)
     assert out.shape == (3, 3) and out.dtype == np.float64
     assert np.all(np.isfinite(out) | np.isnan(out))
+
+
+def test_border_share_counts_the_views_top_and_sides():
+    """A rotation's flow everywhere but a blob at the bottom (a hand that stays put): the
+    rotation owns the border ring, the blob's motion (none) owns none of it."""
+    from hmbench_estimators.kornia_rotation_clip import border_share
+    cam = RotatingScene().camera
+    H_world = geometry.rotation_homography(cam.K, geometry.rotvec_to_matrix(np.radians([0.0, 3.0, 0.0])))
+    h, w = cam.height, cam.width
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    q = H_world @ np.stack([xx.ravel(), yy.ravel(), np.ones(h * w)])
+    flow = np.stack([(q[0] / q[2]).reshape(h, w) - xx, (q[1] / q[2]).reshape(h, w) - yy], axis=-1).astype(np.float32)
+    flow[int(0.6 * h):, int(0.3 * w):int(0.7 * w)] = 0.0  # the blob
+    assert border_share(flow, H_world, 4, 1.5) > 0.95
+    assert border_share(flow, np.eye(3), 4, 1.5) < 0.05
+    assert border_share(flow, None, 4, 1.5) == 0.0
+
+
+def _clips_with_a_patch(n_pairs, turn_deg, patch_shift_px, seed=0, step=5):
+    """Clips of a textured view turning ``turn_deg`` per frame about the vertical, with a
+    textured patch over the lower middle of every frame that moves ``patch_shift_px`` per
+    frame to the right in the image (0: it moves with the head)."""
+    rng = np.random.default_rng(seed)
+    pairs = []
+    for i in range(n_pairs):
+        scene, patch_scene = RotatingScene(seed=seed * 10 + i), RotatingScene(seed=100 + seed * 10 + i)
+        per_frame = np.radians([0.0, turn_deg * rng.uniform(0.8, 1.2), 0.0])
+        start = -per_frame * step / 2
+        patch = patch_scene.render(np.eye(3))[:56, :48]
+        frames = []
+        for k in range(step + 1):
+            frame = scene.render(geometry.rotvec_to_matrix(start) @ geometry.rotvec_to_matrix(per_frame * k)).copy()
+            x = 30 + int(round(patch_shift_px * k))
+            frame[72:128, x:x + 48] = patch[:, :max(0, min(48, 128 - x))]
+            frames.append(frame)
+        R = geometry.rotvec_to_matrix(per_frame * step)
+        pairs.append(Pair(first=frames[0], second=frames[-1], dt=DT_S, camera=scene.camera,
+                          angular_velocity=geometry.matrix_to_rotvec(R) / DT_S, pair_id=f"p{i}",
+                          clip=Clip(f"p{i}", range(step + 1), frames)))
+    return pairs
+
+
+def _errors_deg(est, pairs):
+    omega = est.estimate_angular_velocity_batch([p.blind() for p in pairs])
+    truth = np.stack([p.angular_velocity for p in pairs])
+    return np.degrees(np.linalg.norm(np.nan_to_num(omega) - truth, axis=1)) * DT_S  # degrees per Δt
+
+
+def test_kornia_rotation_clip_follows_the_world_past_what_moves_with_the_head_and_what_moves_on_its_own():
+    """An object fixed in the image during a turn, and one moving over a still view: both
+    times the view's motion is the head's (version 4's rules took the larger for the world,
+    and so the moving patch's motion over a still view)."""
+    est = KorniaRotationClipEstimator(scene_distance_m=None)
+    held = _errors_deg(est, _clips_with_a_patch(8, turn_deg=4.0, patch_shift_px=0.0))
+    assert np.median(held) < 1.0, held
+    moving = _clips_with_a_patch(8, turn_deg=0.0, patch_shift_px=6.0, seed=1)
+    assert np.median(_errors_deg(est, moving)) < 0.5
+    old = KorniaRotationClipEstimator(scene_distance_m=None, track_world=False, pair_fit=False, border_share=2.0,
+                                      second_min_coverage=0.15, second_min_gain_deg=2.0)
+    assert np.median(_errors_deg(old, moving)) > 2.0
