@@ -58,8 +58,8 @@ frame, within what DIS follows, where the two-frame fit of the pair often is not
    turn when that fails too. So is a pair without a clip (a dataset that gives none).
 
 The settings of steps 2, 3 and 5 were chosen on the synthetic lab's seeds 1 and 2 (both
-hand anchorings), never on the reported test split or real footage; docs/clip-track.md
-(or docs/synthetic-clip-track-results.md) has the figures. Fails where ``kornia-rotation``
+hand anchorings), never on the reported test split or real footage;
+docs/synthetic-clip-track-results.md has the figures. Fails where ``kornia-rotation``
 fails, step by step: a hand or a held object filling the view for the length of the clip,
 textureless walls (NaN steps, then the two-frame fallback), and the fastest, most blurred
 steps of a turn, where no fit finds the world and none is near enough to carry it.
@@ -292,9 +292,8 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
     def _owns_border(self, step: Pair, own: np.ndarray, other: np.ndarray) -> bool:
         """True when the rotation ``own`` (3,) rad explains at least ``border_share`` of the
         step's border ring (the function ``border_share``) and ``other`` explains
-        ``border_margin`` less:
-        ``own`` is then taken for the world's (the world reaches the view's top and sides,
-        an object in front of the camera seldom all of them)."""
+        ``border_margin`` less; ``own`` is then taken for the world's (the world reaches the
+        view's top and sides, an object in front of the camera seldom all of them)."""
         o = self.opts
         K = self._camera(step).K
         _, flow, _ = self._prepare(step.first, step.second)

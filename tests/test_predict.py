@@ -121,7 +121,9 @@ def test_a_recording_directory_adds_the_truth(tmp_path):
     from hmbench_datasets.synthetic.dataset import SyntheticDataset
     from hmbench_datasets.synthetic.export import export_recording
 
-    rec = export_recording(SyntheticDataset("lab:test_pairs=40"), "test", tmp_path / "rec", Protocol(), limit=24)
+    # Version 2's frames (screen-space hands), on which homography's correlation was checked.
+    rec = export_recording(SyntheticDataset("lab:test_pairs=40:hand_anchor=screen"), "test", tmp_path / "rec",
+                           Protocol(), limit=24)
     rows = hmbench.predict(rec, estimator="homography", stride=2)
     expected = _predict_count(rec, Protocol(pair_stride=2))
     assert len(rows) == expected and rows["truth_deg_s"].notna().all()

@@ -3,7 +3,6 @@ less, hands that stay with the torso or the world during head turns, objects hel
 face that move with the head, exact flow on all of them, and the option itself.
 """
 
-import cv2
 import numpy as np
 import pytest
 
@@ -13,12 +12,12 @@ from hmbench_datasets.synthetic import body, hands, variation
 from hmbench_datasets.synthetic.config import parse_arg
 from hmbench_datasets.synthetic.dataset import SyntheticDataset
 from hmbench_datasets.synthetic.motion import HeadMotion, euler_to_matrices, minimum_jerk
-from tests.test_synthetic_truth import _warp_back
+from tests.test_synthetic_truth import hand_warp_error
 
 FPS = 30.0
 
 
-def _turn(yaw_deg: float, n: int = 90, start: int = 15, frames: int = 9) -> HeadMotion:
+def _turn(yaw_deg: float, n: int = 240, start: int = 15, frames: int = 9) -> HeadMotion:
     """A head that holds still, turns by ``yaw_deg`` in ``frames`` frames (minimum jerk), holds again."""
     yaw = yaw_deg * minimum_jerk((np.arange(n) - start) / frames)
     R = euler_to_matrices(np.stack([yaw, np.zeros(n), np.zeros(n)], axis=1))
@@ -100,12 +99,15 @@ def test_in_a_head_turn_a_holding_hand_stays_with_the_body_not_with_the_camera()
                              / (turn[f] * renderer.camera.fx * np.pi / 180))
         assert len(moved) >= 8, anchor
         results[anchor] = np.median(moved)
-    # Image motion per degree of head turn, in units of the focal length's degree.
-    assert results["screen"] < 0.2 < 0.5 < results["body"] < 1.5, results
+    # Image motion per degree of head turn, in units of the focal length's degree (the body's
+    # hands, near the camera, add the parallax of a head turning about the neck to the world's).
+    assert results["screen"] < 0.2 < 0.5 < results["body"] < 3.0, results
 
 
 def test_body_anchored_hands_have_exact_flow_held_up_or_not(lab):
-    """Where a hand is in both frames, the exact flow carries it from one to the other."""
+    """Where a hand is in both frames, the exact flow carries it from one to the other, and
+    clearly better than the flow one pixel off (a hand near the camera is magnified and seen
+    in perspective, so resampling leaves more error than on a screen-space sprite)."""
     seq = lab.sequences("test")[0]
     visible, held = seq.hand_tracks.visible.any(axis=1), (seq.hand_anchors.held_up > 0).any(axis=1)
     both = visible[:-5] & visible[5:]
@@ -113,12 +115,12 @@ def test_body_anchored_hands_have_exact_flow_held_up_or_not(lab):
     for kind, frames in (("held", np.flatnonzero(both & held[:-5])), ("body", np.flatnonzero(both & ~held[:-5]))):
         for index in frames[::max(1, len(frames) // 12)][:12]:
             pair = lab.pair("test", PAPER, int(index))
-            hand = pair.truth_extra["hand_mask"] & ~pair.truth_extra["occlusion_mask"]
-            hand = cv2.erode(hand.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-            if hand.sum() < 150:
+            error = hand_warp_error(pair, min_px=150)
+            if error is None:
                 continue
-            back = _warp_back(pair, pair.truth_extra["flow"]).astype(np.float32)
-            assert np.abs(back - pair.first.astype(np.float32)).mean(-1)[hand].mean() < 4.0, pair.pair_id
+            assert error < 6.0, index
+            for shift in (-1.0, 1.0):
+                assert error < 0.6 * hand_warp_error(pair, min_px=150, shift_px=shift), (index, shift)
             checked[kind] += 1
     assert checked["held"] >= 2 and checked["body"] >= 3, checked
 

@@ -37,32 +37,25 @@ SCREEN_LAB = "lab:hand_anchor=screen"
 # second), then of the flow, hand and occlusion masks of every 8th pair; and per dataset
 # arg, the frames and labels drawn together, at another resolution, and pairs read at
 # random (``_other_digests``).
+# Version 2's world: the same on both machines.
+SCREEN_STREAMS = {
+    (SCREEN_LAB, "test", 96): ("56672814106fa082", "44da9e970fb60bd8"),
+    (SCREEN_LAB, "train", 32): ("4aabe87baf69fafe", "95405e1e3bf993b6"),
+    ("lab:supersample=1:effects=0:hand_anchor=screen", "test", 48): ("7b603bb4116ebfc0", "2b69d5e2c21f55f3"),
+    ("textured:hand_count=4:hand_scale=1.5:hand_anchor=screen", "test", 48): ("92a52eda31dd202d", "32a9331f35358774"),
+}
+SCREEN_OTHERS = {SCREEN_LAB: ("db000374bc5fd923", "f169ada1e7e21fc4", "266b5008419e68e0")}
+BODY_STREAMS = {
+    ("lab", "test", 96): ("e0812fcfa8470019", "7d466abe4990924f"),
+    ("lab", "train", 160): ("7dbc09e189dc152c", "ff6b8a04738f6ed9"),  # the first hand enters at frame 95
+    ("lab:supersample=1:effects=0", "test", 48): ("13b72bb64e544f8a", "8ef0f9dd2f3d599a"),
+    ("textured:hand_count=4:hand_scale=1.5", "test", 48): ("dd885465b5572425", "7ed15d4e7cb5df5a"),
+    ("varied:train_pairs=90:test_pairs=60:sequence_pairs=30", "test", 60): ("60d5e8c940127ab9", "80e2337df77493f8"),
+}
+BODY_OTHERS = {"lab": ("58ad776d288fdcd0", "f9f95300855b10ca", "b997f26476071e8c")}
 RECORDINGS = [
-    (_AMD, {
-        (SCREEN_LAB, "test", 96): ("56672814106fa082", "44da9e970fb60bd8"),
-        (SCREEN_LAB, "train", 32): ("4aabe87baf69fafe", "95405e1e3bf993b6"),
-        ("lab:supersample=1:effects=0:hand_anchor=screen", "test", 48): ("7b603bb4116ebfc0", "2b69d5e2c21f55f3"),
-        ("textured:hand_count=4:hand_scale=1.5:hand_anchor=screen", "test", 48): ("92a52eda31dd202d",
-                                                                                  "32a9331f35358774"),
-    }, {
-        SCREEN_LAB: ("db000374bc5fd923", "f169ada1e7e21fc4", "266b5008419e68e0"),
-    }),
-    (_INTEL, {
-        (SCREEN_LAB, "test", 96): ("56672814106fa082", "44da9e970fb60bd8"),
-        (SCREEN_LAB, "train", 32): ("4aabe87baf69fafe", "95405e1e3bf993b6"),
-        ("lab:supersample=1:effects=0:hand_anchor=screen", "test", 48): ("7b603bb4116ebfc0", "2b69d5e2c21f55f3"),
-        ("textured:hand_count=4:hand_scale=1.5:hand_anchor=screen", "test", 48): ("92a52eda31dd202d",
-                                                                                  "32a9331f35358774"),
-        ("lab", "test", 96): ("e0812fcfa8470019", "7d466abe4990924f"),
-        ("lab", "train", 160): ("7dbc09e189dc152c", "ff6b8a04738f6ed9"),  # the first hand enters at frame 95
-        ("lab:supersample=1:effects=0", "test", 48): ("13b72bb64e544f8a", "8ef0f9dd2f3d599a"),
-        ("textured:hand_count=4:hand_scale=1.5", "test", 48): ("dd885465b5572425", "7ed15d4e7cb5df5a"),
-        ("varied:train_pairs=90:test_pairs=60:sequence_pairs=30", "test", 60): ("60d5e8c940127ab9",
-                                                                                "80e2337df77493f8"),
-    }, {
-        SCREEN_LAB: ("db000374bc5fd923", "f169ada1e7e21fc4", "266b5008419e68e0"),
-        "lab": ("58ad776d288fdcd0", "f9f95300855b10ca", "b997f26476071e8c"),
-    }),
+    (_AMD, SCREEN_STREAMS, SCREEN_OTHERS),
+    (_INTEL, {**SCREEN_STREAMS, **BODY_STREAMS}, {**SCREEN_OTHERS, **BODY_OTHERS}),
 ]
 STREAMS = sorted({key for _, streams, _ in RECORDINGS for key in streams})
 OTHERS = sorted({arg for _, _, others in RECORDINGS for arg in others})

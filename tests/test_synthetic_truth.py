@@ -77,14 +77,24 @@ def test_hands_have_their_own_flow():
     checked = 0
     for index in candidates:
         pair = ds.pair("test", PAPER, int(index))
-        hand = pair.truth_extra["hand_mask"] & ~pair.truth_extra["occlusion_mask"]
-        hand = cv2.erode(hand.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        if hand.sum() < 200:
+        error = hand_warp_error(pair, min_px=200)
+        if error is None:
             continue
-        back = _warp_back(pair, pair.truth_extra["flow"]).astype(np.float32)
-        assert np.abs(back - pair.first.astype(np.float32)).mean(-1)[hand].mean() < 4.0, pair.pair_id
+        assert error < 4.0, pair.pair_id
         checked += 1
     assert checked >= 3
+
+
+def hand_warp_error(pair, min_px, shift_px=0.0):
+    """Mean absolute grey-level error, over the hand pixels visible in both frames (eroded by
+    one pixel), of the second frame warped back by the exact flow (plus ``shift_px`` on both
+    axes); None under ``min_px`` of them."""
+    hand = pair.truth_extra["hand_mask"] & ~pair.truth_extra["occlusion_mask"]
+    hand = cv2.erode(hand.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    if hand.sum() < min_px:
+        return None
+    back = _warp_back(pair, pair.truth_extra["flow"] + np.float32(shift_px)).astype(np.float32)
+    return float(np.abs(back - pair.first.astype(np.float32)).mean(-1)[hand].mean())
 
 
 def test_homography_recovers_the_speed_on_the_textured_preset():
