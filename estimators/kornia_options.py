@@ -87,11 +87,25 @@ CLIP_OPTIONS: tuple[EstimatorOption, ...] = (
             low_open=True),
     _number("neighbour_min_deg", 1.0, "the neighbouring step must turn more than this, degrees per frame"),
     _switch("second_motion", True, "fit a second rotation to the flow the first leaves unexplained"),
-    _number("second_min_coverage", 0.15, "block coverage of the second rotation's inliers it needs", high=1.0),
-    _number("second_min_gain_deg", 2.0, "the second rotation replaces the first when it turns this much more, "
+    _number("second_min_coverage", 0.1, "block coverage of the second rotation's inliers it needs", high=1.0),
+    _number("second_min_gain_deg", 1.0, "the second rotation replaces the first when it turns this much more, "
             "degrees per frame"),
     _number("second_outlier_px", 3.0, "vectors this far from the first rotation feed the second, pixels",
             low_open=True),
+    _number("border_share", 0.4, "the first rotation owns the view's border when it explains this share of the "
+            "border ring's vectors (above 1: never, the check off)"),
+    _number("border_margin", 0.2, "... and the second explains this share less: the first is then kept", high=1.0),
+    _switch("pair_fit", True, "use the pair's own two-frame fit where it agrees with the composed rotation, both "
+            "are slow, or it owns the view's border"),
+    _number("pair_below_deg", 20.0, "the two-frame fit is consulted below this speed, degrees per Δt"),
+    _number("pair_agree_deg", 2.0, "the two fits agree within this many degrees per Δt ..."),
+    _number("pair_agree_ratio", 0.2, "... or within this share of the composed rotation", high=1.0),
+    _number("pair_slow_deg", 5.0, "both fits below this many degrees per Δt count as slow"),
+    _switch("track_world", True, "carry the world's motion to neighbouring steps that disagree with it"),
+    _number("track_min_deg", 2.0, "a neighbour's world motion is carried when it turns at least this, degrees per "
+            "frame"),
+    _number("track_agree_ratio", 0.3, "a step that differs from the neighbour's by more than this share is "
+            "refitted after pre-aligning by it", high=1.0),
 )
 
 DEFAULTS: dict[str, Any] = {option.name: option.default for option in PAIR_OPTIONS}

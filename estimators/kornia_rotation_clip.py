@@ -14,30 +14,55 @@ frame, within what DIS follows, where the two-frame fit of the pair often is not
    only on its batch, which every executor cuts alike, so ``local``, ``process`` and
    ``dask`` agree.
 2. **A second motion** (``second_motion``): during a fast turn the fit often locks on to
-   a hand (or a toy in it) that moves with the head, so stays put, while a pale, blurred
+   an object that moves with the head (a hand or a toy held up to the face, or in the
+   ``hand_anchor=screen`` stress case every hand), so stays put, while a pale, blurred
    wall streams by: the step comes out near zero. So a second rotation is fitted to the
    flow the first leaves unexplained (vectors more than ``second_outlier_px`` = 3 px from
    it); it replaces the first when its inliers cover at least ``second_min_coverage`` =
-   15 % of the view (block coverage, as ``min_support``) and it turns more than the first
-   by ``second_min_gain_deg`` = 2 degrees per frame: of two motions that each explain a
+   10 % of the view (block coverage, as ``min_support``) and it turns more than the first
+   by ``second_min_gain_deg`` = 1 degree per frame: of two motions that each explain a
    part of the view, the larger is taken for the world's (``kornia-rotation``'s
-   ``prefer_motion_margin`` argument, made per step). It fails where a hand moves on its
-   own over a static view (the hand's motion is then taken).
+   ``prefer_motion_margin`` argument, made per step), **unless the first owns the view's
+   border**: where the first rotation explains at least ``border_share`` = 40 % of the
+   border ring (``BORDER_RING_VECTORS`` grid rows at the top, columns at the left and
+   right; ``border_share``, the function) and the second ``border_margin`` = 0.2 less,
+   the first is kept. The world reaches the top and the sides of the view; a hand moving
+   on its own over a still view (the body-anchored lab's common case) seldom does, and
+   without this check its motion was taken for the world's (the 0-5 degree bin's excess).
+3. **The world carried over** (``track_world``): a step next to one whose second motion
+   was taken (the world moving at least ``track_min_deg`` = 2 degrees per frame) and that
+   disagrees with it by more than ``track_agree_ratio`` = 30 % is fitted again on DIS
+   computed after pre-aligning its second frame by the neighbour's rotation, the vectors
+   its own first fit explains (the held object) left out; the refit replaces its rotation
+   when it is nearer the neighbour's, and passes the motion on (forward, then backward).
+   At the peak of a turn the blurred world is often too weak for the second fit on the
+   step's own flow, but after the pre-alignment DIS follows it.
    Opt-in, ``neighbour_retry`` refits a step much smaller than a neighbouring step
    (below ``neighbour_ratio`` of it, the neighbour over ``neighbour_min_deg`` degrees per
    frame) from the neighbours' rotations and keeps the photometrically preferred
    candidate.
-3. **Composition.** ``R = R_1 R_2 ... R_Δt`` (each step's relative rotation, in the
+4. **Composition.** ``R = R_1 R_2 ... R_Δt`` (each step's relative rotation, in the
    earlier camera's frame, so the product is the pair's ``R_first^T R_second``). The
    angular velocity is ``rotvec(R) / dt`` (rad/s, first camera frame), the speed its norm.
-4. **NaN steps.** A step without an answer (too little trustworthy flow) is not bridged:
+5. **The pair's own fit** (``pair_fit``): where the composed rotation is under
+   ``pair_below_deg`` = 20 degrees per ``dt``, the unchanged two-frame fit of ``first`` and
+   ``second`` replaces it when the two agree (within ``pair_agree_deg`` = 2 degrees or
+   ``pair_agree_ratio`` = 20 % of the composed rotation), when both are under
+   ``pair_slow_deg`` = 5 degrees, or when the pair's fit owns the border of the pair's view
+   and the composed rotation does not (as in step 2): one fit over ``dt`` carries one
+   fit's error, where the
+   composition adds up ``Δt`` steps' (the 0-5 degree bin was 0.92 against the two-frame
+   estimator's 0.49 for this reason and for the hands' motions taken in step 2).
+6. **NaN steps.** A step without an answer (too little trustworthy flow) is not bridged:
    the pair falls back to the two-frame fit of ``first`` and ``second``, which is NaN in
    turn when that fails too. So is a pair without a clip (a dataset that gives none).
 
-Fails where ``kornia-rotation`` fails, step by step: motion blur (every step of a fast
-turn is blurred; composing does not sharpen them), a hand filling the view for the
-length of the clip, textureless walls (NaN steps, then the two-frame fallback).
-Measured results, and the alternatives tried: docs/estimators/kornia-rotation.md.
+The settings of steps 2, 3 and 5 were chosen on the synthetic lab's seeds 1 and 2 (both
+hand anchorings), never on the reported test split or real footage;
+docs/clip-track.md and docs/synthetic-clip-track-results.md have the figures. Fails where ``kornia-rotation``
+fails, step by step: a hand or a held object filling the view for the length of the clip,
+textureless walls (NaN steps, then the two-frame fallback), and the fastest, most blurred
+steps of a turn, where no fit finds the world and none is near enough to carry it.
 """
 
 from __future__ import annotations
@@ -58,6 +83,9 @@ from hmbench_estimators.image_matching import photometric_agreement, prealigned_
 #: Every option (``kornia_options``: kornia-rotation's and the clip's own) by name, with its default.
 DEFAULTS: dict[str, Any] = CLIP_DEFAULTS
 _CLIP_OPTIONS = tuple(option.name for option in CLIP_OPTIONS)
+#: The view's border ring that the world's motion is expected to own: grid rows at the top
+#: and grid columns at the left and right (the wearer's hands enter from the bottom).
+BORDER_RING_VECTORS = 3
 
 StepKey = tuple[str, int, int, int, int]  # sequence, frame index, next frame index, H, W
 
@@ -67,16 +95,21 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
 
     Config: every option of ``kornia-rotation`` (``kornia_rotation.DEFAULTS``), applied to
     each step, and ``second_motion`` (bool), ``second_min_coverage``,
-    ``second_min_gain_deg`` (degrees per frame), ``second_outlier_px``,
-    ``neighbour_retry`` (bool), ``neighbour_ratio``, ``neighbour_min_deg`` (degrees per
-    frame): see the module docstring, step 2.
+    ``second_min_gain_deg`` (degrees per frame), ``second_outlier_px``, ``border_share``,
+    ``border_margin`` (step 2), ``track_world`` (bool), ``track_min_deg`` (degrees per
+    frame), ``track_agree_ratio`` (step 3), ``pair_fit`` (bool), ``pair_below_deg``,
+    ``pair_agree_deg``, ``pair_slow_deg`` (degrees per ``dt``), ``pair_agree_ratio`` (step
+    5), ``neighbour_retry`` (bool), ``neighbour_ratio``, ``neighbour_min_deg`` (degrees per
+    frame): see the module docstring.
 
     Convention: as ``KorniaRotationEstimator``: ``rotvec(R_rel) / dt`` in the first camera's
     frame, x right, y down, z forward.
     """
 
     name = "kornia-rotation-clip"
-    version = "4"
+    # 5: the border veto on the second motion, the world carried to neighbouring steps, the
+    # two-frame fit where it agrees with the composed rotation or both are slow.
+    version = "5"
     needs = frozenset({"camera", "clip"})
 
     options = (*PAIR_OPTIONS, *CLIP_OPTIONS)
@@ -107,6 +140,8 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
                 fallback.append(i)
             else:
                 out[i] = composed
+        if self.opts["pair_fit"]:
+            self._prefer_pair_fit(pairs, out, [i for i in clipped if i not in set(fallback)])
         if fallback:
             fallback.sort()
             out[fallback] = super().estimate_angular_velocity_batch([pairs[i] for i in fallback])
@@ -133,9 +168,11 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         self._prepared = {}
         omega = KorniaRotationEstimator.estimate_angular_velocity_batch(self, steps)
         rotvec = omega * np.array([s.dt for s in steps])[:, None]
+        first = rotvec.copy()
         with torch_threads(torch.device(self.device)):
-            if self.opts["second_motion"]:
-                self._second_motion(steps, rotvec)
+            swapped = self._second_motion(steps, rotvec) if self.opts["second_motion"] else set()
+            if self.opts["track_world"] and swapped:
+                self._track_world(keys, steps, rotvec, first, swapped)
             if self.opts["neighbour_retry"]:
                 self._retry_against_neighbours(keys, steps, rotvec)
         self._steps.update(zip(keys, rotvec))
@@ -150,14 +187,16 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
             self._prepared[key] = got
         return got
 
-    def _second_motion(self, steps: list[Pair], rotvec: np.ndarray) -> None:
+    def _second_motion(self, steps: list[Pair], rotvec: np.ndarray) -> set[int]:
         """Fit a second rotation to the flow the first leaves unexplained; keep it when it
         covers enough of the view and turns more (a hand that moves with the head stays put
-        while the world streams by). In place."""
+        while the world streams by), unless the first owns the view's border and the second
+        does not. In place; returns the steps whose rotation was replaced."""
         o = self.opts
         idx = [j for j in range(len(steps)) if np.all(np.isfinite(rotvec[j]))]
+        swapped: set[int] = set()
         if not idx:
-            return
+            return swapped
         K = np.stack([self._camera(steps[j]).K for j in idx])
         dt = np.array([steps[j].dt for j in idx])
         prep = [self._prepare(steps[j].first, steps[j].second) for j in idx]
@@ -180,9 +219,111 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         gain = np.radians(float(o["second_min_gain_deg"]))
         for r, j in enumerate(idx):
             r2 = om2[r] * dt[r]
-            if (np.all(np.isfinite(r2)) and cov2[r] >= float(o["second_min_coverage"])
+            if not (np.all(np.isfinite(r2)) and cov2[r] >= float(o["second_min_coverage"])
                     and np.linalg.norm(r2) > np.linalg.norm(rotvec[j]) + gain):
-                rotvec[j] = r2
+                continue
+            if self._owns_border(steps[j], rotvec[j], r2):
+                continue  # the first motion owns the view's border and the second does not: the world's
+            rotvec[j] = r2
+            swapped.add(j)
+        return swapped
+
+    def _track_world(self, keys: list[StepKey], steps: list[Pair], rotvec: np.ndarray, first: np.ndarray,
+                     swapped: set[int]) -> None:
+        """Carry the world's motion from a step where a second motion was taken for it to the
+        neighbouring steps that disagree with it: each is fitted again on DIS computed after
+        pre-aligning its second frame by the neighbour's rotation, the view its own first
+        fit explains (the object moving with the head) left out, and the refit replaces the
+        step's rotation when it is nearer the neighbour's. Forward, then backward; a step
+        taken over passes the motion on. In place."""
+        o = self.opts
+        index = {k: j for j, k in enumerate(keys)}
+        order = sorted(range(len(keys)), key=lambda j: keys[j])
+        carried = set(swapped)
+        floor, ratio = np.radians(float(o["track_min_deg"])), float(o["track_agree_ratio"])
+        for shift, sweep in ((-1, order), (1, order[::-1])):
+            for j in sweep:
+                seq, i0, i1, h, w = keys[j]
+                n = index.get((seq, i0 + shift, i1 + shift, h, w))
+                if n is None or n not in carried or j in swapped:
+                    continue
+                guess = rotvec[n]
+                size = float(np.linalg.norm(guess))
+                if not np.all(np.isfinite(guess)) or size < floor:
+                    continue
+                own = rotvec[j]
+                if np.all(np.isfinite(own)) and np.linalg.norm(own - guess) <= ratio * size:
+                    carried.add(j)  # it already moves with the world
+                    continue
+                refit = self._refit_excluding(steps[j], guess, first[j])
+                if refit is None or (np.all(np.isfinite(own))
+                                     and np.linalg.norm(refit - guess) >= np.linalg.norm(own - guess)):
+                    continue
+                rotvec[j] = refit
+                carried.add(j)
+
+    def _owns_border(self, step: Pair, own: np.ndarray, other: np.ndarray) -> bool:
+        """True when the rotation ``own`` (3,) rad explains at least ``border_share`` of the
+        step's border ring (the function ``border_share``) and ``other`` explains
+        ``border_margin`` less; ``own`` is then taken for the world's (the world reaches the
+        view's top and sides, an object in front of the camera seldom all of them)."""
+        o = self.opts
+        K = self._camera(step).K
+        _, flow, _ = self._prepare(step.first, step.second)
+        step_px, inlier_px = int(o["grid_step_px"]), float(o["tukey_c_px"])
+        mine = border_share(flow, self._homography(K, own), step_px, inlier_px)
+        if mine < float(o["border_share"]):
+            return False
+        return border_share(flow, self._homography(K, other), step_px, inlier_px) < mine - float(o["border_margin"])
+
+    def _refit_excluding(self, step: Pair, guess: np.ndarray, held: np.ndarray) -> np.ndarray | None:
+        """(3,) rad: the step fitted on DIS after pre-aligning by ``guess`` (3,) rad, without the
+        vectors that the rotation ``held`` (the step's own first fit) explains on its unaligned
+        flow; None when the fit has no answer."""
+        o = self.opts
+        K = self._camera(step).K
+        (a, b), flow, tex = self._prepare(step.first, step.second)
+        weight = tex
+        if np.all(np.isfinite(held)):
+            h, w = flow.shape[:2]
+            yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+            px, py = warp_points_px(self._homography(K, held), xx, yy)
+            resid = np.hypot(flow[..., 0] - (px - xx), flow[..., 1] - (py - yy))
+            weight = (tex * ~(resid <= float(o["second_outlier_px"]))).astype(tex.dtype)
+        aligned = prealigned_flow(a, b, self._homography(K, guess), o["flow_method"])
+        om, _, _ = self._fit(aligned[None], weight[None], K[None], np.array([step.dt]))
+        return om[0] * step.dt if np.all(np.isfinite(om[0])) else None
+
+    def _prefer_pair_fit(self, pairs: list[Pair], out: np.ndarray, rows: list[int]) -> None:
+        """Where the composed rotation is under ``pair_below_deg`` per ``dt``, the two-frame fit
+        of the pair's own first and second frames replaces it when the two agree (within
+        ``pair_agree_deg`` or ``pair_agree_ratio`` of the composed rotation), when both are
+        under ``pair_slow_deg``, or when it owns the view's border and the composed rotation
+        does not (``_owns_border``): one fit over ``dt`` carries one fit's error, not the sum
+        of ``Δt`` steps' (the 0-5 degree bin), and a step that took a hand's motion for the
+        world's is overruled where the pair's own flow says otherwise.
+        ``out`` (B, 3) rad/s holds the composed rotations, updated in place at ``rows``."""
+        o = self.opts
+        below = np.radians(float(o["pair_below_deg"]))
+        rows = [i for i in rows if np.linalg.norm(out[i]) * pairs[i].dt < below]
+        if not rows:
+            return
+        # Without the large-motion retry: these pairs move little, and the retry's templates
+        # and pre-aligned flows would cost about as much as the steps themselves.
+        full, self.opts = self.opts, {**self.opts, "prealign": False}
+        try:
+            fitted = KorniaRotationEstimator.estimate_angular_velocity_batch(self, [pairs[i] for i in rows])
+        finally:
+            self.opts = full
+        for i, pair_fit in zip(rows, fitted):
+            if not np.all(np.isfinite(pair_fit)):
+                continue
+            gap = np.degrees(np.linalg.norm(pair_fit - out[i]) * pairs[i].dt)
+            size = np.degrees(np.linalg.norm(out[i]) * pairs[i].dt)
+            slow = max(size, np.degrees(np.linalg.norm(pair_fit) * pairs[i].dt)) < float(o["pair_slow_deg"])
+            if slow or gap <= max(float(o["pair_agree_deg"]), float(o["pair_agree_ratio"]) * size) \
+                    or self._owns_border(pairs[i], pair_fit * pairs[i].dt, out[i] * pairs[i].dt):
+                out[i] = pair_fit
 
     @staticmethod
     def _neighbour(keys: dict[StepKey, int], rotvec: np.ndarray, key: StepKey, shift: int) -> np.ndarray | None:
@@ -242,3 +383,30 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
                 return None
             R = R @ geometry.rotvec_to_matrix(r)
         return geometry.matrix_to_rotvec(R) / pair.dt
+
+
+def border_share(flow: np.ndarray, H: np.ndarray | None, step_px: int, inlier_px: float) -> float:
+    """Share of the view's border ring (``BORDER_RING_VECTORS`` grid rows at the top, columns
+    at the left and right) whose flow the motion ``H`` explains within ``inlier_px``.
+
+    Args:
+        flow: (H, W, 2) float32 pixels, first -> second; sampled every ``step_px`` as the fit does.
+        H: (3, 3) first-frame -> second-frame pixels; None scores 0.
+
+    Vectors that leave the frame are left out. 0 when none stays in view.
+    """
+    if H is None:
+        return 0.0
+    height, width = flow.shape[:2]
+    off = step_px // 2
+    vec = flow[off::step_px, off::step_px]
+    yy, xx = np.mgrid[off:height:step_px, off:width:step_px].astype(np.float32)
+    px, py = warp_points_px(H, xx, yy)
+    resid = np.hypot(vec[..., 0] - (px - xx), vec[..., 1] - (py - yy))
+    tx, ty = xx + vec[..., 0], yy + vec[..., 1]
+    inside = (tx >= 0) & (tx <= width - 1) & (ty >= 0) & (ty <= height - 1)
+    ring = np.zeros(inside.shape, bool)
+    n = BORDER_RING_VECTORS
+    ring[:n], ring[:, :n], ring[:, -n:] = True, True, True
+    seen = inside & ring
+    return float((seen & (resid < inlier_px)).sum() / seen.sum()) if seen.any() else 0.0
