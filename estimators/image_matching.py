@@ -87,8 +87,8 @@ def template_matches_batch(pairs: list[tuple[np.ndarray, np.ndarray]], *, frame_
     den = win.norm(dim=2).unsqueeze(2) * tpl.norm(dim=2).unsqueeze(1)  # (P, m * m, T)
     ncc = torch.bmm(win, tpl.transpose(1, 2))
     ncc = torch.where(den > 1e-3, ncc / den.clamp_min(1e-3), torch.zeros_like(ncc))
-    score, best = ncc.max(dim=1)  # (P, T): the first best window, as cv2.minMaxLoc
-    score, best = score.numpy(), best.numpy()
+    score_t, best_t = ncc.max(dim=1)  # (P, T): the first best window, as cv2.minMaxLoc
+    score, best = score_t.numpy(), best_t.numpy()
     out = []
     for k, (a, _) in enumerate(pairs):
         height, width = a.shape
@@ -105,7 +105,7 @@ ORB_PARAMS = {"nfeatures": 300, "scaleFactor": 1.2, "nlevels": 3, "edgeThreshold
               "fastThreshold": 10}
 
 
-def orb_tools(params: dict[str, Any]) -> tuple["cv2.ORB", "cv2.BFMatcher"]:
+def orb_tools(params: dict[str, Any]) -> tuple[cv2.ORB, cv2.BFMatcher]:
     """This thread's ORB detector for ``params`` (``cv2.ORB_create`` keywords) and its
     cross-checked Hamming brute-force matcher, created on a thread's first call with
     those settings: OpenCV's objects are not safe to share between threads."""
@@ -114,7 +114,9 @@ def orb_tools(params: dict[str, Any]) -> tuple["cv2.ORB", "cv2.BFMatcher"]:
     if cache is None:
         cache = _orb.tools = {}
     if key not in cache:
-        cache[key] = (cv2.ORB_create(**params), cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True))
+        # OpenCV's stubs lack the ``ORB_create`` alias of ``ORB.create`` (the same factory at run time).
+        cache[key] = (cv2.ORB_create(**params),  # type: ignore[attr-defined]
+                      cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True))
     return cache[key]
 
 
@@ -243,7 +245,7 @@ def texture_weight(grey: np.ndarray, min_texture: float) -> np.ndarray:
     ``cornerMinEigenVal``, aperture 3): large at corners and texture, near 0 on flat
     regions and along straight edges (where flow is ambiguous).
     """
-    lam = cv2.cornerMinEigenVal(grey, 5, 3)
+    lam = cv2.cornerMinEigenVal(grey, 5, ksize=3)  # the third positional argument is ``dst``
     return np.clip(lam / min_texture, 0.0, 1.0).astype(np.float32)
 
 

@@ -85,7 +85,7 @@ is, and the alternatives tried and left out: docs/estimators/kornia-rotation.md.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -97,9 +97,9 @@ from hmbench.errors import HmbenchError
 from hmbench.estimator import Estimator
 from hmbench.pair import Camera, Pair
 from hmbench_estimators import rotation_retry
+from hmbench_estimators.image_matching import prealigned_flow, texture_weight
 from hmbench_estimators.kornia_options import DEFAULTS as PAIR_DEFAULTS
 from hmbench_estimators.kornia_options import PAIR_OPTIONS
-from hmbench_estimators.image_matching import prealigned_flow, texture_weight
 from hmbench_estimators.rotation_fit import fit_rotation
 
 _CAMERA_HINT = (
@@ -110,6 +110,12 @@ _CAMERA_HINT = (
 
 #: Every option (``kornia_options.PAIR_OPTIONS``) by name, with its default.
 DEFAULTS: dict[str, Any] = PAIR_DEFAULTS
+
+#: A pair's two (H, W) uint8 grey frames.
+Greys = tuple[np.ndarray, np.ndarray]
+#: ``KorniaRotationEstimator._prepare`` of a pair: its grey frames, their (H, W, 2) flow
+#: without pre-alignment and the first frame's (H, W) texture weights.
+Prepared = tuple[Greys, np.ndarray, np.ndarray]
 
 
 class KorniaRotationEstimator(Estimator):
@@ -271,22 +277,25 @@ class KorniaRotationEstimator(Estimator):
             self._refine(refine, omega, [g for g, _, _ in prep], tex, K, dt, o["refine_flow_method"])
         return omega
 
-    def _refine(self, idx: list[int], omega: np.ndarray, greys: Sequence, tex: Sequence, K: np.ndarray,
-                dt: np.ndarray, flow_method: str) -> None:
+    def _refine(self, idx: list[int], omega: np.ndarray, greys: Sequence[Greys] | Mapping[int, Greys],
+                tex: Sequence[np.ndarray] | Mapping[int, np.ndarray], K: np.ndarray, dt: np.ndarray,
+                flow_method: str) -> None:
         """Fit the pairs ``idx`` again on the flow left after warping each second frame by its
         current estimate (``flow_method``; IRLS from that estimate), in place in ``omega``
         ((B, 3) rad/s); a refit without an answer keeps the estimate.
 
-        ``greys[j]``: pair j's (H, W) uint8 grey frames; ``tex[j]``: its (H, W) texture weights.
+        ``greys[j]``: pair j's (H, W) uint8 grey frames; ``tex[j]``: its (H, W) texture weights;
+        ``omega[j]`` finite for each j in ``idx``.
         """
         flows = threads.thread_map(lambda j: prealigned_flow(
-            *greys[j], self._homography(K[j], omega[j] * dt[j]), flow_method), idx)
+            *greys[j], self._known_homography(K[j], omega[j] * dt[j]), flow_method), idx)
         refit, _, _ = self._fit(np.stack(flows), np.stack([tex[j] for j in idx]), K[idx], dt[idx], init=omega[idx])
         for r, j in enumerate(idx):
             if np.all(np.isfinite(refit[r])):
                 omega[j] = refit[r]
 
-    def _fit(self, flows: np.ndarray, tex: np.ndarray, K: np.ndarray, dt: np.ndarray, init: np.ndarray | None = None):
+    def _fit(self, flows: np.ndarray, tex: np.ndarray, K: np.ndarray, dt: np.ndarray,
+             init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``angular_velocity_from_flow`` on numpy arrays: (omega, coverage, explained) as numpy."""
         dev = torch.device(self.device)
         with torch.no_grad():
@@ -297,9 +306,10 @@ class KorniaRotationEstimator(Estimator):
                 weight=torch.from_numpy(tex).to(dev),
                 init_omega=None if init is None else torch.from_numpy(init).to(dev, torch.float32),
             )
-        return tuple(t.double().cpu().numpy() for t in out)
+        omega, coverage, explained = (t.double().cpu().numpy() for t in out)
+        return omega, coverage, explained
 
-    def _prepare(self, first: np.ndarray, second: np.ndarray):
+    def _prepare(self, first: np.ndarray, second: np.ndarray) -> Prepared:
         """Grey frames, flow without pre-alignment and texture weights of one pair."""
         a, b = hflow.grey(first), hflow.grey(second)
         flow = hflow.pair_flow(a, b, self.opts["flow_method"])  # the pair's own frames: shared within a run
@@ -322,6 +332,12 @@ class KorniaRotationEstimator(Estimator):
         return geometry.pivot_plane_homography(K, geometry.rotvec_to_matrix(rotvec), self.opts["pivot_m"],
                                                self._scene_inverse_depth_m)
 
+    def _known_homography(self, K: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
+        """``_homography`` of a rotation that the caller has checked is finite."""
+        H = self._homography(K, rotvec)
+        assert H is not None  # only a NaN rotation has none
+        return H
+
     def _uniforms(self, n_hypotheses: int, dev: torch.device, dtype: torch.dtype) -> torch.Tensor:
         """(2 * n_hypotheses,) seeded numbers that pick RANSAC samples: the same for every pair."""
         gen = torch.Generator(device=dev).manual_seed(int(self.opts["seed"]))
@@ -343,7 +359,7 @@ class KorniaRotationEstimator(Estimator):
 
 
 @contextlib.contextmanager
-def torch_threads(device: torch.device):
+def torch_threads(device: torch.device) -> Iterator[None]:
     """One torch thread per caller for the (small) CPU solves: OpenMP workers competing
     with the flow threads cost ~10x the CPU time of a single thread. CUDA is left alone."""
     if device.type != "cpu":

@@ -75,10 +75,10 @@ import torch
 
 from hmbench import geometry
 from hmbench.pair import Pair
-from hmbench_estimators.kornia_options import CLIP_DEFAULTS, CLIP_OPTIONS, PAIR_OPTIONS
-from hmbench_estimators.kornia_rotation import KorniaRotationEstimator, torch_threads
-from hmbench_estimators.rotation_retry import preferred_candidate
 from hmbench_estimators.image_matching import photometric_agreement, prealigned_flow, warp_points_px
+from hmbench_estimators.kornia_options import CLIP_DEFAULTS, CLIP_OPTIONS, PAIR_OPTIONS
+from hmbench_estimators.kornia_rotation import KorniaRotationEstimator, Prepared, torch_threads
+from hmbench_estimators.rotation_retry import preferred_candidate
 
 #: Every option (``kornia_options``: kornia-rotation's and the clip's own) by name, with its default.
 DEFAULTS: dict[str, Any] = CLIP_DEFAULTS
@@ -121,7 +121,7 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         self.config = given
         self.opts = opts
         self._steps: dict[StepKey, np.ndarray] = {}
-        self._prepared: dict[tuple[int, int], tuple] = {}
+        self._prepared: dict[tuple[int, int], Prepared] = {}
 
     def estimate_angular_velocity_batch(self, pairs: Sequence[Pair]) -> np.ndarray:
         """(B, 3) float64 rad/s in the first camera's frame; NaN rows where unknown.
@@ -151,12 +151,14 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
 
     def _step_keys(self, pair: Pair) -> list[StepKey]:
         clip, (h, w) = pair.clip, pair.first.shape[:2]
+        assert clip is not None  # called for pairs with a clip only
         return [(clip.sequence, clip.indices[k], clip.indices[k + 1], h, w) for k in range(len(clip) - 1)]
 
     def _fit_steps(self, pairs: list[Pair]) -> None:
         """Fit every step of ``pairs``, once each, into ``self._steps``."""
         todo: dict[StepKey, Pair] = {}
         for p in pairs:
+            assert p.clip is not None  # the caller passes the pairs with a clip
             dt_step = p.dt / (len(p.clip) - 1)
             for k, key in enumerate(self._step_keys(p)):
                 if key not in todo:
@@ -178,7 +180,7 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         self._steps.update(zip(keys, rotvec))
         self._prepared = {}
 
-    def _prepare(self, first: np.ndarray, second: np.ndarray):
+    def _prepare(self, first: np.ndarray, second: np.ndarray) -> Prepared:
         """The two-frame ``_prepare``, kept for this batch's later passes over the same step."""
         key = (id(first), id(second))
         got = self._prepared.get(key)
@@ -205,7 +207,7 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
             _, flow, tex = prep[r]
             h, w = flow.shape[:2]
             yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-            px, py = warp_points_px(self._homography(K[r], rotvec[j]), xx, yy)
+            px, py = warp_points_px(self._known_homography(K[r], rotvec[j]), xx, yy)
             resid = np.hypot(flow[..., 0] - (px - xx), flow[..., 1] - (py - yy))
             weights.append((tex * ~(resid <= float(o["second_outlier_px"]))).astype(tex.dtype))
             flows.append(flow)
@@ -214,8 +216,8 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         for r, f in enumerate(flows):  # the torch fit takes one frame size at a time
             by_shape.setdefault(f.shape, []).append(r)
         for rows in by_shape.values():
-            om2[rows], cov2[rows], _ = self._fit(np.stack([flows[r] for r in rows]), np.stack([weights[r] for r in rows]),
-                                                 K[rows], dt[rows])
+            om2[rows], cov2[rows], _ = self._fit(np.stack([flows[r] for r in rows]),
+                                                 np.stack([weights[r] for r in rows]), K[rows], dt[rows])
         gain = np.radians(float(o["second_min_gain_deg"]))
         for r, j in enumerate(idx):
             r2 = om2[r] * dt[r]
@@ -287,14 +289,14 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         if np.all(np.isfinite(held)):
             h, w = flow.shape[:2]
             yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-            px, py = warp_points_px(self._homography(K, held), xx, yy)
+            px, py = warp_points_px(self._known_homography(K, held), xx, yy)
             resid = np.hypot(flow[..., 0] - (px - xx), flow[..., 1] - (py - yy))
             weight = (tex * ~(resid <= float(o["second_outlier_px"]))).astype(tex.dtype)
-        aligned = prealigned_flow(a, b, self._homography(K, guess), o["flow_method"])
+        aligned = prealigned_flow(a, b, self._known_homography(K, guess), o["flow_method"])  # _track_world checks it
         om, _, _ = self._fit(aligned[None], weight[None], K[None], np.array([step.dt]))
         return om[0] * step.dt if np.all(np.isfinite(om[0])) else None
 
-    def _prefer_pair_fit(self, pairs: list[Pair], out: np.ndarray, rows: list[int]) -> None:
+    def _prefer_pair_fit(self, pairs: Sequence[Pair], out: np.ndarray, rows: list[int]) -> None:
         """Where the composed rotation is under ``pair_below_deg`` per ``dt``, the two-frame fit
         of the pair's own first and second frames replaces it when the two agree (within
         ``pair_agree_deg`` or ``pair_agree_ratio`` of the composed rotation), when both are
@@ -357,15 +359,14 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         (a, b), _, tex = self._prepare(step.first, step.second)
         dt = np.array([step.dt])
         cands = [own] if np.all(np.isfinite(own)) else []
-        for guess in near:
+        for guess in near:  # finite (the caller's), then each finite refit
             for it in range(1 + int(o["retry_iterations"])):
-                flow = prealigned_flow(a, b, self._homography(K, guess), o["retry_flow_method"])
+                flow = prealigned_flow(a, b, self._known_homography(K, guess), o["retry_flow_method"])
                 om, _, _ = self._fit(flow[None], tex[None], K[None], dt, init=(guess / step.dt)[None] if it else None)
                 if not np.all(np.isfinite(om[0])):
-                    guess = None
-                    break
+                    break  # no answer: this start gives no candidate
                 guess = om[0] * step.dt
-            if guess is not None:
+            else:
                 cands.append(guess)
         if not cands:
             return own

@@ -180,7 +180,7 @@ def _project(M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, K: torc
 def gauss_newton_step(
     M: torch.Tensor, b1: torch.Tensor, target_px: torch.Tensor, w: torch.Tensor, K: torch.Tensor, tukey_c_px: float,
     pivot_m: torch.Tensor | None = None, max_inverse_depth_m: float = 0.0, scene_inverse_depth_m: float = 0.0,
-) -> torch.Tensor:
+) -> tuple[torch.Tensor, torch.Tensor]:
     """One Tukey-reweighted Gauss-Newton step on SO(3) for the reprojection error.
 
     Args:
@@ -213,6 +213,7 @@ def gauss_newton_step(
     if free is not None:
         # Where rho is free, motion along the epipolar line is absorbed by depth: only
         # the Jacobian's component across the line constrains the rotation.
+        assert pivot_m is not None  # _project sets ``free`` only with a pivot
         t = pivot_m - (M @ pivot_m.unsqueeze(-1)).squeeze(-1)
         gu = fx * (t[:, 0:1] - a * t[:, 2:3]) / zs
         gv = fy * (t[:, 1:2] - b * t[:, 2:3]) / zs
@@ -354,12 +355,14 @@ def fit_rotation(
         lim = (0.5 * (ransac_threshold_px / f_px) ** 2).view(B, 1)
         ws = w[:, sub]
         if rho > 0:
+            assert pivot_m is not None  # rho is 0 without a pivot
             hyp, valid, credit = _hypotheses_with_parallax(s1, s2, b1[:, sub], b2[:, sub], ws, lim, pivot_m, rho)
         else:
             # |b2 - M b1|^2 = 2 - 2 <M, b2 b1^T>: one matrix product gives every hypothesis's
             # residuals; the MSAC credit w * max(0, 1 - (1 - dot) / lim) is affine in dot.
             alpha = ws / lim
-            outer = (b2[:, sub].unsqueeze(-1) * (b1[:, sub] * alpha.unsqueeze(-1)).unsqueeze(-2)).reshape(B, len(sub), 9)
+            outer = (b2[:, sub].unsqueeze(-1) * (b1[:, sub] * alpha.unsqueeze(-1)).unsqueeze(-2)).reshape(
+                B, len(sub), 9)
             beta = (ws - alpha).unsqueeze(-1).expand(B, len(sub), n_hypotheses)
             credit = torch.baddbmm(beta, outer, hyp.reshape(B, n_hypotheses, 9).transpose(-1, -2)).clamp_(min=0.0)
         score = _coverage(credit, onehot[:, sub], block_cap)  # (B, H)

@@ -38,13 +38,19 @@ import numpy as np
 import torch
 
 from hmbench import threads
-from hmbench_estimators.image_matching import (orb_matches, photometric_agreements, prealigned_flow,
-                                               shift_clusters_px, template_matches_batch, templates_agree,
-                                               warp_points_px)
+from hmbench_estimators.image_matching import (
+    orb_matches,
+    photometric_agreements,
+    prealigned_flow,
+    shift_clusters_px,
+    template_matches_batch,
+    templates_agree,
+    warp_points_px,
+)
 from hmbench_estimators.rotation_fit import fit_rotation
 
 if TYPE_CHECKING:
-    from hmbench_estimators.kornia_rotation import KorniaRotationEstimator
+    from hmbench_estimators.kornia_rotation import KorniaRotationEstimator, Prepared
 
 #: Pre-alignment shifts per pair: the largest clusters of template displacements (the
 #: view's motion, and a hand or toy moving on its own).
@@ -56,8 +62,8 @@ MATCH_IRLS_ITERATIONS = 3
 TEMPLATE_MIN_INLIERS = 3
 
 
-def retry_doubtful_pairs(est: KorniaRotationEstimator, omega: np.ndarray, explained: np.ndarray, prep: list,
-                         K: np.ndarray, dt: np.ndarray) -> None:
+def retry_doubtful_pairs(est: KorniaRotationEstimator, omega: np.ndarray, explained: np.ndarray,
+                         prep: list[Prepared], K: np.ndarray, dt: np.ndarray) -> None:
     """Retry the pairs whose first fit is doubtful; update ``omega`` in place.
 
     Args:
@@ -81,8 +87,8 @@ def retry_doubtful_pairs(est: KorniaRotationEstimator, omega: np.ndarray, explai
         retry_pairs(est, retry, omega, prep, K, dt, tmpl)
 
 
-def retry_pairs(est: KorniaRotationEstimator, retry: list[int], omega: np.ndarray, prep: list, K: np.ndarray,
-                dt: np.ndarray, templates: dict[int, tuple]) -> None:
+def retry_pairs(est: KorniaRotationEstimator, retry: list[int], omega: np.ndarray, prep: list[Prepared],
+                K: np.ndarray, dt: np.ndarray, templates: dict[int, tuple]) -> None:
     """Try pre-aligned flows for the pairs ``retry``; update ``omega`` (B, 3) in place.
 
     ``prep``, ``K``, ``dt``: as for ``retry_doubtful_pairs``; ``templates``: each retried
@@ -117,7 +123,7 @@ def retry_pairs(est: KorniaRotationEstimator, retry: list[int], omega: np.ndarra
         if not live:
             break
         flows = threads.thread_map(lambda r: prealigned_flow(
-            *greys[owner[r]], est._homography(K[owner[r]], om2[r] * dt[owner[r]]),
+            *greys[owner[r]], est._known_homography(K[owner[r]], om2[r] * dt[owner[r]]),
             o["retry_flow_method"]), live)
         js = [owner[r] for r in live]
         om3, _, _ = est._fit(np.stack(flows), np.stack([tex[j] for j in js]), K[js], dt[js])
@@ -135,7 +141,7 @@ def retry_pairs(est: KorniaRotationEstimator, retry: list[int], omega: np.ndarra
     margin = float(o["prefer_motion_margin"])
     moved = []  # pairs that keep a pre-aligned candidate rather than their first fit
     for j, sc in zip(retry, scores):
-        size = [np.linalg.norm(c) if np.all(np.isfinite(c)) else -1.0 for c in cands[j]]
+        size = [float(np.linalg.norm(c)) if np.all(np.isfinite(c)) else -1.0 for c in cands[j]]
         k = preferred_candidate(sc, size, margin)
         omega[j] = cands[j][k]
         if k > 0 and np.all(np.isfinite(omega[j])):
@@ -208,17 +214,18 @@ def _candidate_flows(est: KorniaRotationEstimator, a: np.ndarray, b: np.ndarray,
     warps = [np.array([[1.0, 0.0, sx], [0.0, 1.0, sy], [0.0, 0.0, 1.0]]) for sx, sy in shifts]
     for r in rotvecs:
         if np.all(np.isfinite(r)) and np.linalg.norm(r) > np.radians(float(o["min_candidate_deg"])):
-            warps.append(est._homography(K, r))
+            warps.append(est._known_homography(K, r))
     height, width = a.shape
     probe_x = np.array([0.0, width - 1, 0.0, width - 1, (width - 1) / 2])
     probe_y = np.array([0.0, 0.0, height - 1, height - 1, (height - 1) / 2])
 
-    def where(Hm):  # (5, 2) where Hm takes the corners and the centre; NaN (never "seen") behind the camera
+    def where(Hm: np.ndarray) -> np.ndarray:
+        """(5, 2) where ``Hm`` takes the corners and the centre; NaN (never "seen") behind the camera."""
         return np.stack(warp_points_px(Hm, probe_x, probe_y), axis=1)
 
-    seen = []
+    seen: list[np.ndarray] = []
     if np.all(np.isfinite(first)):
-        seen.append(where(est._homography(K, first)))
+        seen.append(where(est._known_homography(K, first)))
     out = []
     for Hm in warps:
         w = where(Hm)

@@ -81,13 +81,12 @@ def _environment() -> dict:
 def recorded():
     """This environment's recording: (stream hashes, other hashes); skips where there is none."""
     env = _environment()
-    for recorded_in, streams, others in RECORDINGS:
-        if env == recorded_in:
-            break
-    else:
+    mine = next(((streams, others) for recorded_in, streams, others in RECORDINGS if env == recorded_in), None)
+    if mine is None:
         closest = min(RECORDINGS, key=lambda r: sum(env.get(k) != v for k, v in r[0].items()))[0]
         differ = ", ".join(f"{k} {env.get(k)} (recorded with {v})" for k, v in closest.items() if env.get(k) != v)
         pytest.skip(f"frame hashes were recorded in other environments: {differ}")
+    streams, others = mine
     before = cv2.getNumThreads()
     cv2.setNumThreads(1)
     yield streams, others

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
 
 import click
 
@@ -31,7 +33,11 @@ _common = [
 ]
 
 
-def _with_common(fn):
+_Command = TypeVar("_Command", bound=Callable[..., Any])
+
+
+def _with_common(fn: _Command) -> _Command:
+    """``fn`` with the options every command here takes (``_common``)."""
     for decorator in reversed(_common):
         fn = decorator(fn)
     return fn

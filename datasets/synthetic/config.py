@@ -68,8 +68,9 @@ class SyntheticConfig:
             ``Camera`` and exact flow), effect strengths (noise sigma 0.5-6 levels, JPEG base
             quality 25-95, exposure-gain amplitude 0-0.35, blur exposure fraction 0.1-0.9),
             toys 0-20, partner with probability 0.7, 0-3 hands of scale 0.6-1.6 and speed
-            0.5-2 anchored to the body with probability 0.85 (else to the screen), surface styles (lab, textured, blank, tinted, mixed per surface, and
-            posters cut from matplotlib's sample photos in about 40% of sequences) and
+            0.5-2 anchored to the body with probability 0.85 (else to the screen), surface
+            styles (lab, textured, blank, tinted, mixed per surface, and posters cut from
+            matplotlib's sample photos in about 40% of sequences) and
             head-motion statistics (gaze-shift peak speeds x0.4-1.5, fixations x0.5-2).
             The drawn values replace ``fov_deg``, ``toys``, ``partner``, ``hand_count``,
             ``hand_scale``, ``hand_speed`` and ``hand_anchor`` unless these are in ``pinned``; the switches

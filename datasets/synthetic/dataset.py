@@ -8,7 +8,7 @@ next needed ones, a batch at a time), and kept only while a pair still needs the
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, MutableMapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -127,7 +127,9 @@ class SyntheticDataset(Dataset):
         stop = self.count(split, protocol) if limit is None else _check_limit(limit)
         return self._pairs_between(split, protocol, 0, stop, with_flow, with_clip)
 
-    def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int,
+    # The base takes ``**options`` (whatever its ``pairs`` takes); this one names its two options,
+    # so an unknown one is still a TypeError. The ignore goes when the base names them.
+    def pairs_range(self, split: str, protocol: Protocol, start: int, stop: int,  # type: ignore[override]
                     with_flow: bool = True, with_clip: bool = False) -> Iterator[Pair]:
         """Pairs ``start`` to ``stop - 1`` of ``pairs(split, protocol)``, rendering only their frames."""
         return self._pairs_between(split, protocol, _check_limit(start), _check_limit(stop), with_flow, with_clip)
@@ -164,13 +166,13 @@ class SyntheticDataset(Dataset):
             index -= len(starts)
         raise AssertionError("unreachable")
 
-    def _make_pair(self, seq: SyntheticSequence, frames: "_FrameSource", f0: int, protocol: Protocol,
+    def _make_pair(self, seq: SyntheticSequence, frames: _FrameSource, f0: int, protocol: Protocol,
                    with_flow: bool, with_clip: bool = False) -> Pair:
         fps = self.settings.fps
         f1 = f0 + protocol.frame_step
         first, second = frames.get(f0), frames.get(f1)
         truth = self._truth(seq, f0, protocol)
-        extra = {}
+        extra: MutableMapping[str, np.ndarray] = {}
         if with_flow:
             renderer = frames.renderer
             extra = lazy_pair_flow(first.labels, first.homographies, second.labels, second.homographies,
@@ -184,7 +186,10 @@ class SyntheticDataset(Dataset):
             angular_velocity=truth.angular_velocity_rad_s,
             meta={"sequence": seq.name, "frame0": f0, "frame1": f1, "t0_s": f0 / fps, "t1_s": f1 / fps},
             pair_id=truth.pair_id,
-            truth_extra=extra,
+            # ``Pair.truth_extra`` is declared a dict, but any mapping serves (it is only read by
+            # key): a LazyTruthExtra computes the flow when first read. The ignore goes when the
+            # core declares a MutableMapping.
+            truth_extra=extra,  # type: ignore[arg-type]
             clip=Clip(seq.name, range(f0, f1 + 1), [frames.get(f).image for f in range(f0, f1 + 1)])
             if with_clip else None,
         )
@@ -273,12 +278,15 @@ class _FrameSource:
         hits = {f: self.disk.get(f) for f in batch}
         misses = [f for f in batch if hits[f] is None]
         if misses:
-            for f, drawn in zip(misses, self.renderer.render_frames(misses, True, [Gs[f] for f in misses])):
-                self.disk.put(f, *drawn)
-                hits[f] = drawn
+            rendered = self.renderer.render_frames(misses, True, [Gs[f] for f in misses])
+            for f, (image, labels) in zip(misses, rendered):
+                assert labels is not None  # rendered with labels
+                self.disk.put(f, image, labels)
+                hits[f] = image, labels
         for f in batch:
-            image, labels = hits[f]
-            self.window[f] = _Frame(image, labels, Gs[f], self.renderer)
+            hit = hits[f]
+            assert hit is not None  # every miss was rendered
+            self.window[f] = _Frame(hit[0], hit[1], Gs[f], self.renderer)
 
 
 def _needed(starts: np.ndarray, protocol: Protocol, with_clip: bool = False) -> np.ndarray:

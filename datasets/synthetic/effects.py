@@ -179,7 +179,7 @@ def _motion_blur(image: np.ndarray, vector_px: np.ndarray) -> np.ndarray:
     dx, dy = vector_px * over / 2.0
     cv2.line(canvas, (int(round((c - dx) * 16)), int(round((c - dy) * 16))),
              (int(round((c + dx) * 16)), int(round((c + dy) * 16))), 1.0, over, cv2.LINE_AA, 4)
-    kernel = cv2.resize(canvas, (size, size), interpolation=cv2.INTER_AREA)
+    kernel: np.ndarray = cv2.resize(canvas, (size, size), interpolation=cv2.INTER_AREA)  # float32
     kernel /= kernel.sum()
     # Only the rows and columns the line crosses: a smear of mostly one direction then
     # costs a few rows of taps, not a square of them.

@@ -74,7 +74,8 @@ def pair_flow(labels0: np.ndarray, homographies0: np.ndarray, labels1: np.ndarra
 
     landed = cv2.remap(labels1, x1, y1, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=_OUTSIDE)
     occlusion = (cv2.LUT(landed, surface) != cv2.LUT(labels0, surface)) | behind | (cv2.LUT(labels0, surface) >= 254)
-    hand_mask = (cv2.LUT(labels0, hand_of) | cv2.LUT(labels1, hand_of)).view(bool)
+    hand0: np.ndarray = cv2.LUT(labels0, hand_of)  # uint8 0/1 (OpenCV's stubs type it integer or floating)
+    hand_mask = (hand0 | cv2.LUT(labels1, hand_of)).view(bool)
     return flow, hand_mask, occlusion
 
 

@@ -69,6 +69,7 @@ def write_montage(dataset: SyntheticDataset, split: str, out_png: str | Path, pr
             ax.imshow(image, interpolation="nearest")
             ax.set_xticks([])
             ax.set_yticks([])
+        assert pair.truth is not None  # the synthetic dataset gives every pair its truth
         axes[0, col].set_title(f"{pair.truth * deg_per_dt:.1f}° per Δt", fontsize=9)
         axes[2, col].set_xlabel(f"max {peak:.1f} px", fontsize=8)
     for row, label in enumerate(("first", "second", "flow", "hands / occl.")):

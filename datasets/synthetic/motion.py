@@ -200,7 +200,10 @@ def _gaze_shifts(t: np.ndarray, duration: float, rng: np.random.Generator, speed
             peak *= float(np.exp(rng.normal(0.0, _PEAK_SPEED_SIGMA)))
         peak *= speed_scale
         length = max(_MIN_TURN_S, 1.875 * amplitude / max(peak, 1e-6))
-        starts.append(time), lengths.append(length), froms.append(current), tos.append(target)
+        starts.append(time)
+        lengths.append(length)
+        froms.append(current)
+        tos.append(target)
         time += length
         current = target
     if not starts:

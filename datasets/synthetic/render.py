@@ -133,7 +133,9 @@ class LayerStack:
             (H, W, 3) uint8 RGB, and (H, W) uint8 layer indices (``NO_LABEL`` where nothing
             was drawn) or None.
         """
-        return self.render_batch([homographies], width, height, with_labels)[0]
+        image, labels = self.render_batch([homographies], width, height, with_labels)[0]
+        assert image is not None  # render_batch draws the image unless told not to
+        return image, labels
 
     def render_batch(self, homographies: Sequence[np.ndarray], width: int, height: int, with_labels: bool = False,
                      with_image: bool = True) -> list[tuple[np.ndarray | None, np.ndarray | None]]:
@@ -167,7 +169,7 @@ class LayerStack:
                 in_view = front[k]
                 poly = xyb[k] if in_view else _clip_in_front(Pb[k].T.tolist())
                 self._draw(k, poly, in_view, Gb[k].tolist(), frame_rect, W, H, canvas, labels)
-            out.append((cv2.cvtColor(canvas, cv2.COLOR_RGBA2RGB) if with_image else None, labels))
+            out.append((None if canvas is None else cv2.cvtColor(canvas, cv2.COLOR_RGBA2RGB), labels))
         return out
 
     def _draw(self, k: int, poly: np.ndarray, in_front: bool, G: list[list[float]], frame_rect: np.ndarray,
@@ -210,11 +212,14 @@ class LayerStack:
             cv2.fillPoly(polygon, [(visible * 16.0 + 0.5).astype(np.int32)], 255, cv2.LINE_8, 4,
                          (-16 * x0, -16 * y0))
         if not blended:  # a room face: the faces tile the view, so hard edges leave no gaps
+            assert polygon is not None  # drawn for every unblended layer
             if dst is not None:
+                assert warped is not None  # warped whenever there is an image
                 cv2.copyTo(warped, polygon, dst)
             if lab is not None:
                 cv2.copyTo(self._label_fill(k, size), polygon, lab)
             return
+        assert warped is not None  # warped for every blended layer
         cover = cv2.extractChannel(warped, 3)
         if polygon is not None:                                    # clipped at the camera
             cover = cv2.multiply(cover, polygon, None, _BY_255)

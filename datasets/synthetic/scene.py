@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from hmbench_datasets.synthetic import textures, variation
-from hmbench_datasets.synthetic.variation import Look
 from hmbench_datasets.synthetic.motion import smooth_noise
+from hmbench_datasets.synthetic.variation import Look
 
 ROOM_M = {"x": (-2.6, 2.6), "y": (-1.75, 1.0), "z": (-2.0, 3.4)}  # y: ceiling (up) to floor (down)
 TABLE_Y_M = 0.42                     # table top, below the eyes

@@ -11,6 +11,7 @@ from __future__ import annotations
 import zlib
 from collections.abc import Sequence
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -108,13 +109,13 @@ class SyntheticSequence:
     @cached_property
     def effect_params(self) -> effects.EffectParams:
         c, v = self.cfg, self.variation
-        strengths = {} if v is None else {
+        strengths: dict[str, Any] = {} if v is None else {
             "noise_sigma": (v.noise_sigma, v.noise_sigma), "jpeg_quality": (v.jpeg_quality, v.jpeg_quality),
             "gain_amplitude": v.gain_amplitude, "exposure_fraction": v.exposure_fraction}
         return effects.simulate_effects(self.motion.orientations, c.fps, self.rng(_EFFECTS), blur=c.blur,
                                         exposure=c.exposure, noise=c.noise, compression=c.compression, **strengths)
 
-    def renderer(self, width: int, height: int) -> "FrameRenderer":
+    def renderer(self, width: int, height: int) -> FrameRenderer:
         """The renderer of this sequence at ``width x height`` (built once, then reused)."""
         key = (width, height)
         if key not in self._renderers:
@@ -141,7 +142,8 @@ class FrameRenderer:
         planes = scene.build_planes(cfg.preset, lambda part: sequence.rng(_SCENE, zlib.crc32(part.encode())),
                                     focal_render, sequence.setting("toys"), sequence.setting("partner"), look)
         self.planes = planes
-        sprite_px = int(round(_HAND_SPRITE_HEIGHT * height * cfg.supersample * max(1.0, sequence.setting("hand_scale"))))
+        hand_scale = max(1.0, sequence.setting("hand_scale"))
+        sprite_px = int(round(_HAND_SPRITE_HEIGHT * height * cfg.supersample * hand_scale))
         has_hands = sequence.hand_tracks.visible.size > 0
         self.sprites = hands.make_sprites(sequence.rng(_SPRITES), sprite_px) if has_hands else []
         # An opaque alpha blends the table's edges over the floor; the room's faces tile the view.
@@ -160,12 +162,14 @@ class FrameRenderer:
         self.layers = LayerStack(layers, prefilter_factor=cfg.supersample)
         # Per plane, texel -> world as a (3, 3) [axis_u, axis_v, origin]; the partner's
         # changes every frame, so it is worked out for all frames at once.
-        self._basis = np.array([np.stack([p.axis_u_m, p.axis_v_m, p.origin_m], axis=1) for p in planes]).reshape(-1, 3, 3)
+        self._basis = np.array([np.stack([p.axis_u_m, p.axis_v_m, p.origin_m], axis=1)
+                                for p in planes]).reshape(-1, 3, 3)
         self._moving = [k for k, p in enumerate(planes) if p.moves]
         self._moving_basis = np.zeros((sequence.n_frames, len(self._moving), 3, 3))
         if self._moving:
             Rp, tp = sequence.partner_motion
-            pivot_relative = self._basis[self._moving] - np.stack([np.zeros(3), np.zeros(3), scene.PARTNER_PIVOT_M], axis=1)
+            pivot_origin = np.stack([np.zeros(3), np.zeros(3), scene.PARTNER_PIVOT_M], axis=1)
+            pivot_relative = self._basis[self._moving] - pivot_origin
             self._moving_basis = Rp[:, None] @ pivot_relative
             self._moving_basis[:, :, :, 2] += scene.PARTNER_PIVOT_M + tp[:, None]
         self._K = self.camera.K
@@ -177,9 +181,11 @@ class FrameRenderer:
         self.groups = np.array([0 if p.name in room else 1 + i for i, p in enumerate(planes)]
                                + [100 + slot for slot in range(n_slots) for _ in self.sprites], dtype=np.int64)
         params = sequence.effect_params
-        self.noise_pool = (effects.noise_pool(params.noise_sigma, width, height, sequence.rng(_NOISE, width, height),
-                                              params.noise_offset)
-                           if params.noise_sigma is not None else None)
+        self.noise_pool: effects.NoisePool | None = None
+        if params.noise_sigma is not None:
+            assert params.noise_offset is not None  # drawn with the sigma (simulate_effects)
+            self.noise_pool = effects.noise_pool(params.noise_sigma, width, height,
+                                                 sequence.rng(_NOISE, width, height), params.noise_offset)
 
     def homographies(self, frame: int) -> np.ndarray:
         """(L, 3, 3) texel -> output pixel per layer at ``frame``; NaN for layers not shown."""
@@ -232,19 +238,24 @@ class FrameRenderer:
         """
         if not len(frames):
             return []
-        Gs = self.homographies_batch(frames) if homographies is None else homographies
+        Gs = list(self.homographies_batch(frames)) if homographies is None else homographies
         drawn = self.layers.render_batch(Gs, self.width, self.height, with_labels)
         params = self.sequence.effect_params
-        return [(effects.apply_effects(image, f, params, self.camera.fx, self.noise_pool), labels)
-                for f, (image, labels) in zip(frames, drawn)]
+        out = []
+        for f, (image, labels) in zip(frames, drawn):
+            assert image is not None  # render_batch draws the image unless told not to
+            out.append((effects.apply_effects(image, f, params, self.camera.fx, self.noise_pool), labels))
+        return out
 
     def render_labels(self, homographies: np.ndarray) -> np.ndarray:
         """(H, W) uint8 labels of the frame with these (L, 3, 3) homographies, without drawing its pixels.
 
         The same labels as ``render(..., with_labels=True)`` gives.
         """
-        return self.layers.render_batch([homographies], self.width, self.height, with_labels=True,
-                                        with_image=False)[0][1]
+        labels = self.layers.render_batch([homographies], self.width, self.height, with_labels=True,
+                                          with_image=False)[0][1]
+        assert labels is not None  # asked for
+        return labels
 
 
 def _opaque(texture: np.ndarray) -> np.ndarray:

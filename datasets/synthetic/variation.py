@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import cv2
 import numpy as np
@@ -133,7 +134,8 @@ def draw(cfg: SyntheticConfig, seed_seq: np.random.SeedSequence) -> Variation:
     style = STYLES[int(rng.choice(len(STYLES), p=STYLE_PROBS))]
     mixed = [STYLES[int(k)] for k in rng.integers(0, 4, len(SURFACES))]
     styles = dict(zip(SURFACES, mixed if style == "mixed" else [style] * len(SURFACES)))
-    tint = tuple(float(v) for v in 250.0 * rng.uniform(0.5, 1.0, 3))
+    red, green, blue = (float(v) for v in 250.0 * rng.uniform(0.5, 1.0, 3))
+    tint = (red, green, blue)
     fold_contrast = float(rng.uniform(0.04, 0.2))
     shape_density = _log_uniform(rng, SHAPE_DENSITY)
     with_photos = bool(rng.random() < PHOTO_PROB)
@@ -142,8 +144,9 @@ def draw(cfg: SyntheticConfig, seed_seq: np.random.SeedSequence) -> Variation:
     # Drawn after the others (a later addition), so the earlier draws are what they were.
     hand_anchor = "body" if rng.random() < BODY_ANCHOR_PROB else "screen"
     photos = sample_photos()
-    photo_surfaces = frozenset(s for s, on in zip(SURFACES, on_surface) if on) if with_photos and photos else frozenset()
-    values = {"fov_deg": fov, "toys": toys, "partner": partner, "hand_count": hand_count,
+    photo_surfaces = frozenset(s for s, on in zip(SURFACES, on_surface) if on) if with_photos and photos \
+        else frozenset()
+    values: dict[str, Any] = {"fov_deg": fov, "toys": toys, "partner": partner, "hand_count": hand_count,
               "hand_scale": hand_scale, "hand_speed": hand_speed, "hand_anchor": hand_anchor}
     for name in cfg.pinned:
         values[name] = getattr(cfg, name)
