@@ -24,7 +24,7 @@ SEED_FLAGS := $(if $(SEEDS),--seeds $(SEEDS)) $(if $(ENSEMBLE),--ensemble)
 # The figure's FlowNet+ are those of the first seed.
 FIGURE_SEED := $(if $(SEEDS),--seed $(firstword $(subst $(comma), ,$(SEEDS))))
 
-.PHONY: setup run test bench sim-to-real clean
+.PHONY: setup run lint test bench sim-to-real clean
 
 setup: $(STAMP)
 
@@ -57,8 +57,19 @@ sim-to-real: setup
 	$(BIN)/hmbench run --estimators all $(TRANSFER) $(REAL) -d synthetic $(SEED_FLAGS) --out results/sim-to-real-transfer --overwrite
 	$(BIN)/hmbench report results/sim-to-real-paper results/sim-to-real-transfer --out reports/sim-to-real.md
 
-# Benchmarks run once each as correctness checks here; `make bench` times them.
-test: setup
+# The linter and the type checker (pyproject.toml's [tool.ruff] and [tool.mypy]). estimators/
+# and datasets/ install as hmbench_estimators and hmbench_datasets: mypy reads them through
+# links under those names in build/typecheck.
+lint: setup
+	mkdir -p build/typecheck
+	ln -sfn ../../estimators build/typecheck/hmbench_estimators
+	ln -sfn ../../datasets build/typecheck/hmbench_datasets
+	$(BIN)/ruff check .
+	$(BIN)/mypy
+
+# Lint and types, then the tests; benchmarks run once each as correctness checks here
+# (`make bench` times them).
+test: setup lint
 	$(BIN)/python -m pytest -q --benchmark-disable
 
 bench: setup
