@@ -355,6 +355,31 @@ def test_a_flownet_estimator_is_keyed_by_what_its_pretrained_flownets_came_from(
     assert fe.FlowNetWhole(profile="tiny").describe()["training"].get("flownets") is None  # random start
 
 
+def test_training_seeds_share_one_pretrained_flownets(monkeypatch):
+    """--seeds 0,1,2 pretrains once (seed 0); the pretraining seed keys what it changes, and
+    nothing else: keys made before pretrain_seed existed (pretraining seed = training seed) hold."""
+    used = []
+
+    def fake_pretrained(profile, seed, log=None):
+        used.append(seed)
+        return fe.FlowNetLast(profile="tiny").build_model().flownet.state_dict(), {
+            "cache": "hit", "epe_px": {"pretrained": 1.0, "untrained": 2.0, "dis": 0.5}}
+
+    monkeypatch.setattr(fe.pretrain, "pretrained_flownets", fake_pretrained)
+    for seed in (0, 1, 2):
+        fe.FlowNetFinetune(profile="tiny", seed=seed)._flownets_state(fe.TrainingProgress())
+    fe.FlowNetFinetune(profile="tiny", seed=1, pretrain_seed=4)._flownets_state(fe.TrainingProgress())
+    assert used == [0, 0, 0, 4]
+
+    def pretraining(**config):
+        return fe.FlowNetLast(profile="tiny", **config).describe()["training"]["flownets"]["pretraining"]
+    assert "seed" not in pretraining(seed=0) and "seed" not in pretraining(seed=3, pretrain_seed=3)
+    assert pretraining(seed=1)["seed"] == 0
+    assert fe.FlowNetLast(profile="tiny", seed=1).describe() != fe.FlowNetLast(profile="tiny", seed=1,
+                                                                                pretrain_seed=1).describe()
+    assert "pretrain_seed" not in fe.FlowNetWhole(profile="tiny", pretrain_seed=2).describe()["config"]
+
+
 def test_tiny_training_is_deterministic_from_empty_caches(tmp_path, monkeypatch):
     pairs = shift_pairs(64)
     test = [p.blind() for p in shift_pairs(6, seed=5)]

@@ -19,7 +19,10 @@ of 32, bin-balanced epochs, best validation epoch), with its ``trainable`` predi
 
 "Pretrained FlowNetS" is ``pretrain.pretrained_flownets`` (cached, shared by the three
 estimators that need it), or the file given by the option ``flownet_weights``
-(``--option NAME.flownet_weights=PATH``; layout in ``flownet``). ``flownet-only`` needs a
+(``--option NAME.flownet_weights=PATH``; layout in ``flownet``). The pretraining's seed is
+the option ``pretrain_seed``, 0 whatever the training ``seed``: the training seeds of a
+``--seeds`` run share one pretrained FlowNetS, as the paper's networks shared the published
+one, and three seeds cost one pretraining. ``flownet-only`` needs a
 trained ``flownet-last`` on the same kept train pairs: both look it up in
 ``<cache>/flownet-stage/<key>/model.pt`` (``flownet-last`` writes it after training;
 ``flownet-only`` trains it there first when it is missing).
@@ -58,7 +61,9 @@ class FlowNetEstimator(VggEstimator):
     Args:
         profile: ``paper``, ``cpu`` (default) or ``tiny``.
         weights: a FlowNet⁺ checkpoint to use instead of training.
-        seed: seeds initialisation, the reservoir, the epochs and the pretraining.
+        seed: seeds initialisation, the reservoir and the epochs.
+        pretrain_seed: seeds hmbench's FlowNetS pretraining (0 for every ``seed``; ignored by
+            ``flownet-whole`` and with ``flownet_weights``).
         flownet_weights: a FlowNetS state-dict file (``flownet`` module docstring) used
             instead of hmbench's own pretraining (ignored by ``flownet-whole``).
         speed_loss: as for the VGG estimators (``linear``, the paper's, or ``log``).
@@ -69,7 +74,9 @@ class FlowNetEstimator(VggEstimator):
     version = "2"  # 2: FlowNetS-BN for the cpu and tiny profiles
     options = (*OPTIONS, EstimatorOption("flownet_weights", None, "a FlowNetS state-dict file instead of hmbench's "
                                          "own pretraining (--flownet-weights; flownet-whole ignores it)",
-                                         type="path", nullable=True))
+                                         type="path", nullable=True),
+               EstimatorOption("pretrain_seed", 0, "seed of hmbench's FlowNetS pretraining, 0 for every --seed so "
+                               "that the training seeds share one pretrained FlowNetS", type="int", low=0))
     layout = inputs.DOUBLE_VISUAL
     start: ClassVar[str] = "random"  # random | pretrained | last
     trains: ClassVar[str] = "all"  # a key of TRAINABLE
@@ -78,7 +85,7 @@ class FlowNetEstimator(VggEstimator):
 
     def __init__(self, profile: str = DEFAULT_PROFILE, weights: str | Path | None = None, seed: int = 0,
                  flownet_weights: str | Path | None = None, speed_loss: str = "linear", input_camera: str = "native",
-                 natural_share: float = 0.0) -> None:
+                 natural_share: float = 0.0, pretrain_seed: int = 0) -> None:
         # flownet-whole starts from random weights: a FlowNetS file means nothing to it (and keys nothing)
         self.flownet_weights = None if flownet_weights is None or self.start == "random" else Path(flownet_weights)
         self._flownet_sha256 = None
@@ -91,6 +98,9 @@ class FlowNetEstimator(VggEstimator):
                          natural_share=natural_share)
         if self.flownet_weights is not None:
             self.config["flownet_weights"] = str(self.flownet_weights)
+        self.pretrain_seed = 0 if self.start == "random" else int(pretrain_seed)
+        if self.pretrain_seed != 0:  # config holds what was given, not the defaults
+            self.config["pretrain_seed"] = self.pretrain_seed
         self.pretrain_report: dict[str, Any] = {}
 
     @property
@@ -108,9 +118,13 @@ class FlowNetEstimator(VggEstimator):
         if self.start != "random":
             # Everything the pretrained weights depend on, so a fitted state or a cached first stage
             # never outlives the FlowNetS it was trained from (the pretraining's own cache key).
+            # Up to version 2 the pretraining's seed was the training seed, unrecorded: it is named
+            # where the two differ, so that every earlier key still means what it computed.
+            pretraining = {**s.to_dict(), "version": pretrain.VERSION, "generator": pretrain.generator_version()}
+            if self.pretrain_seed != self.seed:
+                pretraining["seed"] = self.pretrain_seed
             info["training"]["flownets"] = ({"file_sha256": self._flownet_sha256} if self._flownet_sha256 else
-                                            {"pretraining": {**s.to_dict(), "version": pretrain.VERSION,
-                                                             "generator": pretrain.generator_version()}})
+                                            {"pretraining": pretraining})
         return info
 
     def build_model(self) -> FlowNetPlus:
@@ -132,7 +146,7 @@ class FlowNetEstimator(VggEstimator):
     def _flownets_state(self, progress: TrainingProgress) -> dict[str, torch.Tensor]:
         if self.flownet_weights is not None:
             return load_flownets_state(self.flownet_weights, self.settings.width, self.settings.batch_norm)
-        state, report = pretrain.pretrained_flownets(self.profile, self.seed, log=progress.message)
+        state, report = pretrain.pretrained_flownets(self.profile, self.pretrain_seed, log=progress.message)
         self.pretrain_report = report
         epe = report["epe_px"]
         progress.message(f"pretrained FlowNetS ({report['cache']}): held-out EPE {epe['pretrained']:.3f} px "
@@ -143,7 +157,7 @@ class FlowNetEstimator(VggEstimator):
         """The ``flownet-last`` that ``flownet-only`` starts from: this estimator's profile, seed,
         FlowNetS weights and every training option (``training_options``)."""
         return FlowNetLast(self.profile.name, seed=self.seed, flownet_weights=self.flownet_weights,
-                           **self.training_options())
+                           pretrain_seed=self.pretrain_seed, **self.training_options())
 
     def _stage_dir(self, kept: store.PairStore) -> Path:
         last = self._first_stage()
