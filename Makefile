@@ -47,14 +47,20 @@ run: setup
 	$(BIN)/hmbench figure flow-difference --limit 2000 $(FIGURE_SEED) --out reports/synthetic-figures/flow-difference.png
 
 # Every estimator trained on synthetic data only, scored on the real files in ../shared/data (a
-# GoPro HERO5 clip, a Project Aria sample): the paper's recipe, then the transfer recipe, which
-# trains on the varied synthetic world with the three opt-in departures from the paper
-# (docs/sim-to-real.md); one report of both.
-REAL := -d gopro:../shared/data/gopro/hero5-karma.mp4 -d aria:../shared/data/aria/aea-sample.vrs
-TRANSFER := --train-on synthetic:varied --speed-loss log --natural-share 0.5 --input-camera canonical
+# GoPro HERO5 clip, a Project Aria sample, a Pupil Labs Neon recording): the paper's recipe (one
+# seed, or SEEDS), then the transfer recipe, which trains on the varied synthetic world with the
+# three opt-in departures from the paper, three seeds of each network and their ensembles
+# (TRANSFER_SEEDS; docs/sim-to-real.md); one report of both.
+REAL := -d gopro:../shared/data/gopro/hero5-karma.mp4 -d aria:../shared/data/aria/aea-sample.vrs \
+	-d neon:../shared/data/neon/multi-part-ps1
+# The natural share was chosen on the varied world's own test split (docs/sim-to-real.md).
+NATURAL_SHARE ?= 0.5
+TRANSFER := --train-on synthetic:varied --speed-loss log --natural-share $(NATURAL_SHARE) --input-camera canonical
+TRANSFER_SEEDS ?= 0,1,2
 sim-to-real: setup
 	$(BIN)/hmbench run --estimators all --train-on synthetic $(REAL) $(SEED_FLAGS) --out results/sim-to-real-paper --overwrite
-	$(BIN)/hmbench run --estimators all $(TRANSFER) $(REAL) -d synthetic $(SEED_FLAGS) --out results/sim-to-real-transfer --overwrite
+	$(BIN)/hmbench run --estimators all $(TRANSFER) $(REAL) -d synthetic --seeds $(TRANSFER_SEEDS) --ensemble \
+		--out results/sim-to-real-transfer --overwrite
 	$(BIN)/hmbench report results/sim-to-real-paper results/sim-to-real-transfer --out reports/sim-to-real.md
 
 # The linter and the type checker (pyproject.toml's [tool.ruff] and [tool.mypy]). estimators/

@@ -15,6 +15,7 @@ from hmbench.option_schema import EstimatorOption
 from hmbench.pair import Pair
 from hmbench_estimators.image_matching import orb_tools
 from hmbench_estimators.paper_table1 import TABLE1
+from hmbench_estimators.reference_rates import ReferenceRates
 
 #: The ORB settings, each an option ``orb_<suffix>``: (suffix, ``cv2.ORB_create`` keyword, default, least
 #: value, meaning). The defaults suit 128x128 frames (see ``HomographyEstimator``).
@@ -39,7 +40,7 @@ OPTIONS = (
 )
 
 
-class HomographyEstimator(Estimator):
+class HomographyEstimator(ReferenceRates, Estimator):
     """Rotation between the frames from a homography fitted to ORB matches (Sec. 4.2, [14]).
 
     Per pair: ORB keypoints on both grey frames, brute-force Hamming matching with cross

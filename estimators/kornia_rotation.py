@@ -100,6 +100,7 @@ from hmbench_estimators import rotation_retry
 from hmbench_estimators.image_matching import prealigned_flow, texture_weight
 from hmbench_estimators.kornia_options import DEFAULTS as PAIR_DEFAULTS
 from hmbench_estimators.kornia_options import PAIR_OPTIONS
+from hmbench_estimators.reference_rates import ReferenceRates
 from hmbench_estimators.rotation_fit import fit_rotation
 
 _CAMERA_HINT = (
@@ -118,7 +119,7 @@ Greys = tuple[np.ndarray, np.ndarray]
 Prepared = tuple[Greys, np.ndarray, np.ndarray]
 
 
-class KorniaRotationEstimator(Estimator):
+class KorniaRotationEstimator(ReferenceRates, Estimator):
     """Angular velocity from the camera rotation fitted robustly to dense flow.
 
     Config (keyword arguments, all optional, defaults in ``DEFAULTS``; see the module

@@ -14,11 +14,12 @@ from hmbench.estimator import Estimator
 from hmbench.option_schema import EstimatorOption
 from hmbench.pair import Pair
 from hmbench_estimators.paper_table1 import TABLE1
+from hmbench_estimators.reference_rates import ReferenceRates
 
 _FIT_CHUNK = 64
 
 
-class LinearRegressionEstimator(Estimator):
+class LinearRegressionEstimator(ReferenceRates, Estimator):
     """Head speed from the mode of optical-flow magnitudes, through a fitted line (Sec. 4.2).
 
     Per pair: dense flow (``hmbench.flow``), each pixel's displacement length rounded to a

@@ -8,9 +8,10 @@ import numpy as np
 
 from hmbench.estimator import Estimator
 from hmbench.pair import Pair
+from hmbench_estimators.reference_rates import ReferenceRates
 
 
-class ZeroEstimator(Estimator):
+class ZeroEstimator(ReferenceRates, Estimator):
     """Always 0 deg/s.
 
     The paper's weighted mean error averages per-bin errors so that this estimator, which

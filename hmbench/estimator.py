@@ -120,6 +120,13 @@ class Estimator:
         """
         return None
 
+    def typical_estimate_s_per_pair(self) -> float | None:
+        """Seconds per test pair of ``estimate_batch`` on hmbench's reference machine (optional).
+
+        Like ``typical_fit_s``: only until this machine has measured its own. None: unknown.
+        """
+        return None
+
     def estimate(self, pair: Pair) -> float:
         """Angular head speed in deg/s for one pair (no truth attached); NaN if unknown."""
         raise NotImplementedError(f"estimator {self.name!r} implements neither estimate() nor estimate_batch()")

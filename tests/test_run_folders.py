@@ -133,3 +133,25 @@ def test_a_training_rate_measured_here_beats_the_typical_one(tmp_path):
     rates.record_fit(slow, 7.0, 50)
     rates.record_fit(slow, 30.0, 50)  # a later, slower fit (it also built what others share) does not replace it
     assert rates.expected_fit_s(slow, 100) == (14.0, "measured here")
+
+
+def test_a_first_run_on_a_new_machine_is_forecast_from_the_reference_rates(tmp_path):
+    """No rates measured here (a fresh cache): the built-in estimators' reference times, scaled."""
+    plan = _run("-e", "zero,homography,linreg,vgg-flow", "--dry-run").output
+    assert "typical × machine" in plan and "expected time unknown" not in plan, plan
+    assert "plan: 4 job(s), 2 train first" in plan and "about" in plan, plan
+
+
+def test_every_built_in_estimator_has_reference_rates():
+    from hmbench import plugins
+    from hmbench_estimators.cnn.profiles import DEFAULT_PROFILE
+
+    registry = plugins.estimator_registry()
+    for name, entry in registry.entries.items():
+        if entry.plugin != plugins.BUILTIN_DISTRIBUTION:
+            continue
+        estimator = entry.load()()
+        assert estimator.typical_estimate_s_per_pair() > 0, name
+        if estimator.trainable:
+            profile = estimator.resolved_config().get("profile", "-")
+            assert profile in ("-", DEFAULT_PROFILE) and estimator.typical_fit_s(profile) > 0, name

@@ -46,6 +46,7 @@ from hmbench_estimators.cnn.models import VggSpeedNet, fused_for_inference
 from hmbench_estimators.cnn.profiles import DEFAULT_PROFILE, PROFILES, get_profile
 from hmbench_estimators.cnn.progress import ReporterProgress, RichProgress, TrainingProgress
 from hmbench_estimators.paper_table1 import TABLE1
+from hmbench_estimators.reference_rates import ReferenceRates
 
 CHECKPOINT_FILE = "model.pt"
 #: The options of the five (and, with ``flownet_weights``, of the FlowNet+ four): the constructor's keywords.
@@ -67,7 +68,7 @@ OPTIONS: tuple[EstimatorOption, ...] = (
 _INFER_BATCH = 64
 
 
-class VggEstimator(Estimator):
+class VggEstimator(ReferenceRates, Estimator):
     """Base of the five: VGG-A-BN regressor on one input layout (subclasses pick it).
 
     Args:

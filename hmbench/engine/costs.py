@@ -108,13 +108,22 @@ def _job(estimator: Estimator, label: str, skip: str | None, train: Dataset, pla
          test_pairs: int | None) -> JobForecast:
     if skip:
         return JobForecast(estimator.name, label, "skip", None, None, reason=skip)
-    per_pair = rates.estimate_s_per_pair(estimator.name)
-    estimate_s = per_pair * test_pairs if per_pair is not None and test_pairs else None
+    per_pair, estimate_basis = rates.expected_estimate_s_per_pair(estimator)
+    estimate_s = per_pair * test_pairs if per_pair is not None and test_pairs is not None else None
+    if estimate_s is None:
+        estimate_basis = "unknown"
     if not estimator.trainable:
-        return JobForecast(estimator.name, label, "run", 0.0, estimate_s, "measured here" if estimate_s else "unknown")
+        return JobForecast(estimator.name, label, "run", 0.0, estimate_s, estimate_basis)
     key = fitting.fit_key(estimator, train, plan.protocol, plan.limit)
     if cache.fitted_dir(estimator.name, key).is_dir():
-        basis = "measured here" if estimate_s else "unknown"
-        return JobForecast(estimator.name, label, "cached", 0.0, estimate_s, basis)
-    fit_s, basis = rates.expected_fit_s(estimator, train.count(TRAIN_SPLIT, plan.protocol, plan.limit))
-    return JobForecast(estimator.name, label, "train", fit_s, estimate_s, basis)
+        return JobForecast(estimator.name, label, "cached", 0.0, estimate_s, estimate_basis)
+    fit_s, fit_basis = rates.expected_fit_s(estimator, train.count(TRAIN_SPLIT, plan.protocol, plan.limit))
+    return JobForecast(estimator.name, label, "train", fit_s, estimate_s, _weaker(fit_basis, estimate_basis))
+
+
+_BASES = ("unknown", "typical × machine", "measured here")
+
+
+def _weaker(*bases: str) -> str:
+    """The least certain of a job's figures' bases (``_BASES``, from least to most)."""
+    return min(bases, key=_BASES.index)

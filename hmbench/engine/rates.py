@@ -4,8 +4,9 @@ Every fit that ran (a cache miss) and every estimate step records its time in hm
 (``rates/<machine>/<estimator>.json``: the CPU model and core count name the machine, so a
 cache shared between machines keeps each one's own), and ``expected_fit_s`` reads it back
 for the next forecast (``hmbench.engine.costs``). An estimator that never trained here is
-estimated from what it declares (``Estimator.typical_fit_s``: seconds on the reference
-machine), scaled by a short measurement of this machine's speed (``machine_speed``).
+estimated from what it declares (``Estimator.typical_fit_s`` and
+``typical_estimate_s_per_pair``: seconds on the reference machine), scaled by a short
+measurement of this machine's speed (``machine_speed``).
 """
 
 from __future__ import annotations
@@ -25,11 +26,13 @@ from hmbench.engine.environment import cpu_model
 from hmbench.estimator import Estimator
 
 RATES_KIND = "rates"
-#: ``machine_speed``'s work (a float32 matrix product), and its time on the reference machine
-#: that built-in ``typical_fit_s`` figures were measured on.
+#: ``machine_speed``'s work (a float32 matrix product, the best of ``_CALIBRATION_ROUNDS``), and
+#: its time on the reference machine that the built-in estimators' typical figures were
+#: measured on (the 2-core Intel Xeon of ``hmbench_estimators/reference_rates.json``, idle).
 _CALIBRATION_N = 384
 _CALIBRATION_REPEATS = 20
-REFERENCE_CALIBRATION_S = 0.0625
+_CALIBRATION_ROUNDS = 15
+REFERENCE_CALIBRATION_S = 0.0137
 
 
 def expected_fit_s(estimator: Estimator, train_pairs: int | None) -> tuple[float | None, str]:
@@ -87,17 +90,27 @@ def record_estimate(estimator_name: str, pairs: int, wall_s: float) -> None:
 
 @lru_cache(maxsize=1)
 def machine_speed() -> float:
-    """This machine's time for a fixed float32 matrix product against the reference's (>1: slower)."""
+    """This machine's time for a fixed float32 matrix product against the reference's (>1: slower).
+
+    On one thread: a core's speed, which a busy machine's other jobs distort far less than they
+    do a thread pool that spins for cores it cannot get (20× at two threads beside a training).
+    """
     import torch
 
     a = torch.rand(_CALIBRATION_N, _CALIBRATION_N, generator=torch.Generator().manual_seed(0))
-    torch.mm(a, a)  # warm-up
-    best = math.inf
-    for _ in range(3):
-        t0 = time.perf_counter()
-        for _ in range(_CALIBRATION_REPEATS):
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for _ in range(_CALIBRATION_REPEATS):  # warm-up: the first products pay for setting up
             torch.mm(a, a)
-        best = min(best, time.perf_counter() - t0)
+        best = math.inf
+        for _ in range(_CALIBRATION_ROUNDS):
+            t0 = time.perf_counter()
+            for _ in range(_CALIBRATION_REPEATS):
+                torch.mm(a, a)
+            best = min(best, time.perf_counter() - t0)
+    finally:
+        torch.set_num_threads(threads)
     return best / REFERENCE_CALIBRATION_S
 
 
@@ -132,3 +145,14 @@ def estimate_s_per_pair(estimator_name: str) -> float | None:
     """Seconds per test pair of ``estimator_name``'s last estimate step here (None: never measured)."""
     value = _read_rates(estimator_name).get("estimate_s_per_pair")
     return float(value) if isinstance(value, (int, float)) else None
+
+
+def expected_estimate_s_per_pair(estimator: Estimator) -> tuple[float | None, str]:
+    """Expected seconds per test pair of ``estimator``'s estimate step here, and the basis of the figure."""
+    measured = estimate_s_per_pair(estimator.name)
+    if measured is not None:
+        return measured, "measured here"
+    typical = estimator.typical_estimate_s_per_pair()
+    if typical is None:
+        return None, "unknown"
+    return typical * machine_speed(), "typical × machine"
