@@ -43,7 +43,7 @@ $(STAMP): pyproject.toml Makefile
 # two FlowNet+ estimators it trained.
 run: setup
 	$(BIN)/hmbench run --estimators all $(SEED_FLAGS) --out results/make-run --overwrite
-	$(BIN)/hmbench report results/make-run --out reports/synthetic.md --with-paper
+	$(BIN)/hmbench report results/make-run --out reports/synthetic.md --with-paper --paired
 	$(BIN)/hmbench figure flow-difference --limit 2000 $(FIGURE_SEED) --out reports/synthetic-figures/flow-difference.png
 
 # Every estimator trained on synthetic data only, scored on the real files in ../shared/data (a
