@@ -155,3 +155,11 @@ def test_every_built_in_estimator_has_reference_rates():
         if estimator.trainable:
             profile = estimator.resolved_config().get("profile", "-")
             assert profile in ("-", DEFAULT_PROFILE) and estimator.typical_fit_s(profile) > 0, name
+
+
+def test_a_training_that_several_datasets_share_is_forecast_once(tmp_path):
+    """--train-on: the jobs of every --datasets entry use one training (the first job's)."""
+    plan = _run("-e", "zero,linreg", "--train-on", SPEC, "-d", "synthetic:lab:test_pairs=8:train_pairs=16",
+                "--dry-run").output
+    line = " ".join(plan.split())
+    assert "plan: 4 job(s), 1 train first (linreg), 1 use a cached training" in line, plan

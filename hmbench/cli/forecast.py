@@ -60,7 +60,8 @@ def forecast_table(result: Forecast) -> Table:
     ensemble = ("ensemble: the median of its seeds' predictions (--ensemble), no training; "
                 if any(j.action == "ensemble" for j in result.jobs) else "")
     table = Table(title=Text("hmbench run --dry-run: the plan"), caption=Text(
-        "train: no fitted state in the cache, it trains first; cached: its fitted state is in the cache; "
+        "train: no fitted state in the cache, it trains first; cached: its fitted state is in the cache, or an "
+        "earlier job of the run trains it; "
         f"{ensemble}times from rates measured on this machine, else the estimator's typical time scaled to this "
         "machine's speed"), caption_justify="left")
     for col in ("estimator", "dataset", "will", "fit", "estimate", "from"):

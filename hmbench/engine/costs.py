@@ -29,8 +29,9 @@ class JobForecast:
     Attributes:
         estimator, dataset: the job (the estimator's registry name).
         action: ``"train"`` (no fitted state cached: it fits first), ``"cached"`` (its fitted
-            state is in the cache), ``"run"`` (nothing to fit), ``"ensemble"`` (a seed
-            ensemble: no training, no estimate), or ``"skip"`` (``reason``).
+            state is in the cache, or an earlier job of the plan trains it), ``"run"`` (nothing
+            to fit), ``"ensemble"`` (a seed ensemble: no training, no estimate), or ``"skip"``
+            (``reason``).
         fit_s, estimate_s: expected seconds of the fit and of the estimate step (None:
             unknown); fit_s is 0 unless the action is ``"train"``.
         basis: where the figures come from: ``"measured here"``, ``"typical × machine"`` or
@@ -81,6 +82,9 @@ def forecast(plan: RunPlan, checked: preflight.Checked) -> Forecast:
     train_dataset = checked.train_dataset
     result = Forecast(seeds=plan.seeds if len(plan.seeds) > 1 else ())
     specs = seeds.job_specs(plan)
+    # Fitted-state keys an earlier job of the plan trains: with --train-on, the jobs of every
+    # dataset share one training, which the first of them does and the others find cached.
+    planned_fits: set[tuple[str, str]] = set()
     for dataset_entry, arg in plan.datasets:
         label = dataset_label(dataset_entry.name, arg)
         dataset = opened.get(label) or dataset_entry.load()(arg)
@@ -99,13 +103,13 @@ def forecast(plan: RunPlan, checked: preflight.Checked) -> Forecast:
                                                reason=f"fails to set up: {type(exc).__name__}: {exc}",
                                                label=job_label, seed=spec.seed))
                 continue
-            job = _job(setup.estimator, label, setup.skip, train_dataset or dataset, plan, test_pairs)
+            job = _job(setup.estimator, label, setup.skip, train_dataset or dataset, plan, test_pairs, planned_fits)
             result.jobs.append(dataclasses.replace(job, label=job_label, seed=spec.seed))
     return result
 
 
 def _job(estimator: Estimator, label: str, skip: str | None, train: Dataset, plan: RunPlan,
-         test_pairs: int | None) -> JobForecast:
+         test_pairs: int | None, planned_fits: set[tuple[str, str]]) -> JobForecast:
     if skip:
         return JobForecast(estimator.name, label, "skip", None, None, reason=skip)
     per_pair, estimate_basis = rates.expected_estimate_s_per_pair(estimator)
@@ -115,8 +119,9 @@ def _job(estimator: Estimator, label: str, skip: str | None, train: Dataset, pla
     if not estimator.trainable:
         return JobForecast(estimator.name, label, "run", 0.0, estimate_s, estimate_basis)
     key = fitting.fit_key(estimator, train, plan.protocol, plan.limit)
-    if cache.fitted_dir(estimator.name, key).is_dir():
+    if cache.fitted_dir(estimator.name, key).is_dir() or (estimator.name, key) in planned_fits:
         return JobForecast(estimator.name, label, "cached", 0.0, estimate_s, estimate_basis)
+    planned_fits.add((estimator.name, key))
     fit_s, fit_basis = rates.expected_fit_s(estimator, train.count(TRAIN_SPLIT, plan.protocol, plan.limit))
     return JobForecast(estimator.name, label, "train", fit_s, estimate_s, _weaker(fit_basis, estimate_basis))
 
