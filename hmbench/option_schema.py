@@ -119,32 +119,31 @@ def _to_bool(option: EstimatorOption, value: Any) -> bool:
     raise ValueError(f"must be {option.valid}")
 
 
-def _to_int(option: EstimatorOption, value: Any) -> int:
-    if isinstance(value, bool):
-        raise ValueError(f"must be {option.valid}")
-    if isinstance(value, int):
+def _number(option: EstimatorOption, value: Any) -> int | float:
+    """A number given as a number or as its text (never a bool, which Python counts as an int)."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
         return value
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
     if isinstance(value, str):
-        try:
-            return int(value.strip())
-        except ValueError:
-            pass
+        text = value.strip()
+        for parse in (int, float):
+            try:
+                return parse(text)
+            except ValueError:
+                pass
     raise ValueError(f"must be {option.valid}")
+
+
+def _to_int(option: EstimatorOption, value: Any) -> int:
+    number = _number(option, value)
+    if isinstance(number, float):
+        if not number.is_integer():
+            raise ValueError(f"must be {option.valid}")
+        return int(number)
+    return number
 
 
 def _to_float(option: EstimatorOption, value: Any) -> float:
-    if isinstance(value, bool):
-        raise ValueError(f"must be {option.valid}")
-    if isinstance(value, (int, float)):
-        return value
-    if isinstance(value, str):
-        try:
-            return float(value.strip())
-        except ValueError:
-            pass
-    raise ValueError(f"must be {option.valid}")
+    return _number(option, value)
 
 
 def _to_str(option: EstimatorOption, value: Any) -> str:
