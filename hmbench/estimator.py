@@ -116,7 +116,9 @@ class Estimator:
         Only for the cost notice before the first training on a machine (``hmbench run``,
         ``--dry-run``; ``hmbench.engine.rates`` scales it to this machine's speed); once a fit
         ran here, its measured time is used instead. ``profile``: the training profile
-        (``"-"`` for an estimator without profiles). None (the default): unknown.
+        (``"-"`` for an estimator without profiles, whose figure is for the embedded synthetic
+        lab's 24,950 train pairs and is scaled to the train split's size). None (the default):
+        unknown.
         """
         return None
 

@@ -128,8 +128,10 @@ def test_a_training_rate_measured_here_beats_the_typical_one(tmp_path):
             return 100.0
 
     slow = Slow()
-    typical_s, basis = rates.expected_fit_s(slow, 50)
+    typical_s, basis = rates.expected_fit_s(slow, rates.REFERENCE_TRAIN_PAIRS)
     assert basis == "typical × machine" and typical_s > 0
+    half_s, _ = rates.expected_fit_s(slow, rates.REFERENCE_TRAIN_PAIRS // 2)  # no profiles: grows with the split
+    assert half_s == pytest.approx(typical_s / 2, rel=1e-3)
     rates.record_fit(slow, 7.0, 50)
     rates.record_fit(slow, 30.0, 50)  # a later, slower fit (it also built what others share) does not replace it
     assert rates.expected_fit_s(slow, 100) == (14.0, "measured here")

@@ -33,6 +33,9 @@ _CALIBRATION_N = 384
 _CALIBRATION_REPEATS = 20
 _CALIBRATION_ROUNDS = 15
 REFERENCE_CALIBRATION_S = 0.0137
+#: The train split a typical fit time is for (the embedded synthetic lab's); the fit of an
+#: estimator without training profiles is taken to grow in proportion to its train split.
+REFERENCE_TRAIN_PAIRS = 24_950
 
 
 def expected_fit_s(estimator: Estimator, train_pairs: int | None) -> tuple[float | None, str]:
@@ -47,6 +50,8 @@ def expected_fit_s(estimator: Estimator, train_pairs: int | None) -> tuple[float
     typical = estimator.typical_fit_s(_profile(estimator))
     if typical is None:
         return None, "unknown"
+    if train_pairs and _per_pair(estimator):
+        typical *= train_pairs / REFERENCE_TRAIN_PAIRS
     return typical * machine_speed(), "typical × machine"
 
 
