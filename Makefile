@@ -39,7 +39,7 @@ $(STAMP): pyproject.toml Makefile
 
 # The main job: every registered estimator on the embedded synthetic dataset (replacing the
 # previous make run's folder: --overwrite), then the committed leaderboard is refreshed from
-# that run, with the paper's Figure 4c (where the trained FlowNet+ suppresses flow) from the
+# that run (--paired: which rows differ from the next by a paired test), with the paper's Figure 4c (where the trained FlowNet+ suppresses flow) from the
 # two FlowNet+ estimators it trained.
 run: setup
 	$(BIN)/hmbench run --estimators all $(SEED_FLAGS) --out results/make-run --overwrite
