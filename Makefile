@@ -39,8 +39,8 @@ $(STAMP): pyproject.toml Makefile
 
 # The main job: every registered estimator on the embedded synthetic dataset (replacing the
 # previous make run's folder: --overwrite), then the committed leaderboard is refreshed from
-# that run (--paired: which rows differ from the next by a paired test), with the paper's Figure 4c (where the trained FlowNet+ suppresses flow) from the
-# two FlowNet+ estimators it trained.
+# that run (--paired: which rows differ from the next by a paired test), with the paper's
+# Figure 4c (where the trained FlowNet+ suppresses flow) from the two FlowNet+ it trained.
 run: setup
 	$(BIN)/hmbench run --estimators all $(SEED_FLAGS) --out results/make-run --overwrite
 	$(BIN)/hmbench report results/make-run --out reports/synthetic.md --with-paper --paired
