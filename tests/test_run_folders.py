@@ -165,3 +165,13 @@ def test_a_training_that_several_datasets_share_is_forecast_once(tmp_path):
                 "--dry-run").output
     line = " ".join(plan.split())
     assert "plan: 4 job(s), 1 train first (linreg), 1 use a cached training" in line, plan
+
+
+def test_a_run_written_to_a_log_says_each_step_as_it_starts(tmp_path):
+    """No progress bar off a terminal: a line as each fit and estimate step starts."""
+    result = _run("-e", "zero,linreg", "--out", str(tmp_path / "logged"))
+    assert result.exit_code == 0, result.output
+    lines = [" ".join(line.split()) for line in result.stderr.splitlines()]
+    started = [i for i, line in enumerate(lines) if line.startswith(("fit linreg on", "estimate linreg on"))]
+    finished = next(i for i, line in enumerate(lines) if line.startswith("ok linreg on"))
+    assert len(started) == 2 and max(started) < finished, result.stderr

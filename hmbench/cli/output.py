@@ -38,7 +38,7 @@ def quiet(enabled: bool = True) -> Iterator[None]:
 
 
 class RichReporter(Reporter):
-    """Progress bars on stderr (transient; hidden when stderr is not a terminal)."""
+    """Progress bars on stderr (transient); where stderr is not a terminal, a line as each step starts."""
 
     def __init__(self, progress: Progress):
         self.progress = progress
@@ -50,6 +50,9 @@ class RichReporter(Reporter):
             self.progress.remove_task(self.task)
         self.description = f"{phase} {estimator} on {dataset}"
         self.task = self.progress.add_task(self.description, total=total)
+        if not err.is_terminal:  # a log file gets no bar: one line per step, so a long one is not silence
+            err.print(self.description + (f" ({total:,} pairs)" if total else "") + " ...", highlight=False,
+                      soft_wrap=True)
 
     def advance(self, n: int) -> None:
         if self.task is not None:
