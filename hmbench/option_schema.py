@@ -119,22 +119,21 @@ def _to_bool(option: EstimatorOption, value: Any) -> bool:
     raise ValueError(f"must be {option.valid}")
 
 
-def _number(option: EstimatorOption, value: Any) -> int | float:
-    """A number given as a number or as its text (never a bool, which Python counts as an int)."""
+def _number(option: EstimatorOption, value: Any, parse: Callable[[str], int | float]) -> int | float:
+    """A number given as a number, or as text that ``parse`` reads (never a bool, which Python
+    counts as an int)."""
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return value
     if isinstance(value, str):
-        text = value.strip()
-        for parse in (int, float):
-            try:
-                return parse(text)
-            except ValueError:
-                pass
+        try:
+            return parse(value.strip())
+        except ValueError:
+            pass
     raise ValueError(f"must be {option.valid}")
 
 
 def _to_int(option: EstimatorOption, value: Any) -> int:
-    number = _number(option, value)
+    number = _number(option, value, int)
     if isinstance(number, float):
         if not number.is_integer():
             raise ValueError(f"must be {option.valid}")
@@ -143,7 +142,7 @@ def _to_int(option: EstimatorOption, value: Any) -> int:
 
 
 def _to_float(option: EstimatorOption, value: Any) -> float:
-    return _number(option, value)
+    return _number(option, value, float)
 
 
 def _to_str(option: EstimatorOption, value: Any) -> str:

@@ -314,3 +314,17 @@ def test_a_lost_worker_and_memory_are_passing_failures_and_a_bug_is_not():
     assert executors.passing(MemoryError()) and not executors.passing(ValueError("bad input"))
     bug = executors.TaskError("RuntimeError: a bug")
     assert not bug.passing and executors.TaskError("MemoryError: no room", passing=True).__reduce__()[1][2]
+
+
+def test_option_text_is_read_as_the_declared_number_kind():
+    """Text for a float option is a float (its cache key's JSON is "3.0", as a float's); an int
+    option takes only whole-number text, though a whole float given as a number is accepted."""
+    from hmbench.option_schema import EstimatorOption
+
+    as_float = EstimatorOption("x", 0.0, "", type="float")
+    as_int = EstimatorOption("n", 0, "", type="int")
+    assert repr(as_float.convert("3")) == "3.0" and repr(as_float.convert(3)) == "3"
+    assert as_int.convert("4") == 4 and as_int.convert(4.0) == 4
+    for text in ("3.0", "1e3", "2.5"):
+        with pytest.raises(ValueError):
+            as_int.convert(text)
