@@ -205,11 +205,7 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         flows, weights = [], []
         for r, j in enumerate(idx):
             _, flow, tex = prep[r]
-            h, w = flow.shape[:2]
-            yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-            px, py = warp_points_px(self._known_homography(K[r], rotvec[j]), xx, yy)
-            resid = np.hypot(flow[..., 0] - (px - xx), flow[..., 1] - (py - yy))
-            weights.append((tex * ~(resid <= float(o["second_outlier_px"]))).astype(tex.dtype))
+            weights.append(self._unexplained(flow, tex, self._known_homography(K[r], rotvec[j])))
             flows.append(flow)
         om2, cov2 = np.full((len(idx), 3), np.nan), np.zeros(len(idx))
         by_shape: dict[tuple[int, ...], list[int]] = {}
@@ -278,6 +274,14 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
             return False
         return border_share(flow, self._homography(K, other), step_px, inlier_px) < mine - float(o["border_margin"])
 
+    def _unexplained(self, flow: np.ndarray, tex: np.ndarray, H: np.ndarray) -> np.ndarray:
+        """``tex`` (H, W) with the flow vectors (H, W, 2) px that the homography ``H`` (3, 3)
+        explains, within ``second_outlier_px``, weighted 0: what another motion must fit."""
+        h, w = flow.shape[:2]
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        resid = residual_px(flow, H, xx, yy)
+        return (tex * ~(resid <= float(self.opts["second_outlier_px"]))).astype(tex.dtype)
+
     def _refit_excluding(self, step: Pair, guess: np.ndarray, held: np.ndarray) -> np.ndarray | None:
         """(3,) rad: the step fitted on DIS after pre-aligning by ``guess`` (3,) rad, without the
         vectors that the rotation ``held`` (the step's own first fit) explains on its unaligned
@@ -287,11 +291,7 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         (a, b), flow, tex = self._prepare(step.first, step.second)
         weight = tex
         if np.all(np.isfinite(held)):
-            h, w = flow.shape[:2]
-            yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-            px, py = warp_points_px(self._known_homography(K, held), xx, yy)
-            resid = np.hypot(flow[..., 0] - (px - xx), flow[..., 1] - (py - yy))
-            weight = (tex * ~(resid <= float(o["second_outlier_px"]))).astype(tex.dtype)
+            weight = self._unexplained(flow, tex, self._known_homography(K, held))
         aligned = prealigned_flow(a, b, self._known_homography(K, guess), o["flow_method"])  # _track_world checks it
         om, _, _ = self._fit(aligned[None], weight[None], K[None], np.array([step.dt]))
         return om[0] * step.dt if np.all(np.isfinite(om[0])) else None
@@ -386,6 +386,13 @@ class KorniaRotationClipEstimator(KorniaRotationEstimator):
         return geometry.matrix_to_rotvec(R) / pair.dt
 
 
+def residual_px(flow: np.ndarray, H: np.ndarray, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
+    """How far (px) each flow vector (..., 2) at the points ``xx``, ``yy`` (...) lies from the
+    motion the homography ``H`` (3, 3) gives those points."""
+    px, py = warp_points_px(H, xx, yy)
+    return np.hypot(flow[..., 0] - (px - xx), flow[..., 1] - (py - yy))
+
+
 def border_share(flow: np.ndarray, H: np.ndarray | None, step_px: int, inlier_px: float) -> float:
     """Share of the view's border ring (``BORDER_RING_VECTORS`` grid rows at the top, columns
     at the left and right) whose flow the motion ``H`` explains within ``inlier_px``.
@@ -402,8 +409,7 @@ def border_share(flow: np.ndarray, H: np.ndarray | None, step_px: int, inlier_px
     off = step_px // 2
     vec = flow[off::step_px, off::step_px]
     yy, xx = np.mgrid[off:height:step_px, off:width:step_px].astype(np.float32)
-    px, py = warp_points_px(H, xx, yy)
-    resid = np.hypot(vec[..., 0] - (px - xx), vec[..., 1] - (py - yy))
+    resid = residual_px(vec, H, xx, yy)
     tx, ty = xx + vec[..., 0], yy + vec[..., 1]
     inside = (tx >= 0) & (tx <= width - 1) & (ty >= 0) & (ty <= height - 1)
     ring = np.zeros(inside.shape, bool)
